@@ -1,0 +1,14 @@
+//! keyest-proto: the vocabulary every keyest process shares.
+//!
+//! Owns the layouts of the paper's spaces (section II-B): the 42-float proprioceptive
+//! observation `o_t`, the 7-float command, the 49-float actor frame (observation then command),
+//! the 103-float privileged state `P_t`, and the 12-joint action order. Each layout is a list of
+//! named, scaled fields so that the simulator, the learner and the robot agent index the same
+//! float the same way.
+//!
+//! Does not own: how the values are computed (that is `keyest-sim` for simulation and the robot
+//! agent for hardware) nor wire messages (they come with the cluster).
+
+pub mod layout;
+
+pub use layout::*;

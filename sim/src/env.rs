@@ -1,0 +1,759 @@
+//! One Wukong-IV locomotion environment: a rapier world with one robot on shared terrain.
+//!
+//! A policy step (100 Hz) sets joint targets; `physics.substeps` PD + physics steps (1 kHz)
+//! follow. After the step the env builds the actor frame (noisy, delayed proprioception plus
+//! the command: `keyest_proto::frame`) and the privileged state (`keyest_proto::privileged`),
+//! evaluates the reward terms and termination, and resets itself when the episode ended.
+//!
+//! A reset rebuilds the robot's world from scratch: domain randomization changes masses,
+//! friction and gains, and a fresh world cannot carry contacts or warm-start impulses across
+//! episodes. The terrain shape is shared (`Arc`) by every env.
+
+use crate::config::{SimConfig, TerrainKind};
+use crate::model::RobotModel;
+use crate::rewards::{self, RewardInputs, RewardTerms, NUM_TERMS};
+use crate::robot::{Robot, RobotError, RobotParams};
+use crate::terrain::{self, Terrain};
+use keyest_proto::{command, frame, obs, privileged, NUM_JOINTS};
+use rand::{Rng, SeedableRng};
+use rand_pcg::Pcg64;
+use rapier3d::math::{Pose, Rotation, Vector};
+use rapier3d::prelude::*;
+use std::collections::VecDeque;
+use std::f32::consts::TAU;
+use std::path::PathBuf;
+use std::sync::Arc;
+
+/// Path of the Wukong-IV model shipped with this crate.
+pub fn default_model_path() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/wukong4.urdf")
+}
+
+/// Why an environment could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum EnvError {
+    #[error(transparent)]
+    Model(#[from] crate::model::ModelError),
+    #[error(transparent)]
+    Robot(#[from] RobotError),
+    #[error(transparent)]
+    Config(#[from] crate::config::ConfigError),
+    #[error("action has {got} values, expected {expected}")]
+    ActionSize { got: usize, expected: usize },
+}
+
+/// What every env of a run shares: config, model, terrain.
+#[derive(Debug)]
+pub struct EnvShared {
+    pub cfg: SimConfig,
+    pub model: RobotModel,
+    pub terrain: Terrain,
+}
+
+impl EnvShared {
+    /// Validates the config, loads the model and generates the terrain.
+    pub fn new(cfg: SimConfig, model: RobotModel) -> Result<Arc<Self>, EnvError> {
+        cfg.validate()?;
+        let terrain = Terrain::generate(&cfg.terrain);
+        Ok(Arc::new(Self {
+            cfg,
+            model,
+            terrain,
+        }))
+    }
+
+    /// The shipped Wukong-IV model with `cfg`.
+    pub fn wukong4(cfg: SimConfig) -> Result<Arc<Self>, EnvError> {
+        let model = RobotModel::from_urdf_file(&default_model_path())?;
+        Self::new(cfg, model)
+    }
+}
+
+/// Why an episode ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum EndReason {
+    /// A forbidden link touched something (failure).
+    ForbiddenContact,
+    /// The base fell too low or tilted too far (failure).
+    Fall,
+    /// The physics state became non-finite (failure).
+    NonFinite,
+    /// The episode reached its length (time-out: bootstrap the value).
+    TimeOut,
+    /// The robot walked off the generated terrain (time-out-like: bootstrap).
+    OutOfBounds,
+}
+
+impl EndReason {
+    /// True for time-outs, whose value the learner should bootstrap.
+    pub fn is_truncation(self) -> bool {
+        matches!(self, EndReason::TimeOut | EndReason::OutOfBounds)
+    }
+}
+
+/// Statistics of a finished episode.
+#[derive(Debug, Clone)]
+pub struct EpisodeInfo {
+    pub length_steps: usize,
+    pub return_sum: f32,
+    /// Per-term reward sums, `rewards::TERM_NAMES` order.
+    pub term_sums: RewardTerms,
+    pub reason: EndReason,
+    pub terrain_level: usize,
+    pub terrain_type: usize,
+    /// Horizontal distance from the spawn point, m.
+    pub walked_m: f32,
+    /// Integral of the commanded planar speed, m.
+    pub commanded_m: f32,
+    /// RMS error between commanded and measured planar base velocity, m/s.
+    pub rms_lin_vel_error_m_s: f32,
+}
+
+/// Result of one policy step.
+#[derive(Debug, Clone)]
+pub struct StepResult {
+    pub reward: f32,
+    /// The episode failed (fall, forbidden contact).
+    pub terminated: bool,
+    /// The episode timed out (bootstrap the value).
+    pub truncated: bool,
+    /// Set when the episode ended; the env has already reset.
+    pub episode: Option<EpisodeInfo>,
+}
+
+/// The sampled command and gait signal.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Command {
+    pub lin_vel_x_m_s: f32,
+    pub lin_vel_y_m_s: f32,
+    pub yaw_rate_rad_s: f32,
+    pub gait_frequency_hz: f32,
+    pub swing_ratio: f32,
+}
+
+/// Sampled per-episode randomization, for inspection and tests.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EpisodeParams {
+    pub robot: RobotParams,
+    pub latency_steps: usize,
+}
+
+/// Offset of the sole below the foot collider's centre (half the TIPTOE box), m.
+const SOLE_HALF_THICKNESS_M: f32 = 0.005;
+
+/// One environment.
+pub struct Env {
+    shared: Arc<EnvShared>,
+    world: PhysicsWorld,
+    robot: Robot,
+    rng: Pcg64,
+    params: EpisodeParams,
+    pub command: Command,
+    gait_phase: f32,
+    step_in_episode: usize,
+    level: usize,
+    tile_type: usize,
+    spawn_xy: [f32; 2],
+    commanded_m: f32,
+    sq_vel_error_sum: f32,
+    target_rad: [f32; NUM_JOINTS],
+    prev_action: [f32; NUM_JOINTS],
+    /// Torque of the last physics substep, N·m.
+    pub torque_nm: [f32; NUM_JOINTS],
+    prev_torque_nm: [f32; NUM_JOINTS],
+    prev_joint_vel: [f32; NUM_JOINTS],
+    /// Mean mechanical power Σ|τ·q̇| over the last policy step, W.
+    pub mean_power_w: f32,
+    /// Mean foot contact forces over the last policy step (world frame, N), right then left.
+    pub foot_force_n: [[f32; 3]; 2],
+    prev_foot_force_n: [[f32; 3]; 2],
+    obs_delay: VecDeque<[f32; obs::DIM]>,
+    frame: [f32; frame::DIM],
+    privileged: [f32; privileged::DIM],
+    /// Reward terms of the last step.
+    pub last_terms: RewardTerms,
+    term_sums: RewardTerms,
+    return_sum: f32,
+    episodes_done: usize,
+}
+
+impl Env {
+    /// A new env whose randomness (reset sampling, noise, commands) comes from `seed`.
+    pub fn new(shared: Arc<EnvShared>, seed: u64) -> Result<Self, EnvError> {
+        let mut rng = Pcg64::seed_from_u64(seed);
+        let t = &shared.cfg.terrain;
+        let level = if t.kind == TerrainKind::Curriculum {
+            rng.gen_range(0..=t.max_init_level)
+        } else {
+            0
+        };
+        let tile_type = rng.gen_range(0..shared.terrain.types());
+        let mut world = PhysicsWorld::new();
+        let robot = Robot::spawn(
+            &mut world,
+            &shared.model,
+            &shared.cfg,
+            &RobotParams::default(),
+            Pose::IDENTITY,
+        )?;
+        let mut env = Self {
+            shared,
+            world,
+            robot,
+            rng,
+            params: EpisodeParams {
+                robot: RobotParams::default(),
+                latency_steps: 0,
+            },
+            command: Command::default(),
+            gait_phase: 0.0,
+            step_in_episode: 0,
+            level,
+            tile_type,
+            spawn_xy: [0.0; 2],
+            commanded_m: 0.0,
+            sq_vel_error_sum: 0.0,
+            target_rad: [0.0; NUM_JOINTS],
+            prev_action: [0.0; NUM_JOINTS],
+            torque_nm: [0.0; NUM_JOINTS],
+            mean_power_w: 0.0,
+            prev_torque_nm: [0.0; NUM_JOINTS],
+            prev_joint_vel: [0.0; NUM_JOINTS],
+            foot_force_n: [[0.0; 3]; 2],
+            prev_foot_force_n: [[0.0; 3]; 2],
+            obs_delay: VecDeque::new(),
+            frame: [0.0; frame::DIM],
+            privileged: [0.0; privileged::DIM],
+            last_terms: [0.0; NUM_TERMS],
+            term_sums: [0.0; NUM_TERMS],
+            return_sum: 0.0,
+            episodes_done: 0,
+        };
+        env.reset()?;
+        Ok(env)
+    }
+
+    pub fn config(&self) -> &SimConfig {
+        &self.shared.cfg
+    }
+    pub fn terrain(&self) -> &Terrain {
+        &self.shared.terrain
+    }
+    pub fn robot(&self) -> &Robot {
+        &self.robot
+    }
+    pub fn world(&self) -> &PhysicsWorld {
+        &self.world
+    }
+    pub fn params(&self) -> &EpisodeParams {
+        &self.params
+    }
+    /// Curriculum cell (level, type) of the current episode.
+    pub fn terrain_cell(&self) -> (usize, usize) {
+        (self.level, self.tile_type)
+    }
+    /// Sets the curriculum cell for the next reset (evaluation, tests).
+    pub fn set_terrain_cell(&mut self, level: usize, tile_type: usize) {
+        self.level = level.min(self.shared.terrain.levels.saturating_sub(1));
+        self.tile_type = tile_type.min(self.shared.terrain.types() - 1);
+    }
+    /// The actor frame of the current step: scaled, noisy, delayed observation, then command.
+    pub fn frame(&self) -> &[f32; frame::DIM] {
+        &self.frame
+    }
+    /// The privileged state of the current step, scaled.
+    pub fn privileged(&self) -> &[f32; privileged::DIM] {
+        &self.privileged
+    }
+    /// Policy steps since the episode began.
+    pub fn step_in_episode(&self) -> usize {
+        self.step_in_episode
+    }
+    /// Joint targets of the last step, rad.
+    pub fn target_rad(&self) -> &[f32; NUM_JOINTS] {
+        &self.target_rad
+    }
+
+    fn sample(&mut self, r: [f32; 2]) -> f32 {
+        if r[1] > r[0] {
+            self.rng.gen_range(r[0]..=r[1])
+        } else {
+            r[0]
+        }
+    }
+
+    fn sample_params(&mut self) -> EpisodeParams {
+        let r = self.shared.cfg.randomization.clone();
+        if !r.enabled {
+            return EpisodeParams {
+                robot: RobotParams::default(),
+                latency_steps: 0,
+            };
+        }
+        let c = r.base_com_offset_m;
+        let com = Vector::new(
+            self.sample([-c, c]),
+            self.sample([-c, c]),
+            self.sample([-c, c]),
+        );
+        EpisodeParams {
+            robot: RobotParams {
+                base_com_offset_m: com,
+                payload_kg: self.sample(r.payload_kg),
+                friction: self.sample(r.friction),
+                motor_strength: self.sample(r.motor_strength),
+                kp_factor: self.sample(r.kp_factor),
+                kd_factor: self.sample(r.kd_factor),
+            },
+            latency_steps: self.rng.gen_range(r.latency_steps[0]..=r.latency_steps[1]),
+        }
+    }
+
+    fn resample_command(&mut self) {
+        let c = self.shared.cfg.commands.clone();
+        let g = self.shared.cfg.gait.clone();
+        self.command = Command {
+            lin_vel_x_m_s: self.sample(c.lin_vel_x_m_s),
+            lin_vel_y_m_s: self.sample(c.lin_vel_y_m_s),
+            yaw_rate_rad_s: self.sample(c.yaw_rate_rad_s),
+            gait_frequency_hz: self.sample(g.frequency_hz),
+            swing_ratio: self.sample(g.swing_ratio),
+        };
+    }
+
+    /// Starts a new episode: curriculum update, new randomization, new world.
+    pub fn reset(&mut self) -> Result<(), EnvError> {
+        let shared = self.shared.clone();
+        let cfg = &shared.cfg;
+        self.params = self.sample_params();
+        let border = cfg.terrain.border_m;
+        let mut xy = shared.terrain.spawn_xy(self.level, self.tile_type, border);
+        let (yaw, off) = match cfg.terrain.kind {
+            TerrainKind::Curriculum | TerrainKind::Flat => {
+                let o = cfg.episode.spawn_offset_m;
+                (
+                    self.rng
+                        .gen_range(-std::f32::consts::PI..std::f32::consts::PI),
+                    o,
+                )
+            }
+            _ => (0.0, 0.0),
+        };
+        if off > 0.0 {
+            xy[0] += self.rng.gen_range(-off..=off);
+            xy[1] += self.rng.gen_range(-off..=off);
+        }
+        let z = shared.terrain.height_at(xy[0], xy[1]) + cfg.episode.init_base_height_m;
+        let pose = Pose::from_parts(Vector::new(xy[0], xy[1], z), Rotation::from_rotation_z(yaw));
+        let mut world = PhysicsWorld::new();
+        shared.terrain.insert_into(&mut world);
+        self.robot = Robot::spawn(&mut world, &shared.model, cfg, &self.params.robot, pose)?;
+        self.world = world;
+        self.spawn_xy = xy;
+        self.step_in_episode = 0;
+        self.commanded_m = 0.0;
+        self.sq_vel_error_sum = 0.0;
+        self.gait_phase = 0.0;
+        self.resample_command();
+        self.target_rad = self.default_angles();
+        self.prev_action = [0.0; NUM_JOINTS];
+        self.torque_nm = [0.0; NUM_JOINTS];
+        self.prev_torque_nm = [0.0; NUM_JOINTS];
+        self.prev_joint_vel = [0.0; NUM_JOINTS];
+        self.foot_force_n = [[0.0; 3]; 2];
+        self.prev_foot_force_n = [[0.0; 3]; 2];
+        self.term_sums = [0.0; NUM_TERMS];
+        self.return_sum = 0.0;
+        self.obs_delay.clear();
+        self.observe();
+        Ok(())
+    }
+
+    fn default_angles(&self) -> [f32; NUM_JOINTS] {
+        std::array::from_fn(|k| self.shared.cfg.control.default_angle_rad[k % 6])
+    }
+
+    /// Advances one policy step with `action` (12 values, network units).
+    pub fn step(&mut self, action: &[f32]) -> Result<StepResult, EnvError> {
+        if action.len() != NUM_JOINTS {
+            return Err(EnvError::ActionSize {
+                got: action.len(),
+                expected: NUM_JOINTS,
+            });
+        }
+        let shared = self.shared.clone();
+        let cfg = &shared.cfg;
+        let clip = cfg.control.action_clip;
+        let mut act = [0.0; NUM_JOINTS];
+        for k in 0..NUM_JOINTS {
+            // A NaN from a broken policy must not reach the physics: treat it as zero.
+            let a = if action[k].is_finite() {
+                action[k]
+            } else {
+                0.0
+            };
+            act[k] = a.clamp(-clip, clip);
+            self.target_rad[k] =
+                cfg.control.default_angle_rad[k % 6] + cfg.control.action_scale[k % 6] * act[k];
+        }
+        let target = self.target_rad;
+        self.step_physics(&target);
+        self.finish_step(&act)
+    }
+
+    /// Runs the PD + physics substeps of one policy step toward `target_rad` and records mean
+    /// foot forces and mechanical power. [`Env::step`] calls it; stand-in controllers (tests,
+    /// benchmarks) call it with their own targets and then [`Env::finish_step_with`].
+    pub fn step_physics(&mut self, target_rad: &[f32; NUM_JOINTS]) {
+        let cfg = &self.shared.cfg;
+        let n = cfg.physics.substeps;
+        let dt = cfg.physics.dt_s;
+        let mut force = [[0.0f32; 3]; 2];
+        let mut power = 0.0;
+        for _ in 0..n {
+            let state = self.robot.joint_state(&self.world);
+            let tau = self.robot.apply_pd(&mut self.world, target_rad);
+            power += tau
+                .iter()
+                .zip(&state.vel_rad_s)
+                .map(|(t, v)| (t * v).abs())
+                .sum::<f32>();
+            self.world.step();
+            for (k, f) in force.iter_mut().enumerate() {
+                let fk = self.foot_force(k, dt);
+                for a in 0..3 {
+                    f[a] += fk[a];
+                }
+            }
+            self.torque_nm = tau;
+        }
+        self.target_rad = *target_rad;
+        for f in force.iter_mut() {
+            for a in f.iter_mut() {
+                *a /= n as f32;
+            }
+        }
+        self.foot_force_n = force;
+        self.mean_power_w = power / n as f32;
+    }
+
+    /// Completes a policy step driven by [`Env::step_physics`]: rewards, termination, reset,
+    /// observation. `action` is what the policy would have output (it enters the observation).
+    pub fn finish_step_with(&mut self, action: &[f32; NUM_JOINTS]) -> Result<StepResult, EnvError> {
+        self.finish_step(action)
+    }
+
+    /// Contact force on foot `k` from the last physics step, world frame, N.
+    fn foot_force(&self, k: usize, dt: f32) -> [f32; 3] {
+        let foot = self.robot.feet[k];
+        let mut f = Vector::ZERO;
+        for pair in self.world.narrow_phase.contact_pairs_with(foot) {
+            // The solver pushes collider1 along −normal and collider2 along +normal.
+            let sign = if pair.collider1 == foot { -1.0 } else { 1.0 };
+            for m in pair.solver_manifolds() {
+                let imp: f32 = m
+                    .data
+                    .solver_contacts
+                    .iter()
+                    .filter_map(|c| m.points.get(c.contact_indices()[0] as usize))
+                    .map(|p| p.data.impulse)
+                    .sum();
+                f += m.data.normal * (sign * imp / dt);
+            }
+        }
+        [f.x, f.y, f.z]
+    }
+
+    fn touches_anything(&self, collider: ColliderHandle) -> bool {
+        self.world
+            .narrow_phase
+            .contact_pairs_with(collider)
+            .any(|p| p.has_any_active_contact())
+    }
+
+    /// Base pose and velocities: (pose, linear velocity world, angular velocity world).
+    pub fn base_state(&self) -> (Pose, Vector, Vector) {
+        let b = &self.world.bodies[self.robot.base()];
+        (*b.position(), b.linvel(), b.angvel())
+    }
+
+    /// World poses of every body, model order, with their names.
+    pub fn link_poses(&self) -> Vec<(&str, Pose)> {
+        self.robot
+            .bodies
+            .iter()
+            .zip(&self.robot.body_names)
+            .map(|(h, n)| (n.as_str(), *self.world.bodies[*h].position()))
+            .collect()
+    }
+
+    /// Horizontal position of the base, m.
+    pub fn base_xy(&self) -> [f32; 2] {
+        let t = self.world.bodies[self.robot.base()].translation();
+        [t.x, t.y]
+    }
+
+    fn finish_step(&mut self, act: &[f32; NUM_JOINTS]) -> Result<StepResult, EnvError> {
+        let shared = self.shared.clone();
+        let cfg = &shared.cfg;
+        let dt = cfg.policy_dt_s();
+        self.step_in_episode += 1;
+        self.gait_phase = (self.gait_phase + self.command.gait_frequency_hz * dt).rem_euclid(1.0);
+        let (pose, linvel, angvel) = self.base_state();
+        let inv = pose.rotation.inverse();
+        let v_b = inv * linvel;
+        let w_b = inv * angvel;
+        let up = pose.rotation * Vector::Z;
+        let joint = self.robot.joint_state(&self.world);
+        let ground = shared
+            .terrain
+            .height_at(pose.translation.x, pose.translation.y);
+        let base_height = pose.translation.z - ground;
+        let feet_speed = [0usize, 1].map(|k| {
+            let c = &self.world.colliders[self.robot.feet[k]];
+            c.parent()
+                .map(|h| self.world.bodies[h].linvel().length())
+                .unwrap_or(0.0)
+        });
+        let swing = self.swing();
+        let power = self.mean_power_w;
+        let inputs = RewardInputs {
+            cmd_lin_vel: [self.command.lin_vel_x_m_s, self.command.lin_vel_y_m_s, 0.0],
+            cmd_ang_vel: [0.0, 0.0, self.command.yaw_rate_rad_s],
+            base_lin_vel: v_b.to_array(),
+            base_ang_vel: w_b.to_array(),
+            r22: up.z,
+            base_height_m: base_height,
+            base_height_target_m: cfg.episode.base_height_target_m,
+            foot_speed_m_s: feet_speed,
+            foot_force_n: self.foot_force_n,
+            prev_foot_force_n: self.prev_foot_force_n,
+            swing,
+            torque_nm: self.torque_nm,
+            prev_torque_nm: self.prev_torque_nm,
+            joint_vel_rad_s: joint.vel_rad_s,
+            prev_joint_vel_rad_s: self.prev_joint_vel,
+            abs_power_w: power,
+            weight_n: self.robot.mass_kg * cfg.physics.gravity_m_s2,
+        };
+        let (terms, reward) = rewards::compute(&cfg.rewards, &inputs);
+        self.last_terms = terms;
+        for (s, t) in self.term_sums.iter_mut().zip(&terms) {
+            *s += t;
+        }
+        self.return_sum += reward;
+        let cmd_speed = self.command.lin_vel_x_m_s.hypot(self.command.lin_vel_y_m_s);
+        self.commanded_m += cmd_speed * dt;
+        self.sq_vel_error_sum += (self.command.lin_vel_x_m_s - v_b.x).powi(2)
+            + (self.command.lin_vel_y_m_s - v_b.y).powi(2);
+        self.prev_action = *act;
+        self.prev_torque_nm = self.torque_nm;
+        self.prev_joint_vel = joint.vel_rad_s;
+        self.prev_foot_force_n = self.foot_force_n;
+
+        let finite = pose.translation.is_finite() && linvel.is_finite() && angvel.is_finite();
+        let reason = if !finite {
+            Some(EndReason::NonFinite)
+        } else if self
+            .robot
+            .forbidden
+            .iter()
+            .any(|&c| self.touches_anything(c))
+        {
+            Some(EndReason::ForbiddenContact)
+        } else if base_height < cfg.episode.fall_height_m
+            || up.z.clamp(-1.0, 1.0).acos() > cfg.episode.fall_tilt_rad
+        {
+            Some(EndReason::Fall)
+        } else if self.step_in_episode >= cfg.episode_steps() {
+            Some(EndReason::TimeOut)
+        } else if !shared
+            .terrain
+            .contains(pose.translation.x, pose.translation.y)
+        {
+            Some(EndReason::OutOfBounds)
+        } else {
+            None
+        };
+        let resample_steps = (cfg.commands.resample_interval_s / dt).round().max(1.0) as usize;
+        if reason.is_none() && self.step_in_episode % resample_steps == 0 {
+            self.resample_command();
+        }
+        let episode = match reason {
+            Some(reason) => Some(self.end_episode(reason)?),
+            None => {
+                self.observe();
+                None
+            }
+        };
+        Ok(StepResult {
+            reward,
+            terminated: reason.is_some_and(|r| !r.is_truncation()),
+            truncated: reason.is_some_and(|r| r.is_truncation()),
+            episode,
+        })
+    }
+
+    fn end_episode(&mut self, reason: EndReason) -> Result<EpisodeInfo, EnvError> {
+        let xy = self.base_xy();
+        let walked = if xy[0].is_finite() && xy[1].is_finite() {
+            (xy[0] - self.spawn_xy[0]).hypot(xy[1] - self.spawn_xy[1])
+        } else {
+            0.0
+        };
+        let steps = self.step_in_episode.max(1);
+        let info = EpisodeInfo {
+            length_steps: self.step_in_episode,
+            return_sum: self.return_sum,
+            term_sums: self.term_sums,
+            reason,
+            terrain_level: self.level,
+            terrain_type: self.tile_type,
+            walked_m: walked,
+            commanded_m: self.commanded_m,
+            rms_lin_vel_error_m_s: (self.sq_vel_error_sum / steps as f32).sqrt(),
+        };
+        let t = &self.shared.cfg.terrain;
+        if t.kind == TerrainKind::Curriculum {
+            self.level = terrain::next_level(
+                self.level,
+                t.levels,
+                walked,
+                self.commanded_m,
+                t.tile_size_m,
+                &mut self.rng,
+            );
+        }
+        self.episodes_done += 1;
+        self.reset()?;
+        Ok(info)
+    }
+
+    /// Swing indicators (1 = swing) of the right and left foot at the current gait phase.
+    pub fn swing(&self) -> [f32; 2] {
+        let w = self.shared.cfg.gait.transition_width;
+        let r = self.command.swing_ratio;
+        [
+            rewards::swing_indicator(self.gait_phase, 0.0, r, w),
+            rewards::swing_indicator(self.gait_phase, 0.5, r, w),
+        ]
+    }
+
+    fn noise(&mut self, amplitude: f32) -> f32 {
+        let n = &self.shared.cfg.noise;
+        if !n.enabled || amplitude <= 0.0 {
+            return 0.0;
+        }
+        let a = amplitude * n.level;
+        self.rng.gen_range(-a..=a)
+    }
+
+    /// Builds the frame and the privileged state for the current physics state.
+    fn observe(&mut self) {
+        let shared = self.shared.clone();
+        let cfg = &shared.cfg;
+        let nz = cfg.noise.clone();
+        let (pose, linvel, angvel) = self.base_state();
+        let inv = pose.rotation.inverse();
+        let gravity_b = inv * Vector::new(0.0, 0.0, -1.0);
+        let w_b = inv * angvel;
+        let v_b = inv * linvel;
+        let joint = self.robot.joint_state(&self.world);
+        let default = self.default_angles();
+
+        // Proprioception in physical units plus noise, then scaled.
+        let mut o = [0.0f32; obs::DIM];
+        let f = &obs::FIELDS;
+        for a in 0..3 {
+            o[f[obs::PROJECTED_GRAVITY].offset + a] =
+                (gravity_b[a] + self.noise(nz.gravity)) * f[obs::PROJECTED_GRAVITY].scale;
+            o[f[obs::BASE_ANG_VEL].offset + a] =
+                (w_b[a] + self.noise(nz.ang_vel_rad_s)) * f[obs::BASE_ANG_VEL].scale;
+        }
+        for k in 0..NUM_JOINTS {
+            o[f[obs::JOINT_POS].offset + k] = (joint.pos_rad[k] - default[k]
+                + self.noise(nz.joint_pos_rad))
+                * f[obs::JOINT_POS].scale;
+            o[f[obs::JOINT_VEL].offset + k] =
+                (joint.vel_rad_s[k] + self.noise(nz.joint_vel_rad_s)) * f[obs::JOINT_VEL].scale;
+            o[f[obs::PREV_ACTION].offset + k] = self.prev_action[k] * f[obs::PREV_ACTION].scale;
+        }
+        // Latency: the policy sees the observation `latency_steps` policy steps old.
+        self.obs_delay.push_back(o);
+        while self.obs_delay.len() > self.params.latency_steps + 1 {
+            self.obs_delay.pop_front();
+        }
+        let delayed = self.obs_delay.front().copied().unwrap_or(o);
+        self.frame[..obs::DIM].copy_from_slice(&delayed);
+        let c = &command::FIELDS;
+        let fr = frame::COMMAND_OFFSET;
+        let phase = TAU * self.gait_phase;
+        let cmd = [
+            phase.sin() * c[command::GAIT_PHASE].scale,
+            phase.cos() * c[command::GAIT_PHASE].scale,
+            self.command.gait_frequency_hz * c[command::GAIT_FREQUENCY].scale,
+            self.command.swing_ratio * c[command::SWING_RATIO].scale,
+            self.command.lin_vel_x_m_s * c[command::LIN_VEL].scale,
+            self.command.lin_vel_y_m_s * c[command::LIN_VEL].scale,
+            self.command.yaw_rate_rad_s * c[command::YAW_RATE].scale,
+        ];
+        self.frame[fr..fr + command::DIM].copy_from_slice(&cmd);
+
+        // Privileged truth: no noise, no delay.
+        let p = &privileged::FIELDS;
+        let terrain = &shared.terrain;
+        for a in 0..3 {
+            self.privileged[p[privileged::BASE_LIN_VEL].offset + a] =
+                v_b[a] * p[privileged::BASE_LIN_VEL].scale;
+        }
+        let base = pose.translation;
+        self.privileged[p[privileged::BASE_HEIGHT].offset] =
+            (base.z - terrain.height_at(base.x, base.y)) * p[privileged::BASE_HEIGHT].scale;
+        let yaw = Rotation::from_rotation_z(yaw_of(pose.rotation));
+        let s = privileged::GRID_SPACING_M;
+        let fg = privileged::FOOT_GRID as i32;
+        let mut idx = p[privileged::FOOT_HEIGHTMAP].offset;
+        for k in 0..2 {
+            let c = self.world.colliders[self.robot.feet[k]].position();
+            let sole = c.translation - Vector::Z * SOLE_HALF_THICKNESS_M;
+            let foot_yaw = Rotation::from_rotation_z(yaw_of(c.rotation));
+            for i in 0..fg {
+                for j in 0..fg {
+                    let off = foot_yaw
+                        * Vector::new((i - fg / 2) as f32 * s, (j - fg / 2) as f32 * s, 0.0);
+                    let q = sole + off;
+                    self.privileged[idx] = (terrain.height_at(q.x, q.y) - sole.z)
+                        * p[privileged::FOOT_HEIGHTMAP].scale;
+                    idx += 1;
+                }
+            }
+        }
+        let bg = privileged::BASE_GRID as i32;
+        for i in 0..bg {
+            for j in 0..bg {
+                let off = yaw * Vector::new((i - bg / 2) as f32 * s, (j - bg / 2) as f32 * s, 0.0);
+                let q = base + off;
+                self.privileged[idx] =
+                    (base.z - terrain.height_at(q.x, q.y)) * p[privileged::BASE_HEIGHTMAP].scale;
+                idx += 1;
+            }
+        }
+        debug_assert_eq!(idx, privileged::DIM);
+    }
+}
+
+/// Heading (yaw about world z) of a rotation, rad.
+pub fn yaw_of(r: Rotation) -> f32 {
+    let x = r * Vector::X;
+    x.y.atan2(x.x)
+}
+
+impl std::fmt::Debug for Env {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Env")
+            .field("step_in_episode", &self.step_in_episode)
+            .field("level", &self.level)
+            .field("command", &self.command)
+            .finish()
+    }
+}

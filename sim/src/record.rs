@@ -1,0 +1,164 @@
+//! Episode recordings as MCAP, in Foxglove's conventions.
+//!
+//! Channels (JSON messages with JSON-schema schemas, which Foxglove decodes without plugins):
+//! - `/tf` (`foxglove.FrameTransforms`): every body's pose in `world`, one message per step;
+//! - `/joint_states`: joint names, positions, velocities, torques and targets;
+//! - `/rewards`: the step's reward terms and total;
+//! - `/base`: base height, velocity in the base frame, and the command.
+
+use crate::env::{Env, StepResult};
+use crate::rewards::TERM_NAMES;
+use keyest_proto::JOINT_NAMES;
+use mcap::records::MessageHeader;
+use serde_json::json;
+use std::collections::BTreeMap;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::Path;
+
+/// Why a recording failed.
+#[derive(Debug, thiserror::Error)]
+pub enum RecordError {
+    #[error("cannot create {path}: {source}")]
+    Create {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("MCAP write failed: {0}")]
+    Mcap(#[from] mcap::McapError),
+    #[error("JSON encoding failed: {0}")]
+    Json(#[from] serde_json::Error),
+}
+
+const FRAME_TRANSFORMS_SCHEMA: &str = r#"{"type":"object","properties":{"transforms":{"type":"array","items":{"type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"parent_frame_id":{"type":"string"},"child_frame_id":{"type":"string"},"translation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"rotation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}}"#;
+const OBJECT_SCHEMA: &str = r#"{"type":"object"}"#;
+
+/// Writes one env's steps to an MCAP file.
+pub struct Recorder {
+    writer: mcap::Writer<BufWriter<File>>,
+    channels: BTreeMap<&'static str, u16>,
+    sequence: u32,
+}
+
+impl Recorder {
+    /// Creates the file and declares the channels.
+    pub fn create(path: &Path) -> Result<Self, RecordError> {
+        let file = File::create(path).map_err(|source| RecordError::Create {
+            path: path.display().to_string(),
+            source,
+        })?;
+        let mut writer = mcap::WriteOptions::new()
+            .profile("")
+            .create(BufWriter::new(file))?;
+        let mut channels = BTreeMap::new();
+        for (topic, schema_name, schema) in [
+            ("/tf", "foxglove.FrameTransforms", FRAME_TRANSFORMS_SCHEMA),
+            ("/joint_states", "keyest.JointStates", OBJECT_SCHEMA),
+            ("/rewards", "keyest.RewardTerms", OBJECT_SCHEMA),
+            ("/base", "keyest.BaseState", OBJECT_SCHEMA),
+        ] {
+            let schema_id = writer.add_schema(schema_name, "jsonschema", schema.as_bytes())?;
+            let id = writer.add_channel(schema_id, topic, "json", &BTreeMap::new())?;
+            channels.insert(topic, id);
+        }
+        Ok(Self {
+            writer,
+            channels,
+            sequence: 0,
+        })
+    }
+
+    fn write(
+        &mut self,
+        topic: &'static str,
+        t_ns: u64,
+        value: &serde_json::Value,
+    ) -> Result<(), RecordError> {
+        let data = serde_json::to_vec(value)?;
+        let channel_id = self.channels[topic];
+        self.writer.write_to_known_channel(
+            &MessageHeader {
+                channel_id,
+                sequence: self.sequence,
+                log_time: t_ns,
+                publish_time: t_ns,
+            },
+            &data,
+        )?;
+        Ok(())
+    }
+
+    /// Records the env's state after a step at simulated time `t_s`.
+    pub fn record(
+        &mut self,
+        env: &Env,
+        t_s: f64,
+        step: Option<&StepResult>,
+    ) -> Result<(), RecordError> {
+        let t_ns = (t_s * 1e9).round() as u64;
+        let stamp = json!({"sec": t_ns / 1_000_000_000, "nsec": t_ns % 1_000_000_000});
+        let transforms: Vec<_> = env
+            .link_poses()
+            .into_iter()
+            .map(|(name, p)| {
+                json!({
+                    "timestamp": stamp,
+                    "parent_frame_id": "world",
+                    "child_frame_id": name,
+                    "translation": {"x": p.translation.x, "y": p.translation.y, "z": p.translation.z},
+                    "rotation": {"x": p.rotation.x, "y": p.rotation.y, "z": p.rotation.z, "w": p.rotation.w},
+                })
+            })
+            .collect();
+        self.write("/tf", t_ns, &json!({ "transforms": transforms }))?;
+        let js = env.robot().joint_state(env.world());
+        self.write(
+            "/joint_states",
+            t_ns,
+            &json!({
+                "timestamp": stamp,
+                "name": JOINT_NAMES,
+                "position_rad": js.pos_rad,
+                "velocity_rad_s": js.vel_rad_s,
+                "torque_nm": env.torque_nm,
+                "target_rad": env.target_rad(),
+            }),
+        )?;
+        let terms: serde_json::Map<_, _> = TERM_NAMES
+            .iter()
+            .zip(env.last_terms)
+            .map(|(n, v)| (n.to_string(), json!(v)))
+            .collect();
+        self.write(
+            "/rewards",
+            t_ns,
+            &json!({"timestamp": stamp, "terms": terms, "total": step.map(|s| s.reward)}),
+        )?;
+        let (pose, linvel, _) = env.base_state();
+        let v_b = pose.rotation.inverse() * linvel;
+        let c = env.command;
+        let ground = env
+            .terrain()
+            .height_at(pose.translation.x, pose.translation.y);
+        self.write(
+            "/base",
+            t_ns,
+            &json!({
+                "timestamp": stamp,
+                "height_m": pose.translation.z - ground,
+                "lin_vel_base_m_s": [v_b.x, v_b.y, v_b.z],
+                "cmd_lin_vel_m_s": [c.lin_vel_x_m_s, c.lin_vel_y_m_s],
+                "cmd_yaw_rate_rad_s": c.yaw_rate_rad_s,
+                "foot_force_n": env.foot_force_n,
+            }),
+        )?;
+        self.sequence += 1;
+        Ok(())
+    }
+
+    /// Writes the summary and closes the file.
+    pub fn finish(mut self) -> Result<(), RecordError> {
+        self.writer.finish()?;
+        Ok(())
+    }
+}
