@@ -748,6 +748,15 @@ pub fn yaw_of(r: Rotation) -> f32 {
     x.y.atan2(x.x)
 }
 
+/// Base pitch in the heading frame (nose down positive), rad, and the pitch rate, rad/s.
+pub fn base_pitch_and_rate(env: &Env) -> (f32, f32) {
+    let (pose, _, angvel) = env.base_state();
+    let local = Rotation::from_rotation_z(yaw_of(pose.rotation)).inverse() * pose.rotation;
+    let x = local * Vector::X;
+    let w = pose.rotation.inverse() * angvel;
+    ((-x.z).atan2(x.x), w.y)
+}
+
 impl std::fmt::Debug for Env {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Env")

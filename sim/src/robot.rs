@@ -321,8 +321,3 @@ impl Robot {
         }
     }
 }
-
-/// A rotation of `yaw_rad` about world z.
-pub fn yaw_rotation(yaw_rad: Real) -> Rotation {
-    Rotation::from_rotation_z(yaw_rad)
-}

@@ -3,7 +3,7 @@
 
 use keyest_proto::NUM_JOINTS;
 use keyest_sim::config::{SimConfig, TerrainKind};
-use keyest_sim::env::{yaw_of, Env, EnvShared};
+use keyest_sim::env::{Env, EnvShared};
 use std::sync::Arc;
 
 /// Flat ground, no randomization, no noise: the deterministic lab setting.
@@ -21,15 +21,8 @@ pub fn env_with(cfg: SimConfig, seed: u64) -> Env {
     Env::new(shared, seed).expect("env")
 }
 
-/// Base pitch (rotation about the base's y axis, nose down positive), rad, and its rate.
 pub fn pitch_and_rate(env: &Env) -> (f32, f32) {
-    let (pose, _, angvel) = env.base_state();
-    let yaw = keyest_sim::robot::yaw_rotation(yaw_of(pose.rotation));
-    let local = yaw.inverse() * pose.rotation;
-    let x = local * rapier3d::math::Vector::X;
-    let pitch = (-x.z).atan2(x.x);
-    let w = pose.rotation.inverse() * angvel;
-    (pitch, w.y)
+    keyest_sim::env::base_pitch_and_rate(env)
 }
 
 /// The stand-in for a policy from notes/rapier.md: Ankle_Y target += kp·pitch + kd·pitch rate.

@@ -1,0 +1,181 @@
+//! `keyest-sim`: run simulated Wukong-IV episodes and print what happened.
+//!
+//! The main job of this stage of keyest: it loads the model, builds the terrain, runs
+//! episodes with a stand-in controller (ankle-pitch feedback, or zero actions), prints each
+//! episode's length, end reason, return and per-term rewards, and can record MCAP.
+
+use anyhow::{Context, Result};
+use clap::{Parser, ValueEnum};
+use keyest_proto::NUM_JOINTS;
+use keyest_sim::config::{SimConfig, TerrainKind};
+use keyest_sim::record::Recorder;
+use keyest_sim::rewards::TERM_NAMES;
+use keyest_sim::{Env, EnvShared};
+use std::path::PathBuf;
+
+#[derive(Copy, Clone, Debug, ValueEnum)]
+enum Controller {
+    /// Zero actions: the default pose under pure PD (falls in about 2 s, as in MuJoCo).
+    Zero,
+    /// Ankle-pitch feedback standing in for a policy (stands).
+    Ankle,
+}
+
+#[derive(Copy, Clone, Debug, ValueEnum)]
+enum Ground {
+    Flat,
+    Curriculum,
+    EvalStairs,
+    EvalSlope,
+    EvalBars,
+    EvalSoft,
+}
+
+#[derive(Parser, Debug)]
+#[command(about = "Run simulated Wukong-IV episodes and print what happened")]
+struct Args {
+    /// Config file (TOML); defaults are the paper's and FACTS.md's values.
+    #[arg(long)]
+    config: Option<PathBuf>,
+    /// Print the full default configuration as TOML and exit.
+    #[arg(long)]
+    print_default_config: bool,
+    /// Episodes to run.
+    #[arg(long, default_value_t = 2)]
+    episodes: usize,
+    /// Episode length override, s.
+    #[arg(long, default_value_t = 5.0)]
+    seconds: f32,
+    #[arg(long, value_enum, default_value_t = Controller::Ankle)]
+    controller: Controller,
+    /// Ground override.
+    #[arg(long, value_enum)]
+    terrain: Option<Ground>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Record the first episode to this MCAP file.
+    #[arg(long)]
+    record: Option<PathBuf>,
+}
+
+fn main() -> Result<()> {
+    let args = Args::parse();
+    if args.print_default_config {
+        print!("{}", SimConfig::default().to_toml());
+        return Ok(());
+    }
+    let mut cfg = match &args.config {
+        Some(p) => SimConfig::from_file(p)?,
+        None => SimConfig::default(),
+    };
+    cfg.episode.length_s = args.seconds;
+    if let Some(g) = args.terrain {
+        cfg.terrain.kind = match g {
+            Ground::Flat => TerrainKind::Flat,
+            Ground::Curriculum => TerrainKind::Curriculum,
+            Ground::EvalStairs => TerrainKind::EvalStairs,
+            Ground::EvalSlope => TerrainKind::EvalSlope,
+            Ground::EvalBars => TerrainKind::EvalBars,
+            Ground::EvalSoft => TerrainKind::EvalSoft,
+        };
+    }
+    if matches!(args.controller, Controller::Ankle) {
+        // The stand-in needs stiff gains (notes/rapier.md: ×3).
+        for k in 0..6 {
+            cfg.control.kp_nm_rad[k] *= 3.0;
+            cfg.control.kd_nms_rad[k] *= 3.0;
+        }
+    }
+    cfg.validate()?;
+    let t0 = std::time::Instant::now();
+    let shared = EnvShared::wukong4(cfg).context("building the environment")?;
+    println!(
+        "model: {} bodies, {:.2} kg; terrain {:?} built in {:.2} s; policy {} Hz, physics {} Hz",
+        shared.model.bodies.len(),
+        shared.model.total_mass_kg(),
+        shared.cfg.terrain.kind,
+        t0.elapsed().as_secs_f32(),
+        (1.0 / shared.cfg.policy_dt_s()).round(),
+        (1.0 / shared.cfg.physics.dt_s).round(),
+    );
+    let mut env = Env::new(shared, args.seed)?;
+    let mut recorder = match &args.record {
+        Some(p) => Some(Recorder::create(p)?),
+        None => None,
+    };
+    let dt = env.config().policy_dt_s();
+    let wall = std::time::Instant::now();
+    let mut steps = 0usize;
+    for ep in 0..args.episodes {
+        let p = *env.params();
+        println!(
+            "episode {ep}: terrain cell {:?}, payload {:+.1} kg, friction {:.2}, latency {} steps, command vx {:+.2} vy {:+.2} yaw {:+.2}",
+            env.terrain_cell(),
+            p.robot.payload_kg,
+            p.robot.friction,
+            p.latency_steps,
+            env.command.lin_vel_x_m_s,
+            env.command.lin_vel_y_m_s,
+            env.command.yaw_rate_rad_s
+        );
+        loop {
+            let r = match args.controller {
+                Controller::Zero => env.step(&[0.0; NUM_JOINTS])?,
+                Controller::Ankle => {
+                    let targets = ankle_feedback(&env);
+                    env.step_physics(&targets);
+                    env.finish_step_with(&[0.0; NUM_JOINTS])?
+                }
+            };
+            steps += 1;
+            if ep == 0 {
+                if let Some(rec) = recorder.as_mut() {
+                    rec.record(&env, steps as f64 * dt as f64, Some(&r))?;
+                }
+            }
+            if let Some(info) = r.episode {
+                println!(
+                    "  ended after {:.2} s ({:?}), return {:.2}, walked {:.2} m, base velocity RMS error {:.2} m/s",
+                    info.length_steps as f32 * dt,
+                    info.reason,
+                    info.return_sum,
+                    info.walked_m,
+                    info.rms_lin_vel_error_m_s
+                );
+                let terms: Vec<String> = TERM_NAMES
+                    .iter()
+                    .zip(info.term_sums)
+                    .map(|(n, s)| format!("{n} {s:.1}"))
+                    .collect();
+                println!("  reward terms: {}", terms.join(", "));
+                break;
+            }
+        }
+        if ep == 0 {
+            if let Some(rec) = recorder.take() {
+                rec.finish()?;
+                if let Some(p) = &args.record {
+                    println!("  recorded to {}", p.display());
+                }
+            }
+        }
+    }
+    let secs = wall.elapsed().as_secs_f64();
+    println!(
+        "{steps} policy steps in {secs:.2} s: {:.0} steps/s ({:.1}x real time) on one thread",
+        steps as f64 / secs,
+        steps as f64 * dt as f64 / secs
+    );
+    Ok(())
+}
+
+/// Ankle_Y target += 1.0·pitch + 0.1·pitch rate (notes/rapier.md's stand-in for a policy).
+fn ankle_feedback(env: &Env) -> [f32; NUM_JOINTS] {
+    let d = env.config().control.default_angle_rad;
+    let mut t: [f32; NUM_JOINTS] = std::array::from_fn(|k| d[k % 6]);
+    let (pitch, rate) = keyest_sim::env::base_pitch_and_rate(env);
+    for k in [4, 10] {
+        t[k] += pitch + 0.1 * rate;
+    }
+    t
+}

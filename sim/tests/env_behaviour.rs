@@ -1,0 +1,285 @@
+//! Episode mechanics on real rapier worlds: termination, randomization, seeding, vector env,
+//! contact forces, configuration and recording.
+mod common;
+use common::*;
+use keyest_proto::{frame, NUM_JOINTS};
+use keyest_sim::config::{SimConfig, TerrainKind};
+use keyest_sim::env::{EndReason, EnvShared};
+use keyest_sim::record::Recorder;
+use keyest_sim::rewards::TERM_NAMES;
+use keyest_sim::vec_env::VecEnv;
+use keyest_sim::Env;
+use rand::{Rng, SeedableRng};
+
+fn stiff_feedback_cfg() -> SimConfig {
+    let mut cfg = flat_nominal();
+    for k in 0..6 {
+        cfg.control.kp_nm_rad[k] *= 3.0;
+        cfg.control.kd_nms_rad[k] *= 3.0;
+    }
+    cfg
+}
+
+#[test]
+fn forbidden_contact_ends_the_episode_as_a_failure() {
+    let mut cfg = flat_nominal();
+    // Only contacts may end it: no fall test.
+    cfg.episode.fall_height_m = 0.0;
+    cfg.episode.fall_tilt_rad = 3.2;
+    let mut env = env_with(cfg, 4);
+    for _ in 0..1000 {
+        let r = env.step(&[0.0; NUM_JOINTS]).expect("step");
+        if let Some(ep) = r.episode {
+            assert_eq!(ep.reason, EndReason::ForbiddenContact);
+            assert!(r.terminated && !r.truncated);
+            assert!(ep.length_steps < 1000);
+            assert_eq!(env.step_in_episode(), 0, "the env reset itself");
+            return;
+        }
+    }
+    panic!("the falling robot never touched the ground with a forbidden link");
+}
+
+#[test]
+fn time_out_is_flagged_apart_from_failure() {
+    let mut cfg = stiff_feedback_cfg();
+    cfg.episode.length_s = 0.5;
+    let mut env = env_with(cfg, 5);
+    for i in 1..=50 {
+        let t = ankle_feedback_targets(&env, 1.0, 0.1);
+        env.step_physics(&t);
+        let r = env.finish_step_with(&[0.0; NUM_JOINTS]).expect("step");
+        if i < 50 {
+            assert!(r.episode.is_none(), "ended early at {i}");
+        } else {
+            let ep = r.episode.expect("episode ends at 0.5 s");
+            assert_eq!(ep.reason, EndReason::TimeOut);
+            assert!(r.truncated && !r.terminated);
+            assert_eq!(ep.length_steps, 50);
+            let sum: f32 = ep.term_sums.iter().sum();
+            assert!(
+                (sum - ep.return_sum).abs() < 1e-3,
+                "per-term sums add up to the return"
+            );
+        }
+    }
+}
+
+#[test]
+fn standing_feet_carry_the_robot_weight() {
+    let mut env = env_with(stiff_feedback_cfg(), 6);
+    for _ in 0..200 {
+        let t = ankle_feedback_targets(&env, 1.0, 0.1);
+        env.step_physics(&t);
+        env.finish_step_with(&[0.0; NUM_JOINTS]).expect("step");
+    }
+    let fz: f32 = env.foot_force_n.iter().map(|f| f[2]).sum();
+    let weight = env.robot().mass_kg * env.config().physics.gravity_m_s2;
+    assert!(
+        (fz - weight).abs() < 0.03 * weight,
+        "feet {fz} N vs weight {weight} N"
+    );
+}
+
+#[test]
+fn randomized_parameters_stay_in_range_and_reach_the_physics() {
+    let cfg = SimConfig {
+        terrain: keyest_sim::config::TerrainConfig {
+            kind: TerrainKind::Flat,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let r = cfg.randomization.clone();
+    let shared = EnvShared::wukong4(cfg).expect("shared");
+    let nominal_mass = shared.model.total_mass_kg();
+    let mut env = Env::new(shared, 7).expect("env");
+    let mut seen_latency = [false; 3];
+    let (mut lo_pay, mut hi_pay) = (f32::MAX, f32::MIN);
+    for _ in 0..200 {
+        env.reset().expect("reset");
+        let p = *env.params();
+        let rp = p.robot;
+        let inside = |v: f32, r: [f32; 2]| v >= r[0] && v <= r[1];
+        assert!(inside(rp.payload_kg, r.payload_kg));
+        assert!(inside(rp.friction, r.friction));
+        assert!(inside(rp.motor_strength, r.motor_strength));
+        assert!(inside(rp.kp_factor, r.kp_factor));
+        assert!(inside(rp.kd_factor, r.kd_factor));
+        for a in 0..3 {
+            assert!(rp.base_com_offset_m[a].abs() <= r.base_com_offset_m);
+        }
+        assert!(p.latency_steps <= 2);
+        seen_latency[p.latency_steps] = true;
+        lo_pay = lo_pay.min(rp.payload_kg);
+        hi_pay = hi_pay.max(rp.payload_kg);
+        // The world carries them: foot friction and total mass.
+        let foot = &env.world().colliders[env.robot().feet[0]];
+        assert_eq!(foot.friction(), rp.friction);
+        assert!((env.robot().mass_kg - (nominal_mass + rp.payload_kg)).abs() < 1e-3);
+        let (kp, _) = env.robot().gains(2);
+        assert!((kp - 240.0 * rp.kp_factor).abs() < 1e-3);
+    }
+    assert!(
+        seen_latency.iter().all(|&s| s),
+        "every latency 0..=2 occurs"
+    );
+    assert!(
+        lo_pay < 0.0 && hi_pay > 10.0,
+        "payload spans its range: {lo_pay}..{hi_pay}"
+    );
+}
+
+fn rollout(seed: u64, steps: usize) -> Vec<f32> {
+    let mut cfg = SimConfig::default();
+    cfg.terrain.levels = 3;
+    cfg.terrain.max_init_level = 2;
+    let shared = EnvShared::wukong4(cfg).expect("shared");
+    let mut env = Env::new(shared, seed).expect("env");
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(99);
+    let mut out = Vec::new();
+    for _ in 0..steps {
+        let a: Vec<f32> = (0..NUM_JOINTS).map(|_| rng.gen_range(-1.0..1.0)).collect();
+        let r = env.step(&a).expect("step");
+        out.extend_from_slice(env.frame());
+        out.extend_from_slice(env.privileged());
+        out.push(r.reward);
+    }
+    out
+}
+
+#[test]
+fn one_seed_gives_one_trajectory() {
+    let a = rollout(11, 150);
+    let b = rollout(11, 150);
+    assert_eq!(a, b, "same seed, same actions: bit-identical");
+    let c = rollout(12, 150);
+    assert_ne!(
+        a, c,
+        "another seed differs (randomization, noise, commands)"
+    );
+}
+
+#[test]
+fn vec_env_steps_in_parallel_resets_and_is_reproducible() {
+    let mut cfg = flat_nominal();
+    cfg.episode.length_s = 0.3;
+    let run = || {
+        let shared = EnvShared::wukong4(cfg.clone()).expect("shared");
+        let mut v = VecEnv::new(shared, 4, 21).expect("vec");
+        let mut episodes = 0;
+        let mut last = None;
+        for _ in 0..40 {
+            let s = v.step(&vec![0.1; 4 * NUM_JOINTS]).expect("step");
+            assert_eq!(s.frames.len(), 4 * frame::DIM);
+            assert_eq!(s.privileged.len(), 4 * 103);
+            episodes += s.episodes.len();
+            for (i, ep) in &s.episodes {
+                assert!(s.truncated[*i] || s.terminated[*i]);
+                assert!(ep.length_steps <= 30);
+            }
+            last = Some(s.frames);
+        }
+        (episodes, last)
+    };
+    let (n1, f1) = run();
+    let (n2, f2) = run();
+    assert!(n1 >= 4, "every env timed out at least once: {n1}");
+    assert_eq!((n1, f1), (n2, f2));
+    let shared = EnvShared::wukong4(cfg.clone()).expect("shared");
+    let mut v = VecEnv::new(shared, 2, 0).expect("vec");
+    let e = v.step(&[0.0; 5]).unwrap_err().to_string();
+    assert!(e.contains("5") && e.contains("24"), "{e}");
+}
+
+#[test]
+fn nan_actions_never_reach_the_physics() {
+    let mut env = env_with(flat_nominal(), 8);
+    let mut a = [0.0; NUM_JOINTS];
+    a[3] = f32::NAN;
+    a[5] = f32::INFINITY;
+    let r = env.step(&a).expect("step");
+    assert!(r.reward.is_finite());
+    assert!(env.frame().iter().all(|v| v.is_finite()));
+    assert!(env.target_rad().iter().all(|v| v.is_finite()));
+}
+
+#[test]
+fn malformed_config_is_rejected_naming_the_field() {
+    let e = SimConfig::from_toml_str("[physics]\ndt_seconds = 0.001\n", "t.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("dt_seconds"), "unknown key: {e}");
+    let e = SimConfig::from_toml_str("[physics]\nsubsteps = \"ten\"\n", "t.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("substeps"), "wrong type: {e}");
+    let e = SimConfig::from_toml_str("[physics]\ndt_s = -0.001\n", "t.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("physics.dt_s"), "out of range: {e}");
+    let e = SimConfig::from_toml_str("[randomization]\nfriction = [1.5, 0.2]\n", "t.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("randomization.friction"), "{e}");
+    let e = SimConfig::from_toml_str("[rewards.lin_vel]\nalpha = 0.1\nsigma = 0.0\n", "t.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("rewards.lin_vel.sigma"), "{e}");
+    let e = SimConfig::from_toml_str("[terrain]\nkind = \"moon\"\n", "t.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("moon") || e.contains("kind"), "{e}");
+    // The shipped default file parses to the defaults.
+    let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/default.toml");
+    assert_eq!(
+        SimConfig::from_file(&shipped).expect("default.toml"),
+        SimConfig::default()
+    );
+    // And a round trip through TOML keeps every value.
+    let again =
+        SimConfig::from_toml_str(&SimConfig::default().to_toml(), "roundtrip").expect("roundtrip");
+    assert_eq!(again, SimConfig::default());
+}
+
+#[test]
+fn an_episode_recording_reads_back_with_the_mcap_crate() {
+    let mut env = env_with(flat_nominal(), 9);
+    let dir = std::env::temp_dir().join(format!("keyest-sim-rec-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp dir");
+    let path = dir.join("episode.mcap");
+    let mut rec = Recorder::create(&path).expect("create");
+    let dt = env.config().policy_dt_s() as f64;
+    for i in 0..25 {
+        let r = env.step(&[0.0; NUM_JOINTS]).expect("step");
+        rec.record(&env, (i + 1) as f64 * dt, Some(&r))
+            .expect("record");
+    }
+    rec.finish().expect("finish");
+    let bytes = std::fs::read(&path).expect("read");
+    let mut per_topic = std::collections::BTreeMap::<String, usize>::new();
+    let mut tf_links = 0;
+    for m in mcap::MessageStream::new(&bytes).expect("mcap") {
+        let m = m.expect("message");
+        *per_topic.entry(m.channel.topic.clone()).or_default() += 1;
+        let v: serde_json::Value = serde_json::from_slice(&m.data).expect("json");
+        if m.channel.topic == "/tf" {
+            assert_eq!(
+                m.channel.schema.as_ref().map(|s| s.name.as_str()),
+                Some("foxglove.FrameTransforms")
+            );
+            tf_links = v["transforms"].as_array().map(|a| a.len()).unwrap_or(0);
+            assert_eq!(v["transforms"][0]["parent_frame_id"], "world");
+        }
+        if m.channel.topic == "/rewards" {
+            for name in TERM_NAMES {
+                assert!(v["terms"][name].is_number(), "{name}");
+            }
+        }
+    }
+    for topic in ["/tf", "/joint_states", "/rewards", "/base"] {
+        assert_eq!(per_topic.get(topic), Some(&25), "{topic}: {per_topic:?}");
+    }
+    assert_eq!(tf_links, 13);
+    let _ = std::fs::remove_dir_all(&dir);
+}
