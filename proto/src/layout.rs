@@ -203,7 +203,7 @@ mod tests {
     fn named_indices_point_at_named_fields() {
         assert_eq!(obs::FIELDS[obs::JOINT_VEL].name, "joint_vel");
         assert_eq!(obs::FIELDS[obs::PREV_ACTION].range(), 30..42);
-        assert_eq!(command::FIELDS[command::LIN_VEL].range(), 3..5);
+        assert_eq!(command::FIELDS[command::LIN_VEL].range(), 4..6);
         assert_eq!(
             privileged::FIELDS[privileged::FOOT_HEIGHTMAP].range(),
             4..22

@@ -26,7 +26,7 @@ pub enum ConfigError {
 }
 
 /// The whole environment configuration (`keyest-sim.toml`).
-#[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct SimConfig {
     pub physics: PhysicsConfig,
@@ -396,22 +396,6 @@ impl Default for RewardConfig {
             cost_of_transport: c(0.1, 3, 1.6),
             speed_floor_m_s: 0.1,
             contact_force_clip_n: 1500.0,
-        }
-    }
-}
-
-impl Default for SimConfig {
-    fn default() -> Self {
-        Self {
-            physics: PhysicsConfig::default(),
-            control: ControlConfig::default(),
-            episode: EpisodeConfig::default(),
-            commands: CommandConfig::default(),
-            gait: GaitConfig::default(),
-            terrain: TerrainConfig::default(),
-            randomization: RandomizationConfig::default(),
-            noise: NoiseConfig::default(),
-            rewards: RewardConfig::default(),
         }
     }
 }

@@ -576,7 +576,7 @@ impl Env {
             None
         };
         let resample_steps = (cfg.commands.resample_interval_s / dt).round().max(1.0) as usize;
-        if reason.is_none() && self.step_in_episode % resample_steps == 0 {
+        if reason.is_none() && self.step_in_episode.is_multiple_of(resample_steps) {
             self.resample_command();
         }
         let episode = match reason {

@@ -334,6 +334,10 @@ fn parse(text: &str) -> Result<Urdf, ModelError> {
     })
 }
 
+/// How a link is reached while walking the tree: (parent body, parent link's pose in that
+/// body, the joint).
+type Via<'a> = (usize, Pose, &'a UrdfJoint);
+
 fn merge_fixed(urdf: Urdf) -> Result<RobotModel, ModelError> {
     let index: HashMap<&str, usize> = urdf
         .links
@@ -360,7 +364,7 @@ fn merge_fixed(urdf: Urdf) -> Result<RobotModel, ModelError> {
 
     // Walk the tree from the root; `owner[link] = (body index, pose of link in body frame)`.
     let mut bodies: Vec<Body> = Vec::new();
-    let mut stack: Vec<(usize, Option<(usize, Pose, &UrdfJoint)>)> = vec![(roots[0], None)];
+    let mut stack: Vec<(usize, Option<Via>)> = vec![(roots[0], None)];
     let mut owner: HashMap<usize, (usize, Pose)> = HashMap::new();
     while let Some((li, via)) = stack.pop() {
         let link = &urdf.links[li];

@@ -20,6 +20,9 @@ use rapier3d::parry::utils::Array2;
 use rapier3d::prelude::*;
 use std::sync::Arc;
 
+/// A height generator: world-grid (x, y) from node (0, 0), m, to height, m.
+type HeightFn = Box<dyn Fn(Real, Real, &mut Pcg64) -> Real>;
+
 /// Terrain types of the curriculum grid, one per column.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum TileType {
@@ -92,34 +95,34 @@ impl Terrain {
     pub fn generate(cfg: &TerrainConfig) -> Self {
         let res = cfg.resolution_m;
         let mut rng = Pcg64::seed_from_u64(cfg.seed);
-        let (width, depth, fill): (Real, Real, Box<dyn Fn(Real, Real, &mut Pcg64) -> Real>) =
-            match cfg.kind {
-                TerrainKind::Flat => return Self::flat(cfg),
-                TerrainKind::Curriculum => {
-                    let w = cfg.levels as Real * cfg.tile_size_m + 2.0 * cfg.border_m;
-                    let d = TileType::ALL.len() as Real * cfg.tile_size_m + 2.0 * cfg.border_m;
-                    let c = cfg.clone();
-                    (
-                        w,
-                        d,
-                        Box::new(move |x, y, rng| curriculum_height(&c, x, y, rng)),
-                    )
-                }
-                kind => {
-                    let w = eval::LENGTH_M + 2.0 * cfg.border_m;
-                    let d = eval::WIDTH_M + 2.0 * cfg.border_m;
-                    let border = cfg.border_m;
-                    let bars = bar_positions(&mut rng);
-                    let phases: [Real; 6] = std::array::from_fn(|_| rng.gen_range(0.0..6.283));
-                    (
-                        w,
-                        d,
-                        Box::new(move |x, y, _| {
-                            eval_height(kind, x - border, y - border, &bars, &phases)
-                        }),
-                    )
-                }
-            };
+        let (width, depth, fill): (Real, Real, HeightFn) = match cfg.kind {
+            TerrainKind::Flat => return Self::flat(cfg),
+            TerrainKind::Curriculum => {
+                let w = cfg.levels as Real * cfg.tile_size_m + 2.0 * cfg.border_m;
+                let d = TileType::ALL.len() as Real * cfg.tile_size_m + 2.0 * cfg.border_m;
+                let c = cfg.clone();
+                (
+                    w,
+                    d,
+                    Box::new(move |x, y, rng| curriculum_height(&c, x, y, rng)),
+                )
+            }
+            kind => {
+                let w = eval::LENGTH_M + 2.0 * cfg.border_m;
+                let d = eval::WIDTH_M + 2.0 * cfg.border_m;
+                let border = cfg.border_m;
+                let bars = bar_positions(&mut rng);
+                let phases: [Real; 6] =
+                    std::array::from_fn(|_| rng.gen_range(0.0..std::f32::consts::TAU));
+                (
+                    w,
+                    d,
+                    Box::new(move |x, y, _| {
+                        eval_height(kind, x - border, y - border, &bars, &phases)
+                    }),
+                )
+            }
+        };
         let nx = (width / res).round() as usize + 1;
         let ny = (depth / res).round() as usize + 1;
         let mut heights = vec![0.0; nx * ny];
@@ -351,7 +354,7 @@ fn bar_positions(rng: &mut Pcg64) -> Vec<Real> {
 }
 
 /// Height of an evaluation strip at strip coordinates (x, y), m.
-fn eval_height(kind: TerrainKind, x: Real, _y: Real, bars: &[Real], phases: &[Real; 6]) -> Real {
+fn eval_height(kind: TerrainKind, x: Real, y: Real, bars: &[Real], phases: &[Real; 6]) -> Real {
     use eval::*;
     let f = x - FEATURE_X_M;
     match kind {
@@ -397,7 +400,7 @@ fn eval_height(kind: TerrainKind, x: Real, _y: Real, bars: &[Real], phases: &[Re
             }
             let w = [1.7, 2.9, 4.3];
             let s: Real = (0..3)
-                .map(|k| (w[k] * x + phases[k]).sin() * (w[k] * 0.8 * _y + phases[k + 3]).cos())
+                .map(|k| (w[k] * x + phases[k]).sin() * (w[k] * 0.8 * y + phases[k + 3]).cos())
                 .sum();
             SOFT_BUMP_M * s / 3.0
         }

@@ -170,7 +170,7 @@ fn vec_env_steps_in_parallel_resets_and_is_reproducible() {
         let mut episodes = 0;
         let mut last = None;
         for _ in 0..40 {
-            let s = v.step(&vec![0.1; 4 * NUM_JOINTS]).expect("step");
+            let s = v.step(&[0.1; 4 * NUM_JOINTS]).expect("step");
             assert_eq!(s.frames.len(), 4 * frame::DIM);
             assert_eq!(s.privileged.len(), 4 * 103);
             episodes += s.episodes.len();

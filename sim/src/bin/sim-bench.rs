@@ -85,12 +85,16 @@ fn main() -> Result<()> {
         .nth(1)
         .and_then(|s| s.parse().ok())
         .unwrap_or(10.0);
-    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
     for (dt, sub) in [(0.001, 10), (0.002, 5)] {
         for rough in [false, true] {
             let shared = EnvShared::wukong4(config(dt, sub, rough))?;
             for (n_envs, threads) in [(1, 1), (64, 1), (64, cores)] {
-                let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build()?;
+                let pool = rayon::ThreadPoolBuilder::new()
+                    .num_threads(threads)
+                    .build()?;
                 let mut envs = (0..n_envs)
                     .map(|i| {
                         let mut e = Env::new(shared.clone(), i as u64)?;
@@ -102,10 +106,12 @@ fn main() -> Result<()> {
                     })
                     .collect::<Result<Vec<_>>>()?;
                 let total_steps = (seconds / (dt * sub as f32)).round() as usize;
-                let steps = (total_steps / n_envs).max(20);
+                let steps = (total_steps / n_envs).max(100);
                 let out = pool.install(|| run_envs(&mut envs, steps));
                 let base_h = envs[0].base_state().0.translation.z
-                    - envs[0].terrain().height_at(envs[0].base_xy()[0], envs[0].base_xy()[1]);
+                    - envs[0]
+                        .terrain()
+                        .height_at(envs[0].base_xy()[0], envs[0].base_xy()[1]);
                 let sps = out.steps as f64 / out.secs;
                 println!(
                     "{{\"engine\":\"keyest-rapier\",\"terrain\":\"{}\",\"dt_ms\":{},\"substeps\":{},\"envs\":{},\"threads\":{},\"policy_steps\":{},\"policy_steps_per_s\":{:.1},\"policy_steps_per_s_per_core\":{:.1},\"us_per_physics_step\":{:.2},\"physics_share\":{:.3},\"falls\":{},\"base_height_m\":{:.4}}}",

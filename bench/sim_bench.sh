@@ -1,0 +1,31 @@
+#!/usr/bin/env bash
+# Simulator benchmark: keyest's rapier env beside MuJoCo on the same URDF, dt and substeps.
+# Installs MuJoCo from PyPI into bench-venv/ (ignored by git), prints JSON lines from both
+# engines, then a Markdown table of policy steps per second per core and their ratio.
+# Usage: bench/sim_bench.sh [seconds of simulated time per scenario, default 10]
+set -euo pipefail
+cd "$(dirname "$0")/.."
+SECONDS_SIM="${1:-10}"
+if [ ! -x bench-venv/bin/python ]; then
+  python3 -m venv bench-venv
+  bench-venv/bin/pip install --quiet mujoco numpy
+fi
+cargo build --release -p keyest-sim --bin sim-bench >&2
+out=$(mktemp)
+./target/release/sim-bench "$SECONDS_SIM" | tee "$out"
+bench-venv/bin/python bench/mujoco_bench.py sim/assets/wukong4.urdf "$SECONDS_SIM" | tee -a "$out"
+bench-venv/bin/python - "$out" <<'PY'
+import json, sys, platform, os
+rows = [json.loads(l) for l in open(sys.argv[1]) if l.startswith("{")]
+mj = {(r["terrain"], r["dt_ms"]): r for r in rows if r["engine"] == "mujoco"}
+print()
+print(f"CPU: {platform.processor() or platform.machine()}, {os.cpu_count()} cores")
+print("| terrain | dt × substeps | envs | threads | keyest steps/s | per core | µs/physics step | MuJoCo steps/s (1 core) | ratio per core | falls (keyest / MuJoCo) | base height m (keyest / MuJoCo) |")
+print("|---|---|---|---|---|---|---|---|---|---|---|")
+for r in rows:
+    if r["engine"] != "keyest-rapier":
+        continue
+    m = mj.get((r["terrain"], r["dt_ms"]))
+    ratio = r["policy_steps_per_s_per_core"] / m["policy_steps_per_s"] if m else float("nan")
+    print(f"| {r['terrain']} | {r['dt_ms']:g} ms × {r['substeps']} | {r['envs']} | {r['threads']} | {r['policy_steps_per_s']:.0f} | {r['policy_steps_per_s_per_core']:.0f} | {r['us_per_physics_step']:.1f} | {m['policy_steps_per_s']:.0f} | {ratio:.2f}× | {r['falls']} / {m['falls']} | {r['base_height_m']:.4f} / {m['base_height_m']:.4f} |")
+PY
