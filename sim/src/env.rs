@@ -412,7 +412,8 @@ impl Env {
         let mut power = 0.0;
         for _ in 0..n {
             let state = self.robot.joint_state(&self.world);
-            let tau = self.robot.apply_pd(&mut self.world, target_rad);
+            let tau = self.robot.pd_torques(&state, target_rad);
+            self.robot.apply_torques(&mut self.world, &tau);
             power += tau
                 .iter()
                 .zip(&state.vel_rad_s)

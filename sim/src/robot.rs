@@ -290,22 +290,19 @@ impl Robot {
         (self.actuators[k].kp, self.actuators[k].kd)
     }
 
-    /// Computes the PD torques toward `target_rad`, clipped at each joint's effort limit, and
-    /// applies them for the next physics step. Returns the applied torques, N·m.
-    pub fn apply_pd(
+    /// PD torques toward `target_rad` from `state`, scaled by motor strength and clipped at
+    /// each joint's effort limit, N·m.
+    pub fn pd_torques(
         &self,
-        world: &mut PhysicsWorld,
+        state: &JointState,
         target_rad: &[Real; NUM_JOINTS],
     ) -> [Real; NUM_JOINTS] {
-        let state = self.joint_state(world);
-        let mut tau = [0.0; NUM_JOINTS];
-        for (k, a) in self.actuators.iter().enumerate() {
+        std::array::from_fn(|k| {
+            let a = &self.actuators[k];
             let raw = a.kp * (target_rad[k] - state.pos_rad[k]) - a.kd * state.vel_rad_s[k];
             let effort = a.limits.effort_nm;
-            tau[k] = (self.motor_strength * raw).clamp(-effort, effort);
-        }
-        self.apply_torques(world, &tau);
-        tau
+            (self.motor_strength * raw).clamp(-effort, effort)
+        })
     }
 
     /// Applies joint torques (N·m, action order) for the next physics step, replacing the

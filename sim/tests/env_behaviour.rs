@@ -283,3 +283,35 @@ fn an_episode_recording_reads_back_with_the_mcap_crate() {
     assert_eq!(tf_links, 13);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn spawn_is_at_the_default_pose_and_torques_respect_effort_limits() {
+    let mut env = env_with(flat_nominal(), 10);
+    let d = env.config().control.default_angle_rad;
+    let js = env.robot().joint_state(env.world());
+    for k in 0..NUM_JOINTS {
+        assert!(
+            (js.pos_rad[k] - d[k % 6]).abs() < 1e-5,
+            "joint {k}: {}",
+            js.pos_rad[k]
+        );
+        assert_eq!(js.vel_rad_s[k], 0.0);
+    }
+    // A target far outside the range saturates every joint at its URDF effort.
+    let far = [10.0; NUM_JOINTS];
+    let tau = env.robot().pd_torques(&js, &far);
+    for (k, t) in tau.iter().enumerate() {
+        assert_eq!(*t, env.robot().joint_limits(k).effort_nm, "joint {k}");
+    }
+    // During a violent episode the applied torques never exceed the limits.
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(5);
+    for _ in 0..200 {
+        let a: Vec<f32> = (0..NUM_JOINTS)
+            .map(|_| rng.gen_range(-10.0..10.0))
+            .collect();
+        env.step(&a).expect("step");
+        for k in 0..NUM_JOINTS {
+            assert!(env.torque_nm[k].abs() <= env.robot().joint_limits(k).effort_nm + 1e-4);
+        }
+    }
+}
