@@ -13,10 +13,7 @@ use rand::{Rng, SeedableRng};
 
 fn stiff_feedback_cfg() -> SimConfig {
     let mut cfg = flat_nominal();
-    for k in 0..6 {
-        cfg.control.kp_nm_rad[k] *= 3.0;
-        cfg.control.kd_nms_rad[k] *= 3.0;
-    }
+    keyest_sim::stand_in::stiffen(&mut cfg);
     cfg
 }
 

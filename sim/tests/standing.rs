@@ -13,10 +13,7 @@ fn pure_pd_falls_within_three_seconds() {
 #[test]
 fn ankle_feedback_stands_ten_seconds_near_071() {
     let mut cfg = flat_nominal();
-    for k in 0..6 {
-        cfg.control.kp_nm_rad[k] *= 3.0;
-        cfg.control.kd_nms_rad[k] *= 3.0;
-    }
+    keyest_sim::stand_in::stiffen(&mut cfg);
     cfg.episode.length_s = 30.0;
     let mut env = env_with(cfg, 1);
     let (t, h) = stand(&mut env, 10.0, Some((1.0, 0.1)));

@@ -10,7 +10,7 @@ use keyest_proto::NUM_JOINTS;
 use keyest_sim::config::{SimConfig, TerrainKind};
 use keyest_sim::record::Recorder;
 use keyest_sim::rewards::TERM_NAMES;
-use keyest_sim::{Env, EnvShared};
+use keyest_sim::{stand_in, Env, EnvShared};
 use std::path::PathBuf;
 
 #[derive(Copy, Clone, Debug, ValueEnum)]
@@ -21,14 +21,10 @@ enum Controller {
     Ankle,
 }
 
-#[derive(Copy, Clone, Debug, ValueEnum)]
-enum Ground {
-    Flat,
-    Curriculum,
-    EvalStairs,
-    EvalSlope,
-    EvalBars,
-    EvalSoft,
+/// Parses a terrain kind by its config-file name (`flat`, `eval_stairs`, ...).
+fn parse_terrain(s: &str) -> Result<TerrainKind, String> {
+    serde_json::from_value(serde_json::Value::String(s.replace('-', "_")))
+        .map_err(|_| format!("unknown terrain {s:?}; one of flat, curriculum, eval_stairs, eval_slope, eval_bars, eval_soft"))
 }
 
 #[derive(Parser, Debug)]
@@ -48,9 +44,9 @@ struct Args {
     seconds: f32,
     #[arg(long, value_enum, default_value_t = Controller::Ankle)]
     controller: Controller,
-    /// Ground override.
-    #[arg(long, value_enum)]
-    terrain: Option<Ground>,
+    /// Ground override: flat, curriculum, eval_stairs, eval_slope, eval_bars, eval_soft.
+    #[arg(long, value_parser = parse_terrain)]
+    terrain: Option<TerrainKind>,
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Record the first episode to this MCAP file.
@@ -69,22 +65,11 @@ fn main() -> Result<()> {
         None => SimConfig::default(),
     };
     cfg.episode.length_s = args.seconds;
-    if let Some(g) = args.terrain {
-        cfg.terrain.kind = match g {
-            Ground::Flat => TerrainKind::Flat,
-            Ground::Curriculum => TerrainKind::Curriculum,
-            Ground::EvalStairs => TerrainKind::EvalStairs,
-            Ground::EvalSlope => TerrainKind::EvalSlope,
-            Ground::EvalBars => TerrainKind::EvalBars,
-            Ground::EvalSoft => TerrainKind::EvalSoft,
-        };
+    if let Some(kind) = args.terrain {
+        cfg.terrain.kind = kind;
     }
     if matches!(args.controller, Controller::Ankle) {
-        // The stand-in needs stiff gains (notes/rapier.md: ×3).
-        for k in 0..6 {
-            cfg.control.kp_nm_rad[k] *= 3.0;
-            cfg.control.kd_nms_rad[k] *= 3.0;
-        }
+        stand_in::stiffen(&mut cfg);
     }
     cfg.validate()?;
     let t0 = std::time::Instant::now();
@@ -122,7 +107,7 @@ fn main() -> Result<()> {
             let r = match args.controller {
                 Controller::Zero => env.step(&[0.0; NUM_JOINTS])?,
                 Controller::Ankle => {
-                    let targets = ankle_feedback(&env);
+                    let targets = stand_in::ankle_feedback_targets(&env, stand_in::ANKLE_FEEDBACK);
                     env.step_physics(&targets);
                     env.finish_step_with(&[0.0; NUM_JOINTS])?
                 }
@@ -167,15 +152,4 @@ fn main() -> Result<()> {
         steps as f64 * dt as f64 / secs
     );
     Ok(())
-}
-
-/// Ankle_Y target += 1.0·pitch + 0.1·pitch rate (notes/rapier.md's stand-in for a policy).
-fn ankle_feedback(env: &Env) -> [f32; NUM_JOINTS] {
-    let d = env.config().control.default_angle_rad;
-    let mut t: [f32; NUM_JOINTS] = std::array::from_fn(|k| d[k % 6]);
-    let (pitch, rate) = keyest_sim::env::base_pitch_and_rate(env);
-    for k in [4, 10] {
-        t[k] += pitch + 0.1 * rate;
-    }
-    t
 }

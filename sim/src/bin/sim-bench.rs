@@ -8,7 +8,7 @@
 use anyhow::Result;
 use keyest_proto::NUM_JOINTS;
 use keyest_sim::config::{SimConfig, TerrainKind};
-use keyest_sim::{Env, EnvShared};
+use keyest_sim::{stand_in, Env, EnvShared};
 use rayon::prelude::*;
 use std::time::Instant;
 
@@ -19,10 +19,7 @@ fn config(dt_s: f32, substeps: usize, rough: bool) -> SimConfig {
     c.randomization.enabled = false;
     c.episode.spawn_offset_m = 0.0;
     c.episode.length_s = 1000.0;
-    for k in 0..6 {
-        c.control.kp_nm_rad[k] *= 3.0;
-        c.control.kd_nms_rad[k] *= 3.0;
-    }
+    stand_in::stiffen(&mut c);
     if rough {
         c.terrain.kind = TerrainKind::Curriculum;
         c.terrain.levels = 1;
@@ -35,16 +32,6 @@ fn config(dt_s: f32, substeps: usize, rough: bool) -> SimConfig {
 
 /// The rough-slope column.
 const ROUGH_TYPE: usize = 2;
-
-fn stand_in(env: &Env) -> [f32; NUM_JOINTS] {
-    let d = env.config().control.default_angle_rad;
-    let mut t: [f32; NUM_JOINTS] = std::array::from_fn(|k| d[k % 6]);
-    let (pitch, rate) = keyest_sim::env::base_pitch_and_rate(env);
-    for k in [4, 10] {
-        t[k] += pitch + 0.1 * rate;
-    }
-    t
-}
 
 struct Outcome {
     steps: usize,
@@ -61,7 +48,7 @@ fn run_envs(envs: &mut [Env], steps: usize) -> Outcome {
             let mut falls = 0;
             let mut phys = 0u128;
             for _ in 0..steps {
-                let t = stand_in(env);
+                let t = stand_in::ankle_feedback_targets(env, stand_in::ANKLE_FEEDBACK);
                 let p0 = Instant::now();
                 env.step_physics(&t);
                 phys += p0.elapsed().as_nanos();

@@ -21,19 +21,9 @@ pub fn env_with(cfg: SimConfig, seed: u64) -> Env {
     Env::new(shared, seed).expect("env")
 }
 
-pub fn pitch_and_rate(env: &Env) -> (f32, f32) {
-    keyest_sim::env::base_pitch_and_rate(env)
-}
-
-/// The stand-in for a policy from notes/rapier.md: Ankle_Y target += kp·pitch + kd·pitch rate.
+/// The stand-in for a policy (keyest_sim::stand_in) with explicit gains.
 pub fn ankle_feedback_targets(env: &Env, kp: f32, kd: f32) -> [f32; NUM_JOINTS] {
-    let d = env.config().control.default_angle_rad;
-    let mut t: [f32; NUM_JOINTS] = std::array::from_fn(|k| d[k % 6]);
-    let (pitch, rate) = pitch_and_rate(env);
-    for k in [4, 10] {
-        t[k] += kp * pitch + kd * rate;
-    }
-    t
+    keyest_sim::stand_in::ankle_feedback_targets(env, (kp, kd))
 }
 
 /// Runs a stand-in controller; returns (seconds survived, base height at the end).
