@@ -58,6 +58,12 @@ pub struct PhysicsConfig {
     pub joint_damping_nms: f32,
     /// Collisions between the robot's own links.
     pub self_collisions: bool,
+    /// Robot colliders other than the soles take part in collision detection only while
+    /// their bounding sphere is within this distance of the terrain below them, checked every
+    /// policy step; a link moves a few cm per policy step, so no contact is missed (test
+    /// `culling_changes_nothing_but_speed`). 0 keeps every collider active. Ignored with
+    /// self-collisions. m.
+    pub proximity_culling_m: f32,
     /// Gravity magnitude, m/s².
     pub gravity_m_s2: f32,
 }
@@ -269,6 +275,7 @@ impl Default for PhysicsConfig {
             armature_kg_m2: 0.01,
             joint_damping_nms: 0.0,
             self_collisions: false,
+            proximity_culling_m: 0.1,
             gravity_m_s2: 9.81,
         }
     }
@@ -508,6 +515,7 @@ impl SimConfig {
         ck.non_negative(p.armature_kg_m2, "physics.armature_kg_m2");
         ck.non_negative(p.joint_damping_nms, "physics.joint_damping_nms");
         ck.positive(p.gravity_m_s2, "physics.gravity_m_s2");
+        ck.non_negative(p.proximity_culling_m, "physics.proximity_culling_m");
         let c = &self.control;
         for i in 0..6 {
             ck.non_negative(c.kp_nm_rad[i], &format!("control.kp_nm_rad[{i}]"));

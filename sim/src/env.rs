@@ -406,6 +406,14 @@ impl Env {
     /// benchmarks) call it with their own targets and then [`Env::finish_step_with`].
     pub fn step_physics(&mut self, target_rad: &[f32; NUM_JOINTS]) {
         let cfg = &self.shared.cfg;
+        if cfg.physics.proximity_culling_m > 0.0 && !cfg.physics.self_collisions {
+            let terrain = &self.shared.terrain;
+            self.robot.cull_colliders(
+                &mut self.world,
+                cfg.physics.proximity_culling_m,
+                |x0, x1, y0, y1| terrain.max_height_in(x0, x1, y0, y1),
+            );
+        }
         let n = cfg.physics.substeps;
         let dt = cfg.physics.dt_s;
         let mut force = [[0.0f32; 3]; 2];
@@ -557,9 +565,8 @@ impl Env {
             Some(EndReason::NonFinite)
         } else if self
             .robot
-            .forbidden
-            .iter()
-            .any(|&c| self.touches_anything(c))
+            .forbidden_colliders()
+            .any(|c| self.touches_anything(c))
         {
             Some(EndReason::ForbiddenContact)
         } else if base_height < cfg.episode.fall_height_m

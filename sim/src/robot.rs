@@ -84,11 +84,25 @@ pub struct Robot {
     multibody: MultibodyIndex,
     /// The two sole colliders (TIPTOE boxes), right then left.
     pub feet: [ColliderHandle; 2],
-    /// Colliders whose contact ends an episode.
-    pub forbidden: Vec<ColliderHandle>,
+    /// Every non-sole collider, present in the world or parked by proximity culling.
+    links: Vec<LinkCollider>,
     /// Total mass including payload, kg.
     pub mass_kg: Real,
     motor_strength: Real,
+}
+
+/// A non-sole collider: in the world (`handle`) or parked outside it (`parked`) while far
+/// from the ground.
+#[derive(Debug, Clone)]
+struct LinkCollider {
+    handle: Option<ColliderHandle>,
+    parked: Option<Collider>,
+    body: RigidBodyHandle,
+    /// Bounding sphere in the collider's frame.
+    center: Vector,
+    radius: Real,
+    /// Its contact ends an episode.
+    forbidden: bool,
 }
 
 /// Why a model cannot be used as the Wukong-IV.
@@ -137,7 +151,7 @@ impl Robot {
             InteractionTestMode::And,
         );
         let mut feet = [None; 2];
-        let mut forbidden = Vec::new();
+        let mut links = Vec::new();
         let mut mass_kg = 0.0;
         for (i, b) in model.bodies.iter().enumerate() {
             let pose = match b.parent {
@@ -172,9 +186,16 @@ impl Robot {
                     .insert_with_parent(col, h, &mut world.bodies);
                 if let Some(k) = FOOT_LINKS.iter().position(|f| *f == c.source_link) {
                     feet[k] = Some(ch);
-                }
-                if cfg.episode.forbidden_contact_links.contains(&c.source_link) {
-                    forbidden.push(ch);
+                } else {
+                    let sphere = world.colliders[ch].shape().compute_local_bounding_sphere();
+                    links.push(LinkCollider {
+                        handle: Some(ch),
+                        parked: None,
+                        body: h,
+                        center: sphere.center(),
+                        radius: sphere.radius(),
+                        forbidden: cfg.episode.forbidden_contact_links.contains(&c.source_link),
+                    });
                 }
             }
             bodies.push(h);
@@ -254,7 +275,7 @@ impl Robot {
             actuators,
             multibody,
             feet,
-            forbidden,
+            links,
             mass_kg,
             motor_strength: params.motor_strength,
         })
@@ -303,6 +324,68 @@ impl Robot {
             let effort = a.limits.effort_nm;
             (self.motor_strength * raw).clamp(-effort, effort)
         })
+    }
+
+    /// Keeps each non-sole collider in the world only while its bounding sphere is within
+    /// `margin_m` of the highest terrain under it (`max_height` over a world-frame box, m);
+    /// farther ones are parked outside the collider set. A link cannot cover the margin before
+    /// the next call, and a parked collider costs nothing per physics step (no pose sync, no
+    /// bounding box, no broad-phase pair).
+    pub fn cull_colliders(
+        &mut self,
+        world: &mut PhysicsWorld,
+        margin_m: Real,
+        max_height: impl Fn(Real, Real, Real, Real) -> Real,
+    ) {
+        for link in &mut self.links {
+            let pose = match (&link.handle, &link.parked) {
+                (Some(h), _) => *world.colliders[*h].position(),
+                (None, Some(c)) => {
+                    let rel = c.position_wrt_parent().copied().unwrap_or(Pose::IDENTITY);
+                    *world.bodies[link.body].position() * rel
+                }
+                (None, None) => continue,
+            };
+            let c = pose * link.center;
+            let reach = link.radius + margin_m;
+            let ground = max_height(c.x - reach, c.x + reach, c.y - reach, c.y + reach);
+            let near = c.z - link.radius - ground < margin_m;
+            match (near, link.handle) {
+                (false, Some(h)) => {
+                    link.parked = world.colliders.remove(
+                        h,
+                        &mut world.islands,
+                        &mut world.bodies,
+                        &mut world.soft_bodies,
+                        false,
+                    );
+                    link.handle = None;
+                }
+                (true, None) => {
+                    if let Some(col) = link.parked.take() {
+                        link.handle = Some(world.colliders.insert_with_parent(
+                            col,
+                            link.body,
+                            &mut world.bodies,
+                        ));
+                    }
+                }
+                _ => {}
+            }
+        }
+    }
+
+    /// Colliders in the world whose contact ends an episode.
+    pub fn forbidden_colliders(&self) -> impl Iterator<Item = ColliderHandle> + '_ {
+        self.links
+            .iter()
+            .filter(|l| l.forbidden)
+            .filter_map(|l| l.handle)
+    }
+
+    /// Number of non-sole colliders in the world (the rest are parked by culling).
+    pub fn active_link_colliders(&self) -> usize {
+        self.links.iter().filter(|l| l.handle.is_some()).count()
     }
 
     /// Applies joint torques (N·m, action order) for the next physics step, replacing the

@@ -231,6 +231,34 @@ impl Terrain {
         }
     }
 
+    /// Highest ground over the world box [x0, x1] × [y0, y1], m: the maximum over the grid
+    /// nodes of every cell the box touches (heights are piecewise linear, so this bounds the
+    /// true maximum from above).
+    pub fn max_height_in(&self, x0: Real, x1: Real, y0: Real, y1: Real) -> Real {
+        if self.heights.is_empty() {
+            return 0.0;
+        }
+        let node = |v: Real, origin: Real, n: usize, round: fn(Real) -> Real| {
+            round((v - origin) / self.resolution_m).clamp(0.0, (n - 1) as Real) as usize
+        };
+        let (i0, i1) = (
+            node(x0, self.origin_m[0], self.nx, Real::floor),
+            node(x1, self.origin_m[0], self.nx, Real::ceil),
+        );
+        let (j0, j1) = (
+            node(y0, self.origin_m[1], self.ny, Real::floor),
+            node(y1, self.origin_m[1], self.ny, Real::ceil),
+        );
+        let mut top = Real::MIN;
+        for j in j0..=j1 {
+            let row = &self.heights[j * self.nx..(j + 1) * self.nx];
+            for &h in &row[i0..=i1] {
+                top = top.max(h);
+            }
+        }
+        top
+    }
+
     /// Is (x, y) over the generated ground (always true on flat ground)?
     pub fn contains(&self, x: Real, y: Real) -> bool {
         if self.heights.is_empty() {

@@ -312,3 +312,51 @@ fn spawn_is_at_the_default_pose_and_torques_respect_effort_limits() {
         }
     }
 }
+
+/// Runs pure PD until the episode ends; returns the base path and the episode.
+fn fall_with_culling(margin_m: f32) -> (Vec<[f32; 3]>, keyest_sim::EpisodeInfo, usize) {
+    let mut cfg = flat_nominal();
+    cfg.physics.proximity_culling_m = margin_m;
+    cfg.episode.fall_height_m = 0.0;
+    cfg.episode.fall_tilt_rad = 3.2;
+    let mut env = env_with(cfg, 13);
+    let mut path = Vec::new();
+    let mut fewest_active = usize::MAX;
+    for _ in 0..2000 {
+        let r = env.step(&[0.0; NUM_JOINTS]).expect("step");
+        if let Some(ep) = r.episode {
+            return (path, ep, fewest_active);
+        }
+        fewest_active = fewest_active.min(env.robot().active_link_colliders());
+        path.push(env.base_state().0.translation.to_array());
+    }
+    panic!("never ended");
+}
+
+#[test]
+fn culling_changes_nothing_but_speed() {
+    let (full, ep_full, active_full) = fall_with_culling(0.0);
+    let (culled, ep_culled, active_culled) = fall_with_culling(0.1);
+    assert_eq!(ep_full.reason, EndReason::ForbiddenContact);
+    assert_eq!(ep_culled.reason, ep_full.reason);
+    let max_dev = full
+        .iter()
+        .zip(&culled)
+        .flat_map(|(a, b)| (0..3).map(move |k| (a[k] - b[k]).abs()))
+        .fold(0.0f32, f32::max);
+    eprintln!(
+        "lengths {} vs {}, max base deviation {max_dev} m",
+        ep_full.length_steps, ep_culled.length_steps
+    );
+    assert_eq!(ep_culled.length_steps, ep_full.length_steps);
+    // Parking a collider re-sums its body's (unchanged) mass properties: float-level
+    // differences that a chaotic fall grows to about a millimetre.
+    assert!(max_dev < 5e-3, "culling moved the base by {max_dev} m");
+    // Culling really parked colliders while the robot was up, and none without it: the 19
+    // non-sole colliders (torso, arms, hands, ilia, thighs, shanks).
+    assert_eq!(active_full, 19);
+    assert!(
+        active_culled < 8,
+        "{active_culled} of 19 active at the fewest"
+    );
+}
