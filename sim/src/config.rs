@@ -64,6 +64,11 @@ pub struct PhysicsConfig {
     /// `culling_changes_nothing_but_speed`). 0 keeps every collider active. Ignored with
     /// self-collisions. m.
     pub proximity_culling_m: f32,
+    /// A leg joint's limit constraint is built only while the joint is within this, plus twice
+    /// the distance it travels in a policy step at its current speed, of a limit (checked every
+    /// policy step; rapier otherwise builds every limit row every step). 0 keeps every limit
+    /// always built. rad.
+    pub joint_limit_margin_rad: f32,
     /// Gravity magnitude, m/s².
     pub gravity_m_s2: f32,
 }
@@ -276,6 +281,7 @@ impl Default for PhysicsConfig {
             joint_damping_nms: 0.0,
             self_collisions: false,
             proximity_culling_m: 0.1,
+            joint_limit_margin_rad: 0.1,
             gravity_m_s2: 9.81,
         }
     }
@@ -516,6 +522,7 @@ impl SimConfig {
         ck.non_negative(p.joint_damping_nms, "physics.joint_damping_nms");
         ck.positive(p.gravity_m_s2, "physics.gravity_m_s2");
         ck.non_negative(p.proximity_culling_m, "physics.proximity_culling_m");
+        ck.non_negative(p.joint_limit_margin_rad, "physics.joint_limit_margin_rad");
         let c = &self.control;
         for i in 0..6 {
             ck.non_negative(c.kp_nm_rad[i], &format!("control.kp_nm_rad[{i}]"));

@@ -414,6 +414,15 @@ impl Env {
                 |x0, x1, y0, y1| terrain.max_height_in(x0, x1, y0, y1),
             );
         }
+        if cfg.physics.joint_limit_margin_rad > 0.0 {
+            let state = self.robot.joint_state(&self.world);
+            self.robot.update_joint_limits(
+                &mut self.world,
+                &state,
+                cfg.physics.joint_limit_margin_rad,
+                cfg.policy_dt_s(),
+            );
+        }
         let n = cfg.physics.substeps;
         let dt = cfg.physics.dt_s;
         let mut force = [[0.0f32; 3]; 2];

@@ -375,6 +375,49 @@ impl Robot {
         }
     }
 
+    /// Keeps a joint's limit constraint only while the joint is within `margin_rad` +
+    /// 2·|q̇|·`horizon_s` of a limit. rapier builds every limit constraint every step (a
+    /// Jacobian row and an 18×18 LU solve each) even when it cannot push; a joint that far from
+    /// its limits cannot reach them before the next call, so dropping the row changes nothing.
+    pub fn update_joint_limits(
+        &self,
+        world: &mut PhysicsWorld,
+        state: &JointState,
+        margin_rad: Real,
+        horizon_s: Real,
+    ) {
+        let Some(mb) = world.multibody_joints.get_multibody_mut(self.multibody) else {
+            return;
+        };
+        for (k, a) in self.actuators.iter().enumerate() {
+            let q = state.pos_rad[k];
+            let room = (q - a.limits.lower_rad).min(a.limits.upper_rad - q);
+            let near = room < margin_rad + 2.0 * state.vel_rad_s[k].abs() * horizon_s;
+            let Some(link) = mb.link_mut(a.link) else {
+                continue;
+            };
+            let data = &mut link.joint.data;
+            let has = data.limit_axes.contains(JointAxesMask::ANG_X);
+            if near && !has {
+                data.set_limits(JointAxis::AngX, [a.limits.lower_rad, a.limits.upper_rad]);
+            } else if !near && has {
+                data.limit_axes.remove(JointAxesMask::ANG_X);
+            }
+        }
+    }
+
+    /// Number of leg joints whose limit constraint is currently built.
+    pub fn active_joint_limits(&self, world: &PhysicsWorld) -> usize {
+        let mb = &world.multibody_joints[self.multibody];
+        self.actuators
+            .iter()
+            .filter(|a| {
+                mb.link(a.link)
+                    .is_some_and(|l| l.joint().data.limit_axes.contains(JointAxesMask::ANG_X))
+            })
+            .count()
+    }
+
     /// Colliders in the world whose contact ends an episode.
     pub fn forbidden_colliders(&self) -> impl Iterator<Item = ColliderHandle> + '_ {
         self.links

@@ -314,9 +314,11 @@ fn spawn_is_at_the_default_pose_and_torques_respect_effort_limits() {
 }
 
 /// Runs pure PD until the episode ends; returns the base path and the episode.
-fn fall_with_culling(margin_m: f32) -> (Vec<[f32; 3]>, keyest_sim::EpisodeInfo, usize) {
+/// `margin` sets both proximity culling (m) and joint-limit activation (rad).
+fn fall_with_culling(margin: f32) -> (Vec<[f32; 3]>, keyest_sim::EpisodeInfo, usize) {
     let mut cfg = flat_nominal();
-    cfg.physics.proximity_culling_m = margin_m;
+    cfg.physics.proximity_culling_m = margin;
+    cfg.physics.joint_limit_margin_rad = margin;
     cfg.episode.fall_height_m = 0.0;
     cfg.episode.fall_tilt_rad = 3.2;
     let mut env = env_with(cfg, 13);
@@ -334,7 +336,7 @@ fn fall_with_culling(margin_m: f32) -> (Vec<[f32; 3]>, keyest_sim::EpisodeInfo, 
 }
 
 #[test]
-fn culling_changes_nothing_but_speed() {
+fn culling_and_limit_activation_change_nothing_but_speed() {
     let (full, ep_full, active_full) = fall_with_culling(0.0);
     let (culled, ep_culled, active_culled) = fall_with_culling(0.1);
     assert_eq!(ep_full.reason, EndReason::ForbiddenContact);
@@ -359,4 +361,55 @@ fn culling_changes_nothing_but_speed() {
         active_culled < 8,
         "{active_culled} of 19 active at the fewest"
     );
+}
+
+#[test]
+fn joint_limits_hold_when_their_rows_are_built_on_demand() {
+    let on_demand = worst_limit_violation(0.1);
+    let always = worst_limit_violation(0.0);
+    eprintln!("worst violation: on demand {on_demand} rad, always built {always} rad");
+    assert!(
+        on_demand <= always + 0.02,
+        "on demand {on_demand} vs always {always}"
+    );
+    assert!(
+        on_demand < 0.1,
+        "a joint went {on_demand} rad past its limit"
+    );
+}
+
+fn worst_limit_violation(margin_rad: f32) -> f32 {
+    let mut cfg = flat_nominal();
+    cfg.physics.joint_limit_margin_rad = margin_rad;
+    let mut env = env_with(cfg, 14);
+    let mut fewest = usize::MAX;
+    for _ in 0..20 {
+        env.step(&[0.0; NUM_JOINTS]).expect("step");
+        fewest = fewest.min(env.robot().active_joint_limits(env.world()));
+    }
+    if margin_rad > 0.0 {
+        assert!(
+            fewest < 12,
+            "near the default pose some limits are dropped: {fewest}"
+        );
+    } else {
+        assert_eq!(fewest, 12);
+    }
+    // Saturating random actions drive joints into their limits; they must hold.
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(6);
+    let mut worst = 0.0f32;
+    for _ in 0..400 {
+        let a: Vec<f32> = (0..NUM_JOINTS)
+            .map(|_| if rng.gen_bool(0.5) { 10.0 } else { -10.0 })
+            .collect();
+        env.step(&a).expect("step");
+        let js = env.robot().joint_state(env.world());
+        for k in 0..NUM_JOINTS {
+            let l = env.robot().joint_limits(k);
+            worst = worst
+                .max(l.lower_rad - js.pos_rad[k])
+                .max(js.pos_rad[k] - l.upper_rad);
+        }
+    }
+    worst
 }
