@@ -1,0 +1,20 @@
+//! keyest-policy: the paper's key-estimation actor-critic on candle.
+//!
+//! Owns the networks (encoder μ, decoder η, backbone ψ, critic; [`networks`]), the six
+//! estimation variants ([`variant`]), running observation normalization ([`normalizer`]), the
+//! safetensors weights file ([`weights`]) and acting ([`inference`]).
+//!
+//! Does not own: how the networks are trained (`keyest-learner`), nor the observation layout
+//! (`keyest-proto`). CPU by default; the `cuda` feature builds candle with CUDA.
+
+pub mod inference;
+pub mod networks;
+pub mod normalizer;
+pub mod variant;
+pub mod weights;
+
+pub use inference::Policy;
+pub use networks::{ActorCritic, NetworkConfig};
+pub use normalizer::RunningNorm;
+pub use variant::{Estimate, Variant};
+pub use weights::PolicyWeights;

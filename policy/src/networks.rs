@@ -1,0 +1,400 @@
+//! The asymmetric actor-critic of the paper's Fig. 2.
+//!
+//! - encoder μ: the 0.5 s history (50 frames × 49) → explicit estimates ê (as the variant
+//!   selects) and, except for EstNet, a VAE latent (mean, log-variance);
+//! - decoder η: (z, ê) → the current proprioception o_t (trains the latent; not used to act);
+//! - backbone ψ: (o_t, command, z, ê) → 12 action means, with a learned state-independent
+//!   log standard deviation;
+//! - critic: (o_t, command, privileged 103) → value.
+//!
+//! Every layer is a plain `Var` pair so the learner's optimizer, the weights file and the
+//! gradient tests see the same parameters by name. Initialization draws from a seeded RNG so a
+//! run is reproducible from its seed.
+
+use crate::variant::Variant;
+use candle_core::{DType, Device, Result, Tensor, Var};
+use keyest_proto::{command, frame, obs, privileged, NUM_JOINTS};
+use serde::{Deserialize, Serialize};
+
+/// Layer sizes and the latent size.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NetworkConfig {
+    /// Encoder hidden layers (paper: [1024, 256, 64]).
+    pub encoder_hidden: Vec<usize>,
+    /// Decoder hidden layers (no paper value; the encoder's, reversed).
+    pub decoder_hidden: Vec<usize>,
+    /// Backbone hidden layers (paper: [2048, 512, 128]).
+    pub backbone_hidden: Vec<usize>,
+    /// Critic hidden layers (a lab configuration: [1024, 512, 128]).
+    pub critic_hidden: Vec<usize>,
+    /// Implicit latent size (a lab configuration: 16).
+    pub latent_dim: usize,
+    /// Initial action standard deviation (network units).
+    pub init_action_std: f32,
+}
+
+impl NetworkConfig {
+    /// The paper's Appendix sizes.
+    pub fn paper() -> Self {
+        Self {
+            encoder_hidden: vec![1024, 256, 64],
+            decoder_hidden: vec![64, 256],
+            backbone_hidden: vec![2048, 512, 128],
+            critic_hidden: vec![1024, 512, 128],
+            latent_dim: 16,
+            init_action_std: 1.0,
+        }
+    }
+
+    /// Small enough to learn on a 2-core CPU.
+    pub fn cpu() -> Self {
+        Self {
+            encoder_hidden: vec![256, 64],
+            decoder_hidden: vec![64],
+            backbone_hidden: vec![256, 128],
+            critic_hidden: vec![256, 128],
+            latent_dim: 16,
+            init_action_std: 1.0,
+        }
+    }
+}
+
+/// Encoder input: the flattened history.
+pub const HISTORY_DIM: usize = frame::HISTORY_LEN * frame::DIM;
+/// Backbone and critic share the current observation and command.
+pub const CURRENT_DIM: usize = obs::DIM + command::DIM;
+
+/// One fully connected layer.
+#[derive(Debug, Clone)]
+pub struct Linear {
+    pub weight: Var,
+    pub bias: Var,
+}
+
+impl Linear {
+    fn new(inp: usize, out: usize, gain: f64, rng: &mut SplitMix, dev: &Device) -> Result<Self> {
+        // Uniform with the variance of a normal Kaiming init, scaled by `gain`.
+        let bound = gain * (3.0 / inp as f64).sqrt();
+        let w: Vec<f32> = (0..inp * out)
+            .map(|_| ((rng.next_f64() * 2.0 - 1.0) * bound) as f32)
+            .collect();
+        Ok(Self {
+            weight: Var::from_tensor(&Tensor::from_vec(w, (out, inp), dev)?)?,
+            bias: Var::from_tensor(&Tensor::zeros(out, DType::F32, dev)?)?,
+        })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        x.matmul(&self.weight.as_tensor().t()?)?
+            .broadcast_add(self.bias.as_tensor())
+    }
+}
+
+/// A multilayer perceptron with ELU between layers and a linear output.
+#[derive(Debug, Clone)]
+pub struct Mlp {
+    pub layers: Vec<Linear>,
+}
+
+impl Mlp {
+    fn new(
+        inp: usize,
+        hidden: &[usize],
+        out: usize,
+        out_gain: f64,
+        rng: &mut SplitMix,
+        dev: &Device,
+    ) -> Result<Self> {
+        let mut sizes = vec![inp];
+        sizes.extend_from_slice(hidden);
+        sizes.push(out);
+        let n = sizes.len() - 1;
+        let layers = (0..n)
+            .map(|i| {
+                let gain = if i + 1 == n { out_gain } else { 2f64.sqrt() };
+                Linear::new(sizes[i], sizes[i + 1], gain, rng, dev)
+            })
+            .collect::<Result<_>>()?;
+        Ok(Self { layers })
+    }
+
+    pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        let mut h = x.clone();
+        for (i, l) in self.layers.iter().enumerate() {
+            h = l.forward(&h)?;
+            if i + 1 < self.layers.len() {
+                h = h.elu(1.0)?;
+            }
+        }
+        Ok(h)
+    }
+}
+
+/// A small seeded generator for initialization (SplitMix64).
+#[derive(Debug, Clone)]
+pub struct SplitMix(pub u64);
+
+impl SplitMix {
+    pub fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    pub fn next_f64(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
+    }
+}
+
+/// What the encoder says about a batch of histories.
+#[derive(Debug)]
+pub struct Encoding {
+    /// Explicit estimates, `[B, estimate_dim]` (absent for Implicit).
+    pub estimates: Option<Tensor>,
+    /// Latent mean and log-variance, `[B, latent]` each (absent for EstNet).
+    pub latent_mean: Option<Tensor>,
+    pub latent_log_var: Option<Tensor>,
+}
+
+/// The whole actor-critic.
+#[derive(Debug, Clone)]
+pub struct ActorCritic {
+    pub variant: Variant,
+    pub config: NetworkConfig,
+    pub encoder: Mlp,
+    pub decoder: Option<Mlp>,
+    pub backbone: Mlp,
+    pub critic: Mlp,
+    /// Learned log standard deviation of the actions, `[12]`.
+    pub log_std: Var,
+    pub device: Device,
+}
+
+impl ActorCritic {
+    /// Fresh networks for `variant`, initialized from `seed`.
+    pub fn new(
+        variant: Variant,
+        config: NetworkConfig,
+        seed: u64,
+        device: &Device,
+    ) -> Result<Self> {
+        let mut rng = SplitMix(seed);
+        let est = variant.estimate_dim();
+        let lat = if variant.has_latent() {
+            config.latent_dim
+        } else {
+            0
+        };
+        let encoder = Mlp::new(
+            HISTORY_DIM,
+            &config.encoder_hidden,
+            est + 2 * lat,
+            1.0,
+            &mut rng,
+            device,
+        )?;
+        let decoder = if variant.has_latent() {
+            Some(Mlp::new(
+                lat + est,
+                &config.decoder_hidden,
+                obs::DIM,
+                1.0,
+                &mut rng,
+                device,
+            )?)
+        } else {
+            None
+        };
+        let backbone = Mlp::new(
+            CURRENT_DIM + lat + est,
+            &config.backbone_hidden,
+            NUM_JOINTS,
+            0.01,
+            &mut rng,
+            device,
+        )?;
+        let critic = Mlp::new(
+            CURRENT_DIM + privileged::DIM,
+            &config.critic_hidden,
+            1,
+            1.0,
+            &mut rng,
+            device,
+        )?;
+        let log_std = Var::from_tensor(&Tensor::full(
+            config.init_action_std.ln(),
+            NUM_JOINTS,
+            device,
+        )?)?;
+        Ok(Self {
+            variant,
+            config,
+            encoder,
+            decoder,
+            backbone,
+            critic,
+            log_std,
+            device: device.clone(),
+        })
+    }
+
+    fn latent_dim(&self) -> usize {
+        if self.variant.has_latent() {
+            self.config.latent_dim
+        } else {
+            0
+        }
+    }
+
+    /// Every parameter with its name, in a fixed order (weights file and optimizer).
+    pub fn named_parameters(&self) -> Vec<(String, Var)> {
+        let mut out = Vec::new();
+        let mut push = |prefix: &str, m: &Mlp| {
+            for (i, l) in m.layers.iter().enumerate() {
+                out.push((format!("{prefix}.{i}.weight"), l.weight.clone()));
+                out.push((format!("{prefix}.{i}.bias"), l.bias.clone()));
+            }
+        };
+        push("encoder", &self.encoder);
+        if let Some(d) = &self.decoder {
+            push("decoder", d);
+        }
+        push("backbone", &self.backbone);
+        push("critic", &self.critic);
+        out.push(("log_std".to_string(), self.log_std.clone()));
+        out
+    }
+
+    /// Number of scalar parameters.
+    pub fn num_parameters(&self) -> usize {
+        self.named_parameters()
+            .iter()
+            .map(|(_, v)| v.as_tensor().elem_count())
+            .sum()
+    }
+
+    /// Encoder over normalized histories `[B, 2450]`.
+    pub fn encode(&self, history: &Tensor) -> Result<Encoding> {
+        let out = self.encoder.forward(history)?;
+        let est = self.variant.estimate_dim();
+        let lat = self.latent_dim();
+        Ok(Encoding {
+            estimates: (est > 0).then(|| out.narrow(1, 0, est)).transpose()?,
+            latent_mean: (lat > 0).then(|| out.narrow(1, est, lat)).transpose()?,
+            latent_log_var: (lat > 0)
+                .then(|| out.narrow(1, est + lat, lat))
+                .transpose()?,
+        })
+    }
+
+    /// The backbone's input tail (z, ê) from an encoding and a latent sample (None: the mean).
+    pub fn latent_and_estimates(
+        &self,
+        enc: &Encoding,
+        z: Option<&Tensor>,
+    ) -> Result<Option<Tensor>> {
+        let mut parts = Vec::new();
+        if let Some(m) = &enc.latent_mean {
+            parts.push(z.cloned().unwrap_or_else(|| m.clone()));
+        }
+        if let Some(e) = &enc.estimates {
+            parts.push(e.clone());
+        }
+        if parts.is_empty() {
+            Ok(None)
+        } else {
+            Tensor::cat(&parts, 1).map(Some)
+        }
+    }
+
+    /// Action means from the current normalized frame `[B, 49]` and (z, ê).
+    pub fn action_mean(&self, current: &Tensor, tail: Option<&Tensor>) -> Result<Tensor> {
+        let x = match tail {
+            Some(t) => Tensor::cat(&[current, t], 1)?,
+            None => current.clone(),
+        };
+        self.backbone.forward(&x)
+    }
+
+    /// Decoder reconstruction of o_t from (z, ê); None for EstNet.
+    pub fn reconstruct(&self, tail: Option<&Tensor>) -> Result<Option<Tensor>> {
+        match (&self.decoder, tail) {
+            (Some(d), Some(t)) => d.forward(t).map(Some),
+            _ => Ok(None),
+        }
+    }
+
+    /// Values from the current frame `[B, 49]` and normalized privileged state `[B, 103]`.
+    pub fn value(&self, current: &Tensor, privileged: &Tensor) -> Result<Tensor> {
+        self.critic
+            .forward(&Tensor::cat(&[current, privileged], 1)?)?
+            .squeeze(1)
+    }
+
+    /// Deterministic action means for a batch of normalized histories `[B, 2450]` (the newest
+    /// frame last): encoder → (mean latent, ê) → backbone.
+    pub fn act_mean(&self, history: &Tensor) -> Result<Tensor> {
+        let enc = self.encode(history)?;
+        let tail = self.latent_and_estimates(&enc, None)?;
+        let current = history.narrow(1, HISTORY_DIM - frame::DIM, frame::DIM)?;
+        self.action_mean(&current, tail.as_ref())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_variant_builds_and_runs_forward() {
+        let dev = Device::Cpu;
+        for v in Variant::ALL {
+            let ac = ActorCritic::new(v, NetworkConfig::cpu(), 1, &dev).unwrap();
+            let h = Tensor::zeros((3, HISTORY_DIM), DType::F32, &dev).unwrap();
+            let a = ac.act_mean(&h).unwrap();
+            assert_eq!(a.dims(), &[3, NUM_JOINTS], "{v}");
+            let enc = ac.encode(&h).unwrap();
+            assert_eq!(
+                enc.estimates.map(|e| e.dims()[1]).unwrap_or(0),
+                v.estimate_dim()
+            );
+            assert_eq!(enc.latent_mean.is_some(), v.has_latent());
+            assert_eq!(ac.decoder.is_some(), v.has_latent());
+        }
+    }
+
+    #[test]
+    fn paper_preset_has_the_paper_size() {
+        let ac =
+            ActorCritic::new(Variant::FullEst, NetworkConfig::paper(), 0, &Device::Cpu).unwrap();
+        let actor: usize = ac
+            .named_parameters()
+            .iter()
+            .filter(|(n, _)| n.starts_with("encoder") || n.starts_with("backbone"))
+            .map(|(_, v)| v.as_tensor().elem_count())
+            .sum();
+        // notes/candle-and-nn.md: encoder 2100→…→16 and backbone 105→…→12 total 3.76 M; ours
+        // has the 2450-float history and 22 + 2·16 encoder outputs, so a little more.
+        assert!((3_500_000..4_500_000).contains(&actor), "{actor}");
+    }
+
+    #[test]
+    fn one_seed_gives_one_initialization() {
+        let a = ActorCritic::new(Variant::Key2, NetworkConfig::cpu(), 7, &Device::Cpu).unwrap();
+        let b = ActorCritic::new(Variant::Key2, NetworkConfig::cpu(), 7, &Device::Cpu).unwrap();
+        let c = ActorCritic::new(Variant::Key2, NetworkConfig::cpu(), 8, &Device::Cpu).unwrap();
+        let w = |x: &ActorCritic| {
+            x.encoder.layers[0]
+                .weight
+                .as_tensor()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+        };
+        assert_eq!(w(&a), w(&b));
+        assert_ne!(w(&a), w(&c));
+    }
+}

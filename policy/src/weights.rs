@@ -1,0 +1,286 @@
+//! The weights file: safetensors, with metadata that says what the tensors are.
+//!
+//! Metadata keys: `format` = "keyest-policy", `format_version`, `variant`, `network` (the layer
+//! sizes as JSON), `policy_version`, `normalizer_clip`. Tensors: every parameter by its
+//! [`ActorCritic::named_parameters`] name (f32) and the normalizers' statistics
+//! (`normalizer.frame.{mean,var,count}`, `normalizer.privileged.*`, f64). Python's
+//! `safetensors` reads it as plain tensors. Loading checks all of it and names what does not
+//! match; files are written to a temporary name and renamed, so a reader never sees half a file.
+
+use crate::networks::{ActorCritic, NetworkConfig};
+use crate::normalizer::RunningNorm;
+use crate::variant::Variant;
+use candle_core::{DType, Device, Tensor};
+use keyest_proto::{frame, privileged};
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+pub const FORMAT: &str = "keyest-policy";
+pub const FORMAT_VERSION: u32 = 1;
+
+/// A weights file that cannot be used, and why.
+#[derive(Debug, thiserror::Error)]
+pub enum WeightsError {
+    #[error("cannot read weights {path}: {source}")]
+    Read {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("cannot write weights {path}: {source}")]
+    Write {
+        path: String,
+        source: std::io::Error,
+    },
+    #[error("not a safetensors file (truncated or corrupted?): {0}")]
+    Safetensors(String),
+    #[error("weights metadata: {0}")]
+    Metadata(String),
+    #[error("weights format version {found} is not supported (this build reads {FORMAT_VERSION})")]
+    Version { found: String },
+    #[error("weights are for variant {found}, expected {expected}")]
+    VariantMismatch { found: Variant, expected: Variant },
+    #[error("weights have layer sizes {found}, expected {expected}")]
+    NetworkMismatch { found: String, expected: String },
+    #[error("tensor {name}: {what}")]
+    Tensor { name: String, what: String },
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+}
+
+/// Everything a policy needs, as saved and loaded.
+#[derive(Debug, Clone)]
+pub struct PolicyWeights {
+    pub model: ActorCritic,
+    /// Statistics of the 49-float actor frames.
+    pub frame_norm: RunningNorm,
+    /// Statistics of the 103-float privileged states (critic input).
+    pub privileged_norm: RunningNorm,
+    /// Incremented by the learner at every update.
+    pub policy_version: u64,
+}
+
+fn norm_tensors(
+    prefix: &str,
+    n: &RunningNorm,
+    out: &mut Vec<(String, Tensor)>,
+) -> candle_core::Result<()> {
+    out.push((
+        format!("{prefix}.mean"),
+        Tensor::new(n.mean.as_slice(), &Device::Cpu)?,
+    ));
+    out.push((
+        format!("{prefix}.var"),
+        Tensor::new(n.var.as_slice(), &Device::Cpu)?,
+    ));
+    out.push((
+        format!("{prefix}.count"),
+        Tensor::new(&[n.count], &Device::Cpu)?,
+    ));
+    Ok(())
+}
+
+impl PolicyWeights {
+    /// Serializes to safetensors bytes.
+    pub fn to_bytes(&self) -> Result<Vec<u8>, WeightsError> {
+        let mut tensors: Vec<(String, Tensor)> = self
+            .model
+            .named_parameters()
+            .into_iter()
+            .map(|(n, v)| v.as_tensor().to_device(&Device::Cpu).map(|t| (n, t)))
+            .collect::<candle_core::Result<_>>()?;
+        norm_tensors("normalizer.frame", &self.frame_norm, &mut tensors)?;
+        norm_tensors("normalizer.privileged", &self.privileged_norm, &mut tensors)?;
+        let network = serde_json::to_string(&self.model.config)
+            .map_err(|e| WeightsError::Metadata(e.to_string()))?;
+        let meta: HashMap<String, String> = [
+            ("format", FORMAT.to_string()),
+            ("format_version", FORMAT_VERSION.to_string()),
+            ("variant", self.model.variant.name().to_string()),
+            ("network", network),
+            ("policy_version", self.policy_version.to_string()),
+            ("normalizer_clip", self.frame_norm.clip.to_string()),
+        ]
+        .into_iter()
+        .map(|(k, v)| (k.to_string(), v))
+        .collect();
+        safetensors::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), Some(meta))
+            .map_err(|e| WeightsError::Safetensors(e.to_string()))
+    }
+
+    /// Parses and checks safetensors bytes; `expect` pins the variant and layer sizes.
+    pub fn from_bytes(
+        bytes: &[u8],
+        device: &Device,
+        expect: Option<(Variant, &NetworkConfig)>,
+    ) -> Result<Self, WeightsError> {
+        let (_, header) = safetensors::SafeTensors::read_metadata(bytes)
+            .map_err(|e| WeightsError::Safetensors(e.to_string()))?;
+        let st = safetensors::SafeTensors::deserialize(bytes)
+            .map_err(|e| WeightsError::Safetensors(e.to_string()))?;
+        let meta = header.metadata().clone().unwrap_or_default();
+        let get = |k: &str| {
+            meta.get(k)
+                .cloned()
+                .ok_or_else(|| WeightsError::Metadata(format!("missing key {k:?}")))
+        };
+        if get("format")? != FORMAT {
+            return Err(WeightsError::Metadata(format!(
+                "format is {:?}, not {FORMAT:?}",
+                get("format")?
+            )));
+        }
+        let version = get("format_version")?;
+        if version != FORMAT_VERSION.to_string() {
+            return Err(WeightsError::Version { found: version });
+        }
+        let variant: Variant = get("variant")?
+            .parse()
+            .map_err(|e: crate::variant::UnknownVariant| WeightsError::Metadata(e.to_string()))?;
+        let network: NetworkConfig = serde_json::from_str(&get("network")?)
+            .map_err(|e| WeightsError::Metadata(format!("network: {e}")))?;
+        let policy_version: u64 = get("policy_version")?
+            .parse()
+            .map_err(|_| WeightsError::Metadata("policy_version is not an integer".into()))?;
+        let clip: f32 = get("normalizer_clip")?
+            .parse()
+            .map_err(|_| WeightsError::Metadata("normalizer_clip is not a number".into()))?;
+        if let Some((v, n)) = expect {
+            if v != variant {
+                return Err(WeightsError::VariantMismatch {
+                    found: variant,
+                    expected: v,
+                });
+            }
+            if n != &network {
+                return Err(WeightsError::NetworkMismatch {
+                    found: format!("{network:?}"),
+                    expected: format!("{n:?}"),
+                });
+            }
+        }
+        let model = ActorCritic::new(variant, network, 0, device)?;
+        let mut seen = std::collections::BTreeSet::new();
+        let load = |name: &str| -> Result<Tensor, WeightsError> {
+            let view = st.tensor(name).map_err(|_| WeightsError::Tensor {
+                name: name.to_string(),
+                what: "missing".into(),
+            })?;
+            let t: Tensor = candle_core::safetensors::Load::load(&view, device)?;
+            Ok(t)
+        };
+        for (name, var) in model.named_parameters() {
+            let t = load(&name)?;
+            if t.dims() != var.as_tensor().dims() || t.dtype() != DType::F32 {
+                return Err(WeightsError::Tensor {
+                    name,
+                    what: format!(
+                        "shape {:?} {:?}, expected {:?} F32",
+                        t.dims(),
+                        t.dtype(),
+                        var.as_tensor().dims()
+                    ),
+                });
+            }
+            let finite = t
+                .flatten_all()?
+                .to_vec1::<f32>()?
+                .iter()
+                .all(|x| x.is_finite());
+            if !finite {
+                return Err(WeightsError::Tensor {
+                    name,
+                    what: "contains NaN or infinity".into(),
+                });
+            }
+            var.set(&t)?;
+            seen.insert(name);
+        }
+        let norm = |prefix: &str,
+                    dim: usize,
+                    seen: &mut std::collections::BTreeSet<String>|
+         -> Result<RunningNorm, WeightsError> {
+            let mut read = |k: &str, len: usize| -> Result<Vec<f64>, WeightsError> {
+                let name = format!("{prefix}.{k}");
+                let v = load(&name)?
+                    .to_dtype(DType::F64)?
+                    .flatten_all()?
+                    .to_vec1::<f64>()?;
+                if v.len() != len || v.iter().any(|x| !x.is_finite()) {
+                    return Err(WeightsError::Tensor {
+                        name,
+                        what: format!("expected {len} finite values, got {}", v.len()),
+                    });
+                }
+                seen.insert(name);
+                Ok(v)
+            };
+            Ok(RunningNorm {
+                mean: read("mean", dim)?,
+                var: read("var", dim)?,
+                count: read("count", 1)?[0],
+                clip,
+            })
+        };
+        let frame_norm = norm("normalizer.frame", frame::DIM, &mut seen)?;
+        let privileged_norm = norm("normalizer.privileged", privileged::DIM, &mut seen)?;
+        if let Some(extra) = st.names().into_iter().find(|n| !seen.contains(*n)) {
+            return Err(WeightsError::Tensor {
+                name: extra.to_string(),
+                what: "unexpected in a weights file of this variant".into(),
+            });
+        }
+        Ok(Self {
+            model,
+            frame_norm,
+            privileged_norm,
+            policy_version,
+        })
+    }
+
+    /// Writes atomically: a temporary file beside `path`, then a rename.
+    pub fn save(&self, path: &Path) -> Result<(), WeightsError> {
+        let bytes = self.to_bytes()?;
+        write_atomic(path, &bytes).map_err(|source| WeightsError::Write {
+            path: path.display().to_string(),
+            source,
+        })
+    }
+
+    /// Reads and checks a weights file.
+    pub fn load(
+        path: &Path,
+        device: &Device,
+        expect: Option<(Variant, &NetworkConfig)>,
+    ) -> Result<Self, WeightsError> {
+        let bytes = std::fs::read(path).map_err(|source| WeightsError::Read {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_bytes(&bytes, device, expect)
+    }
+
+    /// Metadata of the file, for tools.
+    pub fn describe(&self) -> BTreeMap<&'static str, String> {
+        BTreeMap::from([
+            ("variant", self.model.variant.name().to_string()),
+            ("policy_version", self.policy_version.to_string()),
+            ("parameters", self.model.num_parameters().to_string()),
+        ])
+    }
+}
+
+/// Writes `bytes` to `path` through a temporary file and a rename (never half-written).
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
+    use std::io::Write;
+    let tmp = path.with_extension(format!(
+        "{}.tmp{}",
+        path.extension().and_then(|e| e.to_str()).unwrap_or(""),
+        std::process::id()
+    ));
+    {
+        let mut f = std::fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+    }
+    std::fs::rename(&tmp, path)
+}
