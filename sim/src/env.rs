@@ -321,6 +321,13 @@ impl Env {
         };
     }
 
+    /// Replaces the env's random generator and starts a new episode (the trainer cuts every
+    /// episode at checkpoints this way, so a resumed run continues exactly).
+    pub fn reseed_and_reset(&mut self, seed: u64) -> Result<(), EnvError> {
+        self.rng = Pcg64::seed_from_u64(seed);
+        self.reset()
+    }
+
     /// Starts a new episode: curriculum update, new randomization, new world.
     pub fn reset(&mut self) -> Result<(), EnvError> {
         let shared = self.shared.clone();

@@ -1,0 +1,161 @@
+//! Checkpoints: everything needed to continue a run exactly.
+//!
+//! A checkpoint is a directory `iter-NNNNNN/` with `policy.safetensors` (the weights file:
+//! networks and normalizers), `optimizer.safetensors` (Adam's moments by parameter name) and
+//! `state.json` (iteration, learning rate, Adam step, curriculum levels, seed, metrics history).
+//! It is written under a temporary name and renamed into place, then `latest` (a one-line file)
+//! is replaced atomically; a reader sees a whole checkpoint or none.
+
+use crate::metrics::IterationMetrics;
+use candle_core::{Device, Tensor};
+use keyest_policy::weights::{write_atomic, WeightsError};
+use keyest_policy::{NetworkConfig, PolicyWeights, Variant};
+use serde::{Deserialize, Serialize};
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+
+#[derive(Debug, thiserror::Error)]
+pub enum CheckpointError {
+    #[error("no checkpoint to resume from in {0} (no `latest` file): start without --resume, or point at a run that has checkpoints")]
+    Missing(String),
+    #[error("checkpoint {path}: {what}")]
+    Invalid { path: String, what: String },
+    #[error("checkpoint {path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error(transparent)]
+    Weights(#[from] WeightsError),
+    #[error(transparent)]
+    Candle(#[from] candle_core::Error),
+}
+
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct State {
+    format_version: u32,
+    iteration: usize,
+    learning_rate: f64,
+    adam_step: u64,
+    terrain_levels: Vec<usize>,
+    seed: u64,
+    metrics: Vec<IterationMetrics>,
+}
+
+const STATE_VERSION: u32 = 1;
+
+/// A checkpoint in memory.
+#[derive(Debug, Clone)]
+pub struct Checkpoint {
+    pub weights: PolicyWeights,
+    pub first_moment: Vec<Tensor>,
+    pub second_moment: Vec<Tensor>,
+    pub adam_step: u64,
+    pub learning_rate: f64,
+    pub iteration: usize,
+    pub terrain_levels: Vec<usize>,
+    pub seed: u64,
+    pub metrics: Vec<IterationMetrics>,
+}
+
+fn io(path: &Path) -> impl FnOnce(std::io::Error) -> CheckpointError + '_ {
+    move |source| CheckpointError::Io {
+        path: path.display().to_string(),
+        source,
+    }
+}
+
+/// Writes `ck` under `dir` and updates `dir/latest`. Returns the checkpoint's directory.
+pub fn save(dir: &Path, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> {
+    std::fs::create_dir_all(dir).map_err(io(dir))?;
+    let name = format!("iter-{:06}", ck.iteration);
+    let tmp = dir.join(format!(".{name}.tmp"));
+    let fin = dir.join(&name);
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(io(&tmp))?;
+    }
+    std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
+    ck.weights.save(&tmp.join("policy.safetensors"))?;
+    let names: Vec<String> = ck.weights.model.named_parameters().into_iter().map(|(n, _)| n).collect();
+    let mut tensors: Vec<(String, Tensor)> = Vec::new();
+    for (k, n) in names.iter().enumerate() {
+        tensors.push((format!("m.{n}"), ck.first_moment[k].to_device(&Device::Cpu)?));
+        tensors.push((format!("v.{n}"), ck.second_moment[k].to_device(&Device::Cpu)?));
+    }
+    let bytes = safetensors::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), None::<HashMap<String, String>>)
+        .map_err(|e| CheckpointError::Invalid {
+            path: tmp.display().to_string(),
+            what: e.to_string(),
+        })?;
+    let opt = tmp.join("optimizer.safetensors");
+    write_atomic(&opt, &bytes).map_err(io(&opt))?;
+    let state = State {
+        format_version: STATE_VERSION,
+        iteration: ck.iteration,
+        learning_rate: ck.learning_rate,
+        adam_step: ck.adam_step,
+        terrain_levels: ck.terrain_levels.clone(),
+        seed: ck.seed,
+        metrics: ck.metrics.clone(),
+    };
+    let json = serde_json::to_vec_pretty(&state).map_err(|e| CheckpointError::Invalid {
+        path: tmp.display().to_string(),
+        what: e.to_string(),
+    })?;
+    let st = tmp.join("state.json");
+    write_atomic(&st, &json).map_err(io(&st))?;
+    if fin.exists() {
+        std::fs::remove_dir_all(&fin).map_err(io(&fin))?;
+    }
+    std::fs::rename(&tmp, &fin).map_err(io(&fin))?;
+    let latest = dir.join("latest");
+    write_atomic(&latest, name.as_bytes()).map_err(io(&latest))?;
+    Ok(fin)
+}
+
+impl Checkpoint {
+    /// Loads the checkpoint `dir/latest` points at, checking it against the run's variant and
+    /// layer sizes.
+    pub fn load(dir: &Path, device: &Device, variant: Variant, network: &NetworkConfig) -> Result<Self, CheckpointError> {
+        let latest = dir.join("latest");
+        let name = std::fs::read_to_string(&latest)
+            .map_err(|_| CheckpointError::Missing(dir.display().to_string()))?;
+        let path = dir.join(name.trim());
+        let invalid = |what: String| CheckpointError::Invalid {
+            path: path.display().to_string(),
+            what,
+        };
+        let weights = PolicyWeights::load(&path.join("policy.safetensors"), device, Some((variant, network)))?;
+        let st_path = path.join("state.json");
+        let st_bytes = std::fs::read(&st_path).map_err(io(&st_path))?;
+        let state: State = serde_json::from_slice(&st_bytes).map_err(|e| invalid(format!("state.json: {e}")))?;
+        if state.format_version != STATE_VERSION {
+            return Err(invalid(format!("state format version {} is not supported", state.format_version)));
+        }
+        let opt_path = path.join("optimizer.safetensors");
+        let opt_bytes = std::fs::read(&opt_path).map_err(io(&opt_path))?;
+        let opt = safetensors::SafeTensors::deserialize(&opt_bytes)
+            .map_err(|e| invalid(format!("optimizer.safetensors: {e}")))?;
+        let mut first_moment = Vec::new();
+        let mut second_moment = Vec::new();
+        for (n, var) in weights.model.named_parameters() {
+            for (prefix, out) in [("m", &mut first_moment), ("v", &mut second_moment)] {
+                let key = format!("{prefix}.{n}");
+                let view = opt.tensor(&key).map_err(|_| invalid(format!("optimizer state lacks {key}")))?;
+                let t: Tensor = candle_core::safetensors::Load::load(&view, device)?;
+                if t.dims() != var.as_tensor().dims() {
+                    return Err(invalid(format!("optimizer {key} has shape {:?}", t.dims())));
+                }
+                out.push(t);
+            }
+        }
+        Ok(Self {
+            weights,
+            first_moment,
+            second_moment,
+            adam_step: state.adam_step,
+            learning_rate: state.learning_rate,
+            iteration: state.iteration,
+            terrain_levels: state.terrain_levels,
+            seed: state.seed,
+            metrics: state.metrics,
+        })
+    }
+}

@@ -1,0 +1,231 @@
+//! Every learning hyperparameter, named, with its default and its source.
+//!
+//! Sources: "paper" = the paper's Appendix table II; "lab" = a lab configuration of Wukong-IV
+//! quoted in FACTS.md; "rsl_rl" = the convention of the rsl_rl PPO the paper's code base uses.
+
+use keyest_policy::{NetworkConfig, Variant};
+use serde::{Deserialize, Serialize};
+use std::path::Path;
+
+/// Why a training configuration was refused.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainConfigError {
+    #[error("cannot read {path}: {source}")]
+    Io { path: String, source: std::io::Error },
+    #[error("config {origin}: {message}")]
+    Parse { origin: String, message: String },
+    #[error("config field `{field}` = {value}: {why}")]
+    OutOfRange { field: String, value: String, why: String },
+}
+
+/// PPO and the estimation losses.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct PpoConfig {
+    /// Parallel environments (paper: 4096; CPU preset: 64).
+    pub num_envs: usize,
+    /// Policy steps per environment per iteration (lab: 48).
+    pub steps_per_env: usize,
+    /// Passes over each batch (paper: 4).
+    pub learning_epochs: usize,
+    /// Mini-batches per pass (paper: 4).
+    pub mini_batches: usize,
+    /// Initial learning rate, adapted on KL (paper: 5e-4).
+    pub learning_rate: f64,
+    /// Learning-rate bounds of the KL adaptation (rsl_rl: 1e-5, 1e-2).
+    pub learning_rate_min: f64,
+    pub learning_rate_max: f64,
+    /// Target KL of the adaptive schedule (lab: 0.01).
+    pub desired_kl: f64,
+    /// Discount (paper: 0.996).
+    pub gamma: f64,
+    /// GAE λ (paper: 0.95).
+    pub lambda: f64,
+    /// Surrogate clip ε, also the value clip (lab: 0.2).
+    pub clip_param: f64,
+    /// Value loss coefficient (lab: 1.0, clipped).
+    pub value_loss_coef: f64,
+    /// Entropy bonus (lab: 0).
+    pub entropy_coef: f64,
+    /// Gradient-norm clip (lab: 0.5).
+    pub max_grad_norm: f64,
+    /// Adam β₁, β₂, ε (PyTorch defaults, as rsl_rl).
+    pub adam_betas: [f64; 2],
+    pub adam_eps: f64,
+    /// Estimation loss coefficients (paper): velocity 1, heightmap 0.5, body height 2.
+    pub base_lin_vel_coef: f64,
+    pub foot_heightmap_coef: f64,
+    pub base_height_coef: f64,
+    /// Reconstruction ("prediction") loss coefficient (paper: 2).
+    pub reconstruction_coef: f64,
+    /// VAE KL weight β (paper: 50).
+    pub vae_beta: f64,
+}
+
+impl Default for PpoConfig {
+    fn default() -> Self {
+        Self {
+            num_envs: 4096,
+            steps_per_env: 48,
+            learning_epochs: 4,
+            mini_batches: 4,
+            learning_rate: 5e-4,
+            learning_rate_min: 1e-5,
+            learning_rate_max: 1e-2,
+            desired_kl: 0.01,
+            gamma: 0.996,
+            lambda: 0.95,
+            clip_param: 0.2,
+            value_loss_coef: 1.0,
+            entropy_coef: 0.0,
+            max_grad_norm: 0.5,
+            adam_betas: [0.9, 0.999],
+            adam_eps: 1e-8,
+            base_lin_vel_coef: 1.0,
+            foot_heightmap_coef: 0.5,
+            base_height_coef: 2.0,
+            reconstruction_coef: 2.0,
+            vae_beta: 50.0,
+        }
+    }
+}
+
+/// The preset a run starts from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Preset {
+    /// The paper's sizes (wants a GPU learner).
+    Paper,
+    /// Small networks and 64 envs: learns on a 2-core CPU.
+    Cpu,
+}
+
+/// A training run: variant, networks, PPO, schedule.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct TrainConfig {
+    pub variant: Variant,
+    pub network: NetworkConfig,
+    pub ppo: PpoConfig,
+    /// Seed of everything random in the run.
+    pub seed: u64,
+    /// Iterations to train.
+    pub iterations: usize,
+    /// Checkpoint every this many iterations (episodes are cut there too, so a resumed run
+    /// continues exactly as an uninterrupted one).
+    pub checkpoint_every: usize,
+}
+
+impl TrainConfig {
+    pub fn preset(preset: Preset, variant: Variant) -> Self {
+        match preset {
+            Preset::Paper => Self {
+                variant,
+                network: NetworkConfig::paper(),
+                ppo: PpoConfig::default(),
+                seed: 0,
+                iterations: 1500,
+                checkpoint_every: 50,
+            },
+            Preset::Cpu => Self {
+                variant,
+                network: NetworkConfig::cpu(),
+                ppo: PpoConfig {
+                    num_envs: 64,
+                    ..PpoConfig::default()
+                },
+                seed: 0,
+                iterations: 300,
+                checkpoint_every: 25,
+            },
+        }
+    }
+
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, TrainConfigError> {
+        let c: TrainConfig = toml::from_str(text).map_err(|e| TrainConfigError::Parse {
+            origin: origin.into(),
+            message: e.to_string(),
+        })?;
+        c.validate()?;
+        Ok(c)
+    }
+
+    pub fn from_file(path: &Path) -> Result<Self, TrainConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| TrainConfigError::Io {
+            path: path.display().to_string(),
+            source,
+        })?;
+        Self::from_toml_str(&text, &path.display().to_string())
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// Samples per iteration.
+    pub fn batch_size(&self) -> usize {
+        self.ppo.num_envs * self.ppo.steps_per_env
+    }
+
+    pub fn validate(&self) -> Result<(), TrainConfigError> {
+        let bad = |field: &str, value: String, why: &str| {
+            Err(TrainConfigError::OutOfRange {
+                field: field.into(),
+                value,
+                why: why.into(),
+            })
+        };
+        let p = &self.ppo;
+        if p.num_envs == 0 {
+            return bad("ppo.num_envs", p.num_envs.to_string(), "must be ≥ 1");
+        }
+        if p.steps_per_env == 0 {
+            return bad("ppo.steps_per_env", p.steps_per_env.to_string(), "must be ≥ 1");
+        }
+        if p.mini_batches == 0 || p.mini_batches > self.batch_size() {
+            return bad("ppo.mini_batches", p.mini_batches.to_string(), "must be in 1..=batch size");
+        }
+        if p.learning_epochs == 0 {
+            return bad("ppo.learning_epochs", p.learning_epochs.to_string(), "must be ≥ 1");
+        }
+        for (v, name) in [(p.gamma, "ppo.gamma"), (p.lambda, "ppo.lambda")] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(name, v.to_string(), "must be in [0, 1]");
+            }
+        }
+        for (v, name) in [
+            (p.learning_rate, "ppo.learning_rate"),
+            (p.clip_param, "ppo.clip_param"),
+            (p.desired_kl, "ppo.desired_kl"),
+            (p.max_grad_norm, "ppo.max_grad_norm"),
+            (p.adam_eps, "ppo.adam_eps"),
+        ] {
+            if !(v.is_finite() && v > 0.0) {
+                return bad(name, v.to_string(), "must be a finite number > 0");
+            }
+        }
+        for (v, name) in [
+            (p.value_loss_coef, "ppo.value_loss_coef"),
+            (p.entropy_coef, "ppo.entropy_coef"),
+            (p.base_lin_vel_coef, "ppo.base_lin_vel_coef"),
+            (p.foot_heightmap_coef, "ppo.foot_heightmap_coef"),
+            (p.base_height_coef, "ppo.base_height_coef"),
+            (p.reconstruction_coef, "ppo.reconstruction_coef"),
+            (p.vae_beta, "ppo.vae_beta"),
+        ] {
+            if !(v.is_finite() && v >= 0.0) {
+                return bad(name, v.to_string(), "must be a finite number ≥ 0");
+            }
+        }
+        if !(p.learning_rate_min > 0.0 && p.learning_rate_min <= p.learning_rate_max) {
+            return bad("ppo.learning_rate_min", p.learning_rate_min.to_string(), "must be in (0, learning_rate_max]");
+        }
+        if self.checkpoint_every == 0 {
+            return bad("checkpoint_every", "0".into(), "must be ≥ 1");
+        }
+        if self.network.latent_dim == 0 && self.variant.has_latent() {
+            return bad("network.latent_dim", "0".into(), "must be ≥ 1 for a variant with a latent");
+        }
+        Ok(())
+    }
+}

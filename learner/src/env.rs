@@ -1,0 +1,110 @@
+//! What the trainer needs from an environment vector (rsl_rl's VecEnv interface).
+//!
+//! `keyest_sim::VecEnv` implements it; the tests implement a small task of their own.
+
+use keyest_proto::{frame, privileged};
+
+/// One batched step, env-major flat arrays.
+#[derive(Debug, Clone, Default)]
+pub struct Transition {
+    /// `n × 49` frames after the step (a new episode's first frame where one ended).
+    pub frames: Vec<f32>,
+    /// `n × 103` privileged states after the step.
+    pub privileged: Vec<f32>,
+    pub rewards: Vec<f32>,
+    /// Failed (no bootstrap).
+    pub terminated: Vec<bool>,
+    /// Timed out (bootstrap).
+    pub truncated: Vec<bool>,
+    /// Finished episodes: (env, return, length, per-term sums, RMS velocity error, terrain level).
+    pub episodes: Vec<EpisodeEnd>,
+}
+
+/// Statistics of one finished episode.
+#[derive(Debug, Clone, Default)]
+pub struct EpisodeEnd {
+    pub env: usize,
+    pub return_sum: f32,
+    pub length_steps: usize,
+    pub timed_out: bool,
+    pub term_sums: Vec<(String, f32)>,
+    pub rms_lin_vel_error_m_s: f32,
+    pub terrain_level: usize,
+}
+
+/// A vector of environments the trainer can drive.
+pub trait TrainEnv {
+    fn num_envs(&self) -> usize;
+    /// Current `n × 49` frames.
+    fn frames(&self) -> Vec<f32>;
+    /// Current `n × 103` privileged states.
+    fn privileged(&self) -> Vec<f32>;
+    /// Steps every env with `n × 12` actions.
+    fn step(&mut self, actions: &[f32]) -> anyhow::Result<Transition>;
+    /// Starts a fresh episode in every env, seeded from `seed` (checkpoint boundaries).
+    fn reset_all(&mut self, seed: u64) -> anyhow::Result<()>;
+    /// Per-env curriculum levels (for metrics and checkpoints).
+    fn terrain_levels(&self) -> Vec<usize> {
+        vec![0; self.num_envs()]
+    }
+    /// Restores curriculum levels from a checkpoint.
+    fn set_terrain_levels(&mut self, _levels: &[usize]) {}
+}
+
+impl TrainEnv for keyest_sim::VecEnv {
+    fn num_envs(&self) -> usize {
+        self.len()
+    }
+    fn frames(&self) -> Vec<f32> {
+        keyest_sim::VecEnv::frames(self)
+    }
+    fn privileged(&self) -> Vec<f32> {
+        keyest_sim::VecEnv::privileged(self)
+    }
+    fn step(&mut self, actions: &[f32]) -> anyhow::Result<Transition> {
+        let s = keyest_sim::VecEnv::step(self, actions)?;
+        debug_assert_eq!(s.frames.len(), self.len() * frame::DIM);
+        debug_assert_eq!(s.privileged.len(), self.len() * privileged::DIM);
+        Ok(Transition {
+            frames: s.frames,
+            privileged: s.privileged,
+            rewards: s.rewards,
+            terminated: s.terminated,
+            truncated: s.truncated,
+            episodes: s
+                .episodes
+                .into_iter()
+                .map(|(env, e)| EpisodeEnd {
+                    env,
+                    return_sum: e.return_sum,
+                    length_steps: e.length_steps,
+                    timed_out: e.reason.is_truncation(),
+                    term_sums: keyest_sim::rewards::TERM_NAMES
+                        .iter()
+                        .zip(e.term_sums)
+                        .map(|(n, v)| (n.to_string(), v))
+                        .collect(),
+                    rms_lin_vel_error_m_s: e.rms_lin_vel_error_m_s,
+                    terrain_level: e.terrain_level,
+                })
+                .collect(),
+        })
+    }
+    fn reset_all(&mut self, seed: u64) -> anyhow::Result<()> {
+        use rayon::prelude::*;
+        self.envs_mut()
+            .par_iter_mut()
+            .enumerate()
+            .try_for_each(|(i, e)| e.reseed_and_reset(keyest_sim::vec_env::seed_for(seed, i)))?;
+        Ok(())
+    }
+    fn terrain_levels(&self) -> Vec<usize> {
+        self.envs().iter().map(|e| e.terrain_cell().0).collect()
+    }
+    fn set_terrain_levels(&mut self, levels: &[usize]) {
+        for (e, &l) in self.envs_mut().iter_mut().zip(levels) {
+            let ty = e.terrain_cell().1;
+            e.set_terrain_cell(l, ty);
+        }
+    }
+}

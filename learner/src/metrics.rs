@@ -1,0 +1,85 @@
+//! Per-iteration metrics: what a person watching training wants to see, kept in memory (for
+//! the cluster's live queries later), printed as a table row and appended to `metrics.jsonl`.
+
+use crate::env::EpisodeEnd;
+use crate::ppo::UpdateStats;
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct IterationMetrics {
+    pub iteration: usize,
+    /// Episodes that ended during this iteration.
+    pub episodes: usize,
+    /// Means over the last `EPISODE_WINDOW` finished episodes.
+    pub mean_return: f64,
+    pub mean_episode_length_s: f64,
+    /// Fraction of those episodes that timed out rather than failed.
+    pub timeout_fraction: f64,
+    pub rms_lin_vel_error_m_s: f64,
+    /// Per-term mean episode sums.
+    pub reward_terms: Vec<(String, f64)>,
+    pub mean_terrain_level: f64,
+    /// RMS error of each estimate, physical units (m/s, m).
+    pub estimate_rms: Vec<(String, f64)>,
+    pub update: UpdateStats,
+    pub collection_samples_per_s: f64,
+    pub learning_samples_per_s: f64,
+    pub wall_time_s: f64,
+}
+
+/// Episodes averaged in the running means.
+pub const EPISODE_WINDOW: usize = 100;
+
+/// Running statistics over recent episodes.
+pub fn summarize(recent: &[EpisodeEnd], policy_dt_s: f64) -> (f64, f64, f64, f64, Vec<(String, f64)>) {
+    if recent.is_empty() {
+        return (0.0, 0.0, 0.0, 0.0, Vec::new());
+    }
+    let n = recent.len() as f64;
+    let mean = |f: &dyn Fn(&EpisodeEnd) -> f64| recent.iter().map(f).sum::<f64>() / n;
+    let terms = recent[0]
+        .term_sums
+        .iter()
+        .enumerate()
+        .map(|(k, (name, _))| {
+            (
+                name.clone(),
+                mean(&|e: &EpisodeEnd| e.term_sums.get(k).map(|t| t.1 as f64).unwrap_or(0.0)),
+            )
+        })
+        .collect();
+    (
+        mean(&|e| e.return_sum as f64),
+        mean(&|e| e.length_steps as f64 * policy_dt_s),
+        mean(&|e| if e.timed_out { 1.0 } else { 0.0 }),
+        mean(&|e| e.rms_lin_vel_error_m_s as f64),
+        terms,
+    )
+}
+
+impl IterationMetrics {
+    pub fn header() -> String {
+        format!(
+            "{:>5} {:>9} {:>8} {:>6} {:>7} {:>8} {:>8} {:>8} {:>7} {:>8} {:>9} {:>9}",
+            "iter", "return", "len_s", "t/o", "vel_err", "value", "surr", "kl", "lr", "std", "collect/s", "learn/s"
+        )
+    }
+
+    pub fn row(&self) -> String {
+        format!(
+            "{:>5} {:>9.2} {:>8.2} {:>6.2} {:>7.3} {:>8.4} {:>8.4} {:>8.5} {:>7.1e} {:>8.3} {:>9.0} {:>9.0}",
+            self.iteration,
+            self.mean_return,
+            self.mean_episode_length_s,
+            self.timeout_fraction,
+            self.rms_lin_vel_error_m_s,
+            self.update.value,
+            self.update.surrogate,
+            self.update.approx_kl,
+            self.update.learning_rate,
+            self.update.action_std,
+            self.collection_samples_per_s,
+            self.learning_samples_per_s
+        )
+    }
+}

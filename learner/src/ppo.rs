@@ -1,0 +1,329 @@
+//! PPO with the key-estimation losses (the paper's section II-A): one file, one algorithm.
+//!
+//! loss = clipped surrogate + c_v · clipped value loss − c_e · entropy
+//!      + Σ c_k · MSE(ê_k, truth_k)            (explicit estimates, privileged truths)
+//!      + c_rec · MSE(η(z, ê), o_t)             (decoder reconstruction of the proprioception)
+//!      + β · KL(N(μ_z, σ_z) ‖ N(0, I))         (VAE latent)
+//!
+//! The policy acts on the latent mean (so the behaviour and the updated policy share one
+//! action distribution); the decoder sees a reparameterized sample. The learning rate adapts
+//! on the KL between the behaviour and the current policy (×/÷ 1.5 outside [½, 2]× the target),
+//! and gradients are clipped by their global norm.
+
+use crate::config::PpoConfig;
+use crate::optimizer::Adam;
+use crate::storage::Rollout;
+use candle_core::{DType, Device, Result, Tensor, D};
+use keyest_policy::networks::HISTORY_DIM;
+use keyest_policy::{ActorCritic, Estimate};
+use keyest_proto::{frame, obs, privileged, NUM_JOINTS};
+use rand::seq::SliceRandom;
+use rand::Rng;
+use rand_pcg::Pcg64;
+
+const LN_2PI: f64 = 1.837_877_066_409_345_3;
+
+/// A mini-batch as tensors.
+#[derive(Debug)]
+pub struct MiniBatch {
+    pub histories: Tensor,
+    pub privileged: Tensor,
+    pub privileged_raw: Tensor,
+    pub actions: Tensor,
+    pub old_log_probs: Tensor,
+    pub old_values: Tensor,
+    pub returns: Tensor,
+    pub advantages: Tensor,
+    pub old_means: Tensor,
+    pub old_log_std: Tensor,
+    /// Standard normal draws for the decoder's latent sample, `[B, latent]`.
+    pub latent_noise: Option<Tensor>,
+}
+
+/// Every loss term of one mini-batch (scalars), and the total to differentiate.
+#[derive(Debug)]
+pub struct Losses {
+    pub total: Tensor,
+    pub surrogate: Tensor,
+    pub value: Tensor,
+    pub entropy: Tensor,
+    pub estimation: Vec<(Estimate, Tensor)>,
+    pub reconstruction: Option<Tensor>,
+    pub vae_kl: Option<Tensor>,
+    /// KL(behaviour ‖ current), mean over the batch.
+    pub approx_kl: Tensor,
+}
+
+/// log N(a; μ, σ) summed over the action dimensions, `[B]`.
+pub fn gaussian_log_prob(actions: &Tensor, mean: &Tensor, log_std: &Tensor) -> Result<Tensor> {
+    let z = actions.broadcast_sub(mean)?.broadcast_div(&log_std.exp()?)?;
+    let per_dim = (z.sqr()? * -0.5)?.broadcast_sub(log_std)?;
+    per_dim.sum(D::Minus1)? - 0.5 * LN_2PI * NUM_JOINTS as f64
+}
+
+/// Entropy of the diagonal Gaussian, a scalar.
+pub fn gaussian_entropy(log_std: &Tensor) -> Result<Tensor> {
+    log_std.sum_all()? + 0.5 * (1.0 + LN_2PI) * NUM_JOINTS as f64
+}
+
+/// KL(N(μ₀, σ₀) ‖ N(μ₁, σ₁)) summed over dimensions, mean over the batch.
+pub fn diag_gaussian_kl(mu0: &Tensor, log_std0: &Tensor, mu1: &Tensor, log_std1: &Tensor) -> Result<Tensor> {
+    let var0 = (log_std0 * 2.0)?.exp()?;
+    let var1 = (log_std1 * 2.0)?.exp()?;
+    let diff2 = mu0.broadcast_sub(mu1)?.sqr()?;
+    let term = diff2.broadcast_add(&var0)?.broadcast_div(&(var1 * 2.0)?)?;
+    let per = term.broadcast_add(&log_std1.broadcast_sub(log_std0)?)?;
+    (per.sum(D::Minus1)? - 0.5 * NUM_JOINTS as f64)?.mean_all()
+}
+
+/// KL(N(μ, e^{logvar}) ‖ N(0, I)) summed over the latent, mean over the batch.
+pub fn vae_kl(mean: &Tensor, log_var: &Tensor) -> Result<Tensor> {
+    let inner = ((log_var + 1.0)? - mean.sqr()?)?.sub(&log_var.exp()?)?;
+    (inner.sum(D::Minus1)? * -0.5)?.mean_all()
+}
+
+/// All losses of one mini-batch for `model`.
+pub fn losses(model: &ActorCritic, cfg: &PpoConfig, mb: &MiniBatch) -> Result<Losses> {
+    let eps = cfg.clip_param;
+    let enc = model.encode(&mb.histories)?;
+    let policy_tail = model.latent_and_estimates(&enc, None)?;
+    let current = mb.histories.narrow(1, HISTORY_DIM - frame::DIM, frame::DIM)?;
+    let mean = model.action_mean(&current, policy_tail.as_ref())?;
+    let log_std = model.log_std.as_tensor();
+    let log_prob = gaussian_log_prob(&mb.actions, &mean, log_std)?;
+    let ratio = (log_prob - &mb.old_log_probs)?.exp()?;
+    let surr = (ratio.neg()? * &mb.advantages)?;
+    let surr_clipped = (ratio.clamp(1.0 - eps, 1.0 + eps)?.neg()? * &mb.advantages)?;
+    let surrogate = surr.maximum(&surr_clipped)?.mean_all()?;
+    let value = model.value(&current, &mb.privileged)?;
+    let v_clipped = (&mb.old_values + (&value - &mb.old_values)?.clamp(-eps, eps)?)?;
+    let value_loss = (&value - &mb.returns)?
+        .sqr()?
+        .maximum(&(v_clipped - &mb.returns)?.sqr()?)?
+        .mean_all()?;
+    let entropy = gaussian_entropy(log_std)?;
+    let mut total = ((&surrogate + (&value_loss * cfg.value_loss_coef)?)? - (&entropy * cfg.entropy_coef)?)?;
+
+    let mut estimation = Vec::new();
+    if let Some(est) = &enc.estimates {
+        let mut offset = 0;
+        for &e in model.variant.estimates() {
+            let f = e.field();
+            let pred = est.narrow(1, offset, f.len)?;
+            let truth = mb.privileged_raw.narrow(1, f.offset, f.len)?;
+            let mse = (pred - truth)?.sqr()?.mean_all()?;
+            let coef = match e {
+                Estimate::BaseLinVel => cfg.base_lin_vel_coef,
+                Estimate::FootHeightmap => cfg.foot_heightmap_coef,
+                Estimate::BaseHeight => cfg.base_height_coef,
+            };
+            total = (total + (&mse * coef)?)?;
+            estimation.push((e, mse));
+            offset += f.len;
+        }
+    }
+    let (mut reconstruction, mut kl) = (None, None);
+    if let (Some(mu), Some(lv), Some(noise)) = (&enc.latent_mean, &enc.latent_log_var, &mb.latent_noise) {
+        let z = (mu + ((lv * 0.5)?.exp()? * noise)?)?;
+        let tail = match &enc.estimates {
+            Some(e) => Tensor::cat(&[&z, e], 1)?,
+            None => z,
+        };
+        if let Some(rec) = model.reconstruct(Some(&tail))? {
+            let target = current.narrow(1, 0, obs::DIM)?;
+            let r = (rec - target)?.sqr()?.mean_all()?;
+            total = (total + (&r * cfg.reconstruction_coef)?)?;
+            reconstruction = Some(r);
+        }
+        let k = vae_kl(mu, lv)?;
+        total = (total + (&k * cfg.vae_beta)?)?;
+        kl = Some(k);
+    }
+    let approx_kl = diag_gaussian_kl(&mb.old_means, &mb.old_log_std, &mean.detach(), &log_std.detach())?;
+    Ok(Losses {
+        total,
+        surrogate,
+        value: value_loss,
+        entropy,
+        estimation,
+        reconstruction,
+        vae_kl: kl,
+        approx_kl,
+    })
+}
+
+/// Means of the update's losses and diagnostics.
+#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
+pub struct UpdateStats {
+    pub surrogate: f64,
+    pub value: f64,
+    pub entropy: f64,
+    /// MSE of each estimate in network (scaled) units, by name.
+    pub estimation_mse: Vec<(String, f64)>,
+    pub reconstruction: f64,
+    pub vae_kl: f64,
+    pub approx_kl: f64,
+    pub learning_rate: f64,
+    pub grad_norm: f64,
+    pub action_std: f64,
+}
+
+fn gather(src: &[f32], width: usize, idx: &[usize]) -> Vec<f32> {
+    let mut out = Vec::with_capacity(idx.len() * width);
+    for &i in idx {
+        out.extend_from_slice(&src[i * width..(i + 1) * width]);
+    }
+    out
+}
+
+/// The learner's state between updates.
+pub struct Ppo {
+    pub model: ActorCritic,
+    pub optimizer: Adam,
+    pub learning_rate: f64,
+    pub cfg: PpoConfig,
+}
+
+impl Ppo {
+    pub fn new(model: ActorCritic, cfg: PpoConfig) -> Result<Self> {
+        let optimizer = Adam::new(model.named_parameters(), cfg.adam_betas, cfg.adam_eps)?;
+        Ok(Self {
+            learning_rate: cfg.learning_rate,
+            model,
+            optimizer,
+            cfg,
+        })
+    }
+
+    fn minibatch(&self, r: &Rollout, idx: &[usize], adv: &[f32], rng: &mut Pcg64) -> Result<MiniBatch> {
+        let dev = &self.model.device;
+        let b = idx.len();
+        let t2 = |v: Vec<f32>, w: usize| Tensor::from_vec(v, (b, w), dev);
+        let t1 = |v: Vec<f32>| Tensor::from_vec(v, b, dev);
+        let pick = |v: &[f32]| idx.iter().map(|&i| v[i]).collect::<Vec<f32>>();
+        let latent = if self.model.variant.has_latent() { self.model.config.latent_dim } else { 0 };
+        let latent_noise = (latent > 0)
+            .then(|| {
+                let n: Vec<f32> = (0..b * latent).map(|_| standard_normal(rng)).collect();
+                Tensor::from_vec(n, (b, latent), dev)
+            })
+            .transpose()?;
+        Ok(MiniBatch {
+            histories: t2(gather(&r.histories, HISTORY_DIM, idx), HISTORY_DIM)?,
+            privileged: t2(gather(&r.privileged, privileged::DIM, idx), privileged::DIM)?,
+            privileged_raw: t2(gather(&r.privileged_raw, privileged::DIM, idx), privileged::DIM)?,
+            actions: t2(gather(&r.actions, NUM_JOINTS, idx), NUM_JOINTS)?,
+            old_log_probs: t1(pick(&r.log_probs))?,
+            old_values: t1(pick(&r.values))?,
+            returns: t1(pick(&r.returns))?,
+            advantages: t1(pick(adv))?,
+            old_means: t2(gather(&r.action_means, NUM_JOINTS, idx), NUM_JOINTS)?,
+            old_log_std: Tensor::from_vec(r.log_std.clone(), NUM_JOINTS, dev)?,
+            latent_noise,
+        })
+    }
+
+    /// Epochs × mini-batches of updates over one rollout.
+    pub fn update(&mut self, r: &Rollout, rng: &mut Pcg64) -> Result<UpdateStats> {
+        let n = r.len();
+        // Advantages normalized over the whole batch (rsl_rl).
+        let mean = r.advantages.iter().map(|&a| a as f64).sum::<f64>() / n as f64;
+        let var = r.advantages.iter().map(|&a| (a as f64 - mean).powi(2)).sum::<f64>() / n as f64;
+        let adv: Vec<f32> = r
+            .advantages
+            .iter()
+            .map(|&a| ((a as f64 - mean) / (var.sqrt() + 1e-8)) as f32)
+            .collect();
+        let mb_size = n / self.cfg.mini_batches;
+        let mut stats = UpdateStats::default();
+        let mut est_sums: Vec<(String, f64)> = self
+            .model
+            .variant
+            .estimates()
+            .iter()
+            .map(|e| (e.name().to_string(), 0.0))
+            .collect();
+        let mut count = 0.0;
+        let params = self.model.named_parameters();
+        for _ in 0..self.cfg.learning_epochs {
+            let mut order: Vec<usize> = (0..n).collect();
+            order.shuffle(rng);
+            for chunk in order.chunks(mb_size).take(self.cfg.mini_batches) {
+                let mb = self.minibatch(r, chunk, &adv, rng)?;
+                let l = losses(&self.model, &self.cfg, &mb)?;
+                let kl = l.approx_kl.to_scalar::<f32>()? as f64;
+                let c = &self.cfg;
+                if kl > 2.0 * c.desired_kl {
+                    self.learning_rate = (self.learning_rate / 1.5).max(c.learning_rate_min);
+                } else if kl < 0.5 * c.desired_kl && kl > 0.0 {
+                    self.learning_rate = (self.learning_rate * 1.5).min(c.learning_rate_max);
+                }
+                let grads = l.total.backward()?;
+                let mut g: Vec<Tensor> = params
+                    .iter()
+                    .map(|(_, v)| match grads.get(v.as_tensor()) {
+                        Some(t) => Ok(t.clone()),
+                        None => v.as_tensor().zeros_like(),
+                    })
+                    .collect::<Result<_>>()?;
+                let mut sq = 0.0f64;
+                for t in &g {
+                    sq += t.sqr()?.sum_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+                }
+                let norm = sq.sqrt();
+                if norm > self.cfg.max_grad_norm {
+                    let s = self.cfg.max_grad_norm / (norm + 1e-6);
+                    g = g.iter().map(|t| t * s).collect::<Result<_>>()?;
+                }
+                self.optimizer.step(&g, self.learning_rate)?;
+                let f = |t: &Tensor| -> Result<f64> { Ok(t.to_scalar::<f32>()? as f64) };
+                stats.surrogate += f(&l.surrogate)?;
+                stats.value += f(&l.value)?;
+                stats.entropy += f(&l.entropy)?;
+                stats.approx_kl += kl;
+                stats.grad_norm += norm;
+                if let Some(t) = &l.reconstruction {
+                    stats.reconstruction += f(t)?;
+                }
+                if let Some(t) = &l.vae_kl {
+                    stats.vae_kl += f(t)?;
+                }
+                for (k, (_, t)) in l.estimation.iter().enumerate() {
+                    est_sums[k].1 += f(t)?;
+                }
+                count += 1.0;
+            }
+        }
+        for v in [
+            &mut stats.surrogate,
+            &mut stats.value,
+            &mut stats.entropy,
+            &mut stats.approx_kl,
+            &mut stats.grad_norm,
+            &mut stats.reconstruction,
+            &mut stats.vae_kl,
+        ] {
+            *v /= count;
+        }
+        stats.estimation_mse = est_sums.into_iter().map(|(n, s)| (n, s / count)).collect();
+        stats.learning_rate = self.learning_rate;
+        stats.action_std = self.model.log_std.as_tensor().exp()?.mean_all()?.to_scalar::<f32>()? as f64;
+        Ok(stats)
+    }
+}
+
+/// A standard normal draw (Box–Muller) from the run's generator.
+pub fn standard_normal(rng: &mut Pcg64) -> f32 {
+    let u1: f64 = rng.gen_range(f64::MIN_POSITIVE..1.0);
+    let u2: f64 = rng.gen();
+    ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
+}
+
+/// The device of a model (CPU unless built with `cuda` and asked for it).
+pub fn device(cuda: bool) -> Result<Device> {
+    if cuda {
+        Device::new_cuda(0)
+    } else {
+        Ok(Device::Cpu)
+    }
+}

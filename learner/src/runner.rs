@@ -1,0 +1,304 @@
+//! The training loop: collect a rollout with the current policy, update with PPO, record
+//! metrics, checkpoint.
+//!
+//! Histories: each env keeps its last 50 raw frames (oldest first); after an episode ends the
+//! history is filled with the new episode's first frame. Normalizers are updated with every
+//! frame and privileged state collected. Time-outs are bootstrapped rsl_rl's way, adding
+//! γ·V(s_t) to the reward of the step that timed out.
+//!
+//! Checkpoints fall on iteration boundaries, where every episode is cut (as a time-out) and
+//! the env and the runner's generator are reseeded from (seed, iteration): a run resumed from
+//! a checkpoint then continues exactly as the uninterrupted run does.
+
+use crate::checkpoint::{self, Checkpoint, CheckpointError};
+use crate::config::TrainConfig;
+use crate::env::{EpisodeEnd, TrainEnv};
+use crate::metrics::{self, IterationMetrics, EPISODE_WINDOW};
+use crate::ppo::{self, Ppo};
+use crate::storage::{gae, Rollout};
+use candle_core::{Device, Tensor};
+use keyest_policy::networks::HISTORY_DIM;
+use keyest_policy::{ActorCritic, Estimate, PolicyWeights, RunningNorm};
+use keyest_proto::{frame, privileged, NUM_JOINTS};
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+use std::collections::VecDeque;
+use std::path::Path;
+use std::time::Instant;
+
+/// Seed of the runner's generator at `iteration`.
+fn iteration_seed(seed: u64, iteration: usize) -> u64 {
+    keyest_sim::vec_env::seed_for(seed ^ 0x5EED_0F_1EA2, iteration)
+}
+
+pub struct Runner<E: TrainEnv> {
+    pub cfg: TrainConfig,
+    pub env: E,
+    pub ppo: Ppo,
+    pub frame_norm: RunningNorm,
+    pub privileged_norm: RunningNorm,
+    pub iteration: usize,
+    pub metrics: Vec<IterationMetrics>,
+    rng: Pcg64,
+    histories: Vec<f32>,
+    privileged_now: Vec<f32>,
+    recent: VecDeque<EpisodeEnd>,
+    policy_dt_s: f64,
+}
+
+impl<E: TrainEnv> Runner<E> {
+    /// A fresh run.
+    pub fn new(cfg: TrainConfig, env: E, device: &Device, policy_dt_s: f64) -> anyhow::Result<Self> {
+        cfg.validate()?;
+        let model = ActorCritic::new(cfg.variant, cfg.network.clone(), cfg.seed, device)?;
+        let ppo = Ppo::new(model, cfg.ppo.clone())?;
+        let mut r = Self {
+            rng: Pcg64::seed_from_u64(iteration_seed(cfg.seed, 0)),
+            cfg,
+            env,
+            ppo,
+            frame_norm: RunningNorm::new(frame::DIM),
+            privileged_norm: RunningNorm::new(privileged::DIM),
+            iteration: 0,
+            metrics: Vec::new(),
+            histories: Vec::new(),
+            privileged_now: Vec::new(),
+            recent: VecDeque::new(),
+            policy_dt_s,
+        };
+        r.env.reset_all(iteration_seed(r.cfg.seed, 0))?;
+        r.refill_histories();
+        Ok(r)
+    }
+
+    /// Continues from a checkpoint directory.
+    pub fn resume(cfg: TrainConfig, env: E, device: &Device, policy_dt_s: f64, dir: &Path) -> anyhow::Result<Self> {
+        let ck = Checkpoint::load(dir, device, cfg.variant, &cfg.network)?;
+        let mut r = Self::new(cfg, env, device, policy_dt_s)?;
+        r.restore(ck)?;
+        Ok(r)
+    }
+
+    fn restore(&mut self, ck: Checkpoint) -> anyhow::Result<()> {
+        for ((_, dst), (_, src)) in self
+            .ppo
+            .model
+            .named_parameters()
+            .iter()
+            .zip(ck.weights.model.named_parameters().iter())
+        {
+            dst.set(src.as_tensor())?;
+        }
+        self.ppo.optimizer.first_moment = ck.first_moment;
+        self.ppo.optimizer.second_moment = ck.second_moment;
+        self.ppo.optimizer.step = ck.adam_step;
+        self.ppo.learning_rate = ck.learning_rate;
+        self.frame_norm = ck.weights.frame_norm;
+        self.privileged_norm = ck.weights.privileged_norm;
+        self.iteration = ck.iteration;
+        self.metrics = ck.metrics;
+        self.env.set_terrain_levels(&ck.terrain_levels);
+        self.cut_episodes()?;
+        Ok(())
+    }
+
+    /// Cuts every episode and reseeds (the checkpoint boundary).
+    fn cut_episodes(&mut self) -> anyhow::Result<()> {
+        self.env.reset_all(iteration_seed(self.cfg.seed, self.iteration))?;
+        self.rng = Pcg64::seed_from_u64(iteration_seed(self.cfg.seed, self.iteration) ^ 1);
+        self.refill_histories();
+        Ok(())
+    }
+
+    fn refill_histories(&mut self) {
+        let frames = self.env.frames();
+        let n = self.env.num_envs();
+        self.histories = Vec::with_capacity(n * HISTORY_DIM);
+        for e in 0..n {
+            let f = &frames[e * frame::DIM..(e + 1) * frame::DIM];
+            for _ in 0..frame::HISTORY_LEN {
+                self.histories.extend_from_slice(f);
+            }
+        }
+        self.privileged_now = self.env.privileged();
+    }
+
+    /// The current policy as a weights file.
+    pub fn weights(&self) -> PolicyWeights {
+        PolicyWeights {
+            model: self.ppo.model.clone(),
+            frame_norm: self.frame_norm.clone(),
+            privileged_norm: self.privileged_norm.clone(),
+            policy_version: self.iteration as u64,
+        }
+    }
+
+    fn device(&self) -> Device {
+        self.ppo.model.device.clone()
+    }
+
+    /// Policy outputs for the current histories: (normalized histories, normalized privileged,
+    /// action means, values).
+    fn evaluate(&self) -> anyhow::Result<(Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>)> {
+        let n = self.env.num_envs();
+        let dev = self.device();
+        let mut h = self.histories.clone();
+        self.frame_norm.normalize_in_place(&mut h);
+        let mut p = self.privileged_now.clone();
+        self.privileged_norm.normalize_in_place(&mut p);
+        let ht = Tensor::from_vec(h.clone(), (n, HISTORY_DIM), &dev)?;
+        let pt = Tensor::from_vec(p.clone(), (n, privileged::DIM), &dev)?;
+        let m = &self.ppo.model;
+        let enc = m.encode(&ht)?;
+        let tail = m.latent_and_estimates(&enc, None)?;
+        let current = ht.narrow(1, HISTORY_DIM - frame::DIM, frame::DIM)?;
+        let mean = m.action_mean(&current, tail.as_ref())?.flatten_all()?.to_vec1::<f32>()?;
+        let value = m.value(&current, &pt)?.to_vec1::<f32>()?;
+        Ok((h, p, mean, value))
+    }
+
+    /// Collects one rollout.
+    pub fn collect(&mut self) -> anyhow::Result<Rollout> {
+        let n = self.env.num_envs();
+        let steps = self.cfg.ppo.steps_per_env;
+        let gamma = self.cfg.ppo.gamma as f32;
+        let log_std: Vec<f32> = self.ppo.model.log_std.as_tensor().to_vec1()?;
+        let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
+        let mut r = Rollout {
+            num_envs: n,
+            steps,
+            log_std: log_std.clone(),
+            ..Default::default()
+        };
+        let log_norm: f32 = log_std.iter().sum::<f32>() + 0.5 * (std::f32::consts::TAU).ln() * NUM_JOINTS as f32;
+        for _ in 0..steps {
+            let (h, p, mean, value) = self.evaluate()?;
+            let mut actions = vec![0.0f32; n * NUM_JOINTS];
+            let mut log_probs = vec![0.0f32; n];
+            for e in 0..n {
+                let mut lp = -log_norm;
+                for k in 0..NUM_JOINTS {
+                    let z = ppo::standard_normal(&mut self.rng);
+                    actions[e * NUM_JOINTS + k] = mean[e * NUM_JOINTS + k] + std[k] * z;
+                    lp -= 0.5 * z * z;
+                }
+                log_probs[e] = lp;
+            }
+            r.privileged_raw.extend_from_slice(&self.privileged_now);
+            let t = self.env.step(&actions)?;
+            let mut rewards = t.rewards.clone();
+            for e in 0..n {
+                if t.truncated[e] {
+                    rewards[e] += gamma * value[e];
+                }
+            }
+            r.histories.extend_from_slice(&h);
+            r.privileged.extend_from_slice(&p);
+            r.actions.extend_from_slice(&actions);
+            r.log_probs.extend_from_slice(&log_probs);
+            r.values.extend_from_slice(&value);
+            r.action_means.extend_from_slice(&mean);
+            r.rewards.extend_from_slice(&rewards);
+            r.dones.extend((0..n).map(|e| t.terminated[e] || t.truncated[e]));
+            // Shift histories; a new episode starts from its first frame repeated.
+            for e in 0..n {
+                let f = &t.frames[e * frame::DIM..(e + 1) * frame::DIM];
+                let hist = &mut self.histories[e * HISTORY_DIM..(e + 1) * HISTORY_DIM];
+                if t.terminated[e] || t.truncated[e] {
+                    for k in 0..frame::HISTORY_LEN {
+                        hist[k * frame::DIM..(k + 1) * frame::DIM].copy_from_slice(f);
+                    }
+                } else {
+                    hist.copy_within(frame::DIM.., 0);
+                    hist[HISTORY_DIM - frame::DIM..].copy_from_slice(f);
+                }
+            }
+            self.frame_norm.update(&t.frames);
+            self.privileged_norm.update(&t.privileged);
+            self.privileged_now = t.privileged;
+            for ep in t.episodes {
+                self.recent.push_back(ep);
+                while self.recent.len() > EPISODE_WINDOW {
+                    self.recent.pop_front();
+                }
+            }
+        }
+        let (_, _, _, last_values) = self.evaluate()?;
+        let (adv, ret) = gae(&r.rewards, &r.values, &r.dones, &last_values, n, gamma, self.cfg.ppo.lambda as f32);
+        r.advantages = adv;
+        r.returns = ret;
+        Ok(r)
+    }
+
+    /// One iteration: collect, update, metrics; checkpoint into `run_dir` when due.
+    pub fn iterate(&mut self, run_dir: Option<&Path>) -> anyhow::Result<&IterationMetrics> {
+        let t0 = Instant::now();
+        let episodes_before = self.recent.len();
+        let rollout = self.collect()?;
+        let t_collect = t0.elapsed().as_secs_f64();
+        let t1 = Instant::now();
+        let stats = self.ppo.update(&rollout, &mut self.rng)?;
+        let t_learn = t1.elapsed().as_secs_f64();
+        self.iteration += 1;
+        let samples = rollout.len() as f64;
+        let (mean_return, mean_len, timeout_fraction, vel_err, terms) =
+            metrics::summarize(self.recent.make_contiguous(), self.policy_dt_s);
+        let levels = self.env.terrain_levels();
+        let estimate_rms = stats
+            .estimation_mse
+            .iter()
+            .map(|(name, mse)| {
+                let scale = estimate_scale(name);
+                (name.clone(), mse.sqrt() / scale)
+            })
+            .collect();
+        let m = IterationMetrics {
+            iteration: self.iteration,
+            episodes: self.recent.len().saturating_sub(episodes_before),
+            mean_return,
+            mean_episode_length_s: mean_len,
+            timeout_fraction,
+            rms_lin_vel_error_m_s: vel_err,
+            reward_terms: terms,
+            mean_terrain_level: levels.iter().sum::<usize>() as f64 / levels.len().max(1) as f64,
+            estimate_rms,
+            update: stats,
+            collection_samples_per_s: samples / t_collect,
+            learning_samples_per_s: samples * self.cfg.ppo.learning_epochs as f64 / t_learn,
+            wall_time_s: t_collect + t_learn,
+        };
+        self.metrics.push(m);
+        if self.iteration % self.cfg.checkpoint_every == 0 {
+            self.cut_episodes()?;
+            if let Some(dir) = run_dir {
+                self.save_checkpoint(&dir.join("checkpoints"))?;
+            }
+        }
+        Ok(self.metrics.last().expect("just pushed"))
+    }
+
+    /// Writes a checkpoint of the current state under `dir` and points `latest` at it.
+    pub fn save_checkpoint(&self, dir: &Path) -> Result<std::path::PathBuf, CheckpointError> {
+        let ck = Checkpoint {
+            weights: self.weights(),
+            first_moment: self.ppo.optimizer.first_moment.clone(),
+            second_moment: self.ppo.optimizer.second_moment.clone(),
+            adam_step: self.ppo.optimizer.step,
+            learning_rate: self.ppo.learning_rate,
+            iteration: self.iteration,
+            terrain_levels: self.env.terrain_levels(),
+            seed: self.cfg.seed,
+            metrics: self.metrics.clone(),
+        };
+        checkpoint::save(dir, &ck)
+    }
+}
+
+/// Scale of an estimate's privileged field (network units per physical unit).
+fn estimate_scale(name: &str) -> f64 {
+    [Estimate::BaseLinVel, Estimate::FootHeightmap, Estimate::BaseHeight]
+        .into_iter()
+        .find(|e| e.name() == name)
+        .map(|e| e.field().scale as f64)
+        .unwrap_or(1.0)
+}

@@ -1,0 +1,71 @@
+//! Rollout storage and generalized advantage estimation.
+//!
+//! One iteration holds `T` steps of `N` envs, time-major (`t * N + env`). Histories are stored
+//! as the normalized 50-frame encoder inputs the behaviour policy saw, so the update reuses
+//! exactly what acted.
+
+/// What one iteration collected.
+#[derive(Debug, Clone, Default)]
+pub struct Rollout {
+    pub num_envs: usize,
+    pub steps: usize,
+    /// `T·N × 2450`, normalized.
+    pub histories: Vec<f32>,
+    /// `T·N × 103`, normalized.
+    pub privileged: Vec<f32>,
+    /// `T·N × 103`, raw (the estimates' truths).
+    pub privileged_raw: Vec<f32>,
+    /// `T·N × 12`.
+    pub actions: Vec<f32>,
+    pub log_probs: Vec<f32>,
+    pub values: Vec<f32>,
+    /// Behaviour action means, `T·N × 12` (for the KL of the adaptive learning rate).
+    pub action_means: Vec<f32>,
+    /// Behaviour log standard deviation, 12.
+    pub log_std: Vec<f32>,
+    /// Rewards with time-out bootstrapping already added.
+    pub rewards: Vec<f32>,
+    /// Episode ended after this step (failure or time-out).
+    pub dones: Vec<bool>,
+    pub returns: Vec<f32>,
+    pub advantages: Vec<f32>,
+}
+
+impl Rollout {
+    pub fn len(&self) -> usize {
+        self.rewards.len()
+    }
+    pub fn is_empty(&self) -> bool {
+        self.rewards.is_empty()
+    }
+}
+
+/// GAE over time-major arrays: `rewards`, `values`, `dones` of length `T·N`, `last_values` of
+/// length `N` (the value after the last step). Time-outs must already carry their bootstrap in
+/// `rewards` (r + γ·V). Returns (advantages, returns).
+pub fn gae(
+    rewards: &[f32],
+    values: &[f32],
+    dones: &[bool],
+    last_values: &[f32],
+    num_envs: usize,
+    gamma: f32,
+    lambda: f32,
+) -> (Vec<f32>, Vec<f32>) {
+    let n = num_envs;
+    let t_len = rewards.len() / n;
+    let mut adv = vec![0.0; rewards.len()];
+    let mut next_adv = vec![0.0f32; n];
+    for t in (0..t_len).rev() {
+        for e in 0..n {
+            let i = t * n + e;
+            let next_value = if t + 1 == t_len { last_values[e] } else { values[i + n] };
+            let not_done = if dones[i] { 0.0 } else { 1.0 };
+            let delta = rewards[i] + gamma * next_value * not_done - values[i];
+            next_adv[e] = delta + gamma * lambda * not_done * next_adv[e];
+            adv[i] = next_adv[e];
+        }
+    }
+    let returns = adv.iter().zip(values).map(|(a, v)| a + v).collect();
+    (adv, returns)
+}
