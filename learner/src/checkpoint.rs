@@ -21,7 +21,10 @@ pub enum CheckpointError {
     #[error("checkpoint {path}: {what}")]
     Invalid { path: String, what: String },
     #[error("checkpoint {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error(transparent)]
     Weights(#[from] WeightsError),
     #[error(transparent)]
@@ -73,17 +76,32 @@ pub fn save(dir: &Path, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> {
     }
     std::fs::create_dir_all(&tmp).map_err(io(&tmp))?;
     ck.weights.save(&tmp.join("policy.safetensors"))?;
-    let names: Vec<String> = ck.weights.model.named_parameters().into_iter().map(|(n, _)| n).collect();
+    let names: Vec<String> = ck
+        .weights
+        .model
+        .named_parameters()
+        .into_iter()
+        .map(|(n, _)| n)
+        .collect();
     let mut tensors: Vec<(String, Tensor)> = Vec::new();
     for (k, n) in names.iter().enumerate() {
-        tensors.push((format!("m.{n}"), ck.first_moment[k].to_device(&Device::Cpu)?));
-        tensors.push((format!("v.{n}"), ck.second_moment[k].to_device(&Device::Cpu)?));
+        tensors.push((
+            format!("m.{n}"),
+            ck.first_moment[k].to_device(&Device::Cpu)?,
+        ));
+        tensors.push((
+            format!("v.{n}"),
+            ck.second_moment[k].to_device(&Device::Cpu)?,
+        ));
     }
-    let bytes = safetensors::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), None::<HashMap<String, String>>)
-        .map_err(|e| CheckpointError::Invalid {
-            path: tmp.display().to_string(),
-            what: e.to_string(),
-        })?;
+    let bytes = safetensors::serialize(
+        tensors.iter().map(|(n, t)| (n.as_str(), t)),
+        None::<HashMap<String, String>>,
+    )
+    .map_err(|e| CheckpointError::Invalid {
+        path: tmp.display().to_string(),
+        what: e.to_string(),
+    })?;
     let opt = tmp.join("optimizer.safetensors");
     write_atomic(&opt, &bytes).map_err(io(&opt))?;
     let state = State {
@@ -113,7 +131,12 @@ pub fn save(dir: &Path, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> {
 impl Checkpoint {
     /// Loads the checkpoint `dir/latest` points at, checking it against the run's variant and
     /// layer sizes.
-    pub fn load(dir: &Path, device: &Device, variant: Variant, network: &NetworkConfig) -> Result<Self, CheckpointError> {
+    pub fn load(
+        dir: &Path,
+        device: &Device,
+        variant: Variant,
+        network: &NetworkConfig,
+    ) -> Result<Self, CheckpointError> {
         let latest = dir.join("latest");
         let name = std::fs::read_to_string(&latest)
             .map_err(|_| CheckpointError::Missing(dir.display().to_string()))?;
@@ -122,12 +145,20 @@ impl Checkpoint {
             path: path.display().to_string(),
             what,
         };
-        let weights = PolicyWeights::load(&path.join("policy.safetensors"), device, Some((variant, network)))?;
+        let weights = PolicyWeights::load(
+            &path.join("policy.safetensors"),
+            device,
+            Some((variant, network)),
+        )?;
         let st_path = path.join("state.json");
         let st_bytes = std::fs::read(&st_path).map_err(io(&st_path))?;
-        let state: State = serde_json::from_slice(&st_bytes).map_err(|e| invalid(format!("state.json: {e}")))?;
+        let state: State =
+            serde_json::from_slice(&st_bytes).map_err(|e| invalid(format!("state.json: {e}")))?;
         if state.format_version != STATE_VERSION {
-            return Err(invalid(format!("state format version {} is not supported", state.format_version)));
+            return Err(invalid(format!(
+                "state format version {} is not supported",
+                state.format_version
+            )));
         }
         let opt_path = path.join("optimizer.safetensors");
         let opt_bytes = std::fs::read(&opt_path).map_err(io(&opt_path))?;
@@ -138,7 +169,9 @@ impl Checkpoint {
         for (n, var) in weights.model.named_parameters() {
             for (prefix, out) in [("m", &mut first_moment), ("v", &mut second_moment)] {
                 let key = format!("{prefix}.{n}");
-                let view = opt.tensor(&key).map_err(|_| invalid(format!("optimizer state lacks {key}")))?;
+                let view = opt
+                    .tensor(&key)
+                    .map_err(|_| invalid(format!("optimizer state lacks {key}")))?;
                 let t: Tensor = candle_core::safetensors::Load::load(&view, device)?;
                 if t.dims() != var.as_tensor().dims() {
                     return Err(invalid(format!("optimizer {key} has shape {:?}", t.dims())));

@@ -11,11 +11,18 @@ use std::path::Path;
 #[derive(Debug, thiserror::Error)]
 pub enum TrainConfigError {
     #[error("cannot read {path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("config {origin}: {message}")]
     Parse { origin: String, message: String },
     #[error("config field `{field}` = {value}: {why}")]
-    OutOfRange { field: String, value: String, why: String },
+    OutOfRange {
+        field: String,
+        value: String,
+        why: String,
+    },
 }
 
 /// PPO and the estimation losses.
@@ -180,13 +187,25 @@ impl TrainConfig {
             return bad("ppo.num_envs", p.num_envs.to_string(), "must be ≥ 1");
         }
         if p.steps_per_env == 0 {
-            return bad("ppo.steps_per_env", p.steps_per_env.to_string(), "must be ≥ 1");
+            return bad(
+                "ppo.steps_per_env",
+                p.steps_per_env.to_string(),
+                "must be ≥ 1",
+            );
         }
         if p.mini_batches == 0 || p.mini_batches > self.batch_size() {
-            return bad("ppo.mini_batches", p.mini_batches.to_string(), "must be in 1..=batch size");
+            return bad(
+                "ppo.mini_batches",
+                p.mini_batches.to_string(),
+                "must be in 1..=batch size",
+            );
         }
         if p.learning_epochs == 0 {
-            return bad("ppo.learning_epochs", p.learning_epochs.to_string(), "must be ≥ 1");
+            return bad(
+                "ppo.learning_epochs",
+                p.learning_epochs.to_string(),
+                "must be ≥ 1",
+            );
         }
         for (v, name) in [(p.gamma, "ppo.gamma"), (p.lambda, "ppo.lambda")] {
             if !(0.0..=1.0).contains(&v) {
@@ -218,13 +237,21 @@ impl TrainConfig {
             }
         }
         if !(p.learning_rate_min > 0.0 && p.learning_rate_min <= p.learning_rate_max) {
-            return bad("ppo.learning_rate_min", p.learning_rate_min.to_string(), "must be in (0, learning_rate_max]");
+            return bad(
+                "ppo.learning_rate_min",
+                p.learning_rate_min.to_string(),
+                "must be in (0, learning_rate_max]",
+            );
         }
         if self.checkpoint_every == 0 {
             return bad("checkpoint_every", "0".into(), "must be ≥ 1");
         }
         if self.network.latent_dim == 0 && self.variant.has_latent() {
-            return bad("network.latent_dim", "0".into(), "must be ≥ 1 for a variant with a latent");
+            return bad(
+                "network.latent_dim",
+                "0".into(),
+                "must be ≥ 1 for a variant with a latent",
+            );
         }
         Ok(())
     }

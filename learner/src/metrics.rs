@@ -31,7 +31,10 @@ pub struct IterationMetrics {
 pub const EPISODE_WINDOW: usize = 100;
 
 /// Running statistics over recent episodes.
-pub fn summarize(recent: &[EpisodeEnd], policy_dt_s: f64) -> (f64, f64, f64, f64, Vec<(String, f64)>) {
+pub fn summarize(
+    recent: &[EpisodeEnd],
+    policy_dt_s: f64,
+) -> (f64, f64, f64, f64, Vec<(String, f64)>) {
     if recent.is_empty() {
         return (0.0, 0.0, 0.0, 0.0, Vec::new());
     }
@@ -61,7 +64,18 @@ impl IterationMetrics {
     pub fn header() -> String {
         format!(
             "{:>5} {:>9} {:>8} {:>6} {:>7} {:>8} {:>8} {:>8} {:>7} {:>8} {:>9} {:>9}",
-            "iter", "return", "len_s", "t/o", "vel_err", "value", "surr", "kl", "lr", "std", "collect/s", "learn/s"
+            "iter",
+            "return",
+            "len_s",
+            "t/o",
+            "vel_err",
+            "value",
+            "surr",
+            "kl",
+            "lr",
+            "std",
+            "collect/s",
+            "learn/s"
         )
     }
 

@@ -16,8 +16,14 @@ pub struct Adam {
 impl Adam {
     pub fn new(params: Vec<(String, Var)>, betas: [f64; 2], eps: f64) -> Result<Self> {
         let zeros = |v: &Var| v.as_tensor().zeros_like();
-        let first_moment = params.iter().map(|(_, v)| zeros(v)).collect::<Result<_>>()?;
-        let second_moment = params.iter().map(|(_, v)| zeros(v)).collect::<Result<_>>()?;
+        let first_moment = params
+            .iter()
+            .map(|(_, v)| zeros(v))
+            .collect::<Result<_>>()?;
+        let second_moment = params
+            .iter()
+            .map(|(_, v)| zeros(v))
+            .collect::<Result<_>>()?;
         Ok(Self {
             params,
             first_moment,

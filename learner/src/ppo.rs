@@ -56,7 +56,9 @@ pub struct Losses {
 
 /// log N(a; μ, σ) summed over the action dimensions, `[B]`.
 pub fn gaussian_log_prob(actions: &Tensor, mean: &Tensor, log_std: &Tensor) -> Result<Tensor> {
-    let z = actions.broadcast_sub(mean)?.broadcast_div(&log_std.exp()?)?;
+    let z = actions
+        .broadcast_sub(mean)?
+        .broadcast_div(&log_std.exp()?)?;
     let per_dim = (z.sqr()? * -0.5)?.broadcast_sub(log_std)?;
     per_dim.sum(D::Minus1)? - 0.5 * LN_2PI * NUM_JOINTS as f64
 }
@@ -67,7 +69,12 @@ pub fn gaussian_entropy(log_std: &Tensor) -> Result<Tensor> {
 }
 
 /// KL(N(μ₀, σ₀) ‖ N(μ₁, σ₁)) summed over dimensions, mean over the batch.
-pub fn diag_gaussian_kl(mu0: &Tensor, log_std0: &Tensor, mu1: &Tensor, log_std1: &Tensor) -> Result<Tensor> {
+pub fn diag_gaussian_kl(
+    mu0: &Tensor,
+    log_std0: &Tensor,
+    mu1: &Tensor,
+    log_std1: &Tensor,
+) -> Result<Tensor> {
     let var0 = (log_std0 * 2.0)?.exp()?;
     let var1 = (log_std1 * 2.0)?.exp()?;
     let diff2 = mu0.broadcast_sub(mu1)?.sqr()?;
@@ -87,7 +94,9 @@ pub fn losses(model: &ActorCritic, cfg: &PpoConfig, mb: &MiniBatch) -> Result<Lo
     let eps = cfg.clip_param;
     let enc = model.encode(&mb.histories)?;
     let policy_tail = model.latent_and_estimates(&enc, None)?;
-    let current = mb.histories.narrow(1, HISTORY_DIM - frame::DIM, frame::DIM)?;
+    let current = mb
+        .histories
+        .narrow(1, HISTORY_DIM - frame::DIM, frame::DIM)?;
     let mean = model.action_mean(&current, policy_tail.as_ref())?;
     let log_std = model.log_std.as_tensor();
     let log_prob = gaussian_log_prob(&mb.actions, &mean, log_std)?;
@@ -102,7 +111,8 @@ pub fn losses(model: &ActorCritic, cfg: &PpoConfig, mb: &MiniBatch) -> Result<Lo
         .maximum(&(v_clipped - &mb.returns)?.sqr()?)?
         .mean_all()?;
     let entropy = gaussian_entropy(log_std)?;
-    let mut total = ((&surrogate + (&value_loss * cfg.value_loss_coef)?)? - (&entropy * cfg.entropy_coef)?)?;
+    let mut total =
+        ((&surrogate + (&value_loss * cfg.value_loss_coef)?)? - (&entropy * cfg.entropy_coef)?)?;
 
     let mut estimation = Vec::new();
     if let Some(est) = &enc.estimates {
@@ -123,7 +133,9 @@ pub fn losses(model: &ActorCritic, cfg: &PpoConfig, mb: &MiniBatch) -> Result<Lo
         }
     }
     let (mut reconstruction, mut kl) = (None, None);
-    if let (Some(mu), Some(lv), Some(noise)) = (&enc.latent_mean, &enc.latent_log_var, &mb.latent_noise) {
+    if let (Some(mu), Some(lv), Some(noise)) =
+        (&enc.latent_mean, &enc.latent_log_var, &mb.latent_noise)
+    {
         let z = (mu + ((lv * 0.5)?.exp()? * noise)?)?;
         let tail = match &enc.estimates {
             Some(e) => Tensor::cat(&[&z, e], 1)?,
@@ -139,7 +151,12 @@ pub fn losses(model: &ActorCritic, cfg: &PpoConfig, mb: &MiniBatch) -> Result<Lo
         total = (total + (&k * cfg.vae_beta)?)?;
         kl = Some(k);
     }
-    let approx_kl = diag_gaussian_kl(&mb.old_means, &mb.old_log_std, &mean.detach(), &log_std.detach())?;
+    let approx_kl = diag_gaussian_kl(
+        &mb.old_means,
+        &mb.old_log_std,
+        &mean.detach(),
+        &log_std.detach(),
+    )?;
     Ok(Losses {
         total,
         surrogate,
@@ -195,13 +212,23 @@ impl Ppo {
         })
     }
 
-    fn minibatch(&self, r: &Rollout, idx: &[usize], adv: &[f32], rng: &mut Pcg64) -> Result<MiniBatch> {
+    fn minibatch(
+        &self,
+        r: &Rollout,
+        idx: &[usize],
+        adv: &[f32],
+        rng: &mut Pcg64,
+    ) -> Result<MiniBatch> {
         let dev = &self.model.device;
         let b = idx.len();
         let t2 = |v: Vec<f32>, w: usize| Tensor::from_vec(v, (b, w), dev);
         let t1 = |v: Vec<f32>| Tensor::from_vec(v, b, dev);
         let pick = |v: &[f32]| idx.iter().map(|&i| v[i]).collect::<Vec<f32>>();
-        let latent = if self.model.variant.has_latent() { self.model.config.latent_dim } else { 0 };
+        let latent = if self.model.variant.has_latent() {
+            self.model.config.latent_dim
+        } else {
+            0
+        };
         let latent_noise = (latent > 0)
             .then(|| {
                 let n: Vec<f32> = (0..b * latent).map(|_| standard_normal(rng)).collect();
@@ -211,7 +238,10 @@ impl Ppo {
         Ok(MiniBatch {
             histories: t2(gather(&r.histories, HISTORY_DIM, idx), HISTORY_DIM)?,
             privileged: t2(gather(&r.privileged, privileged::DIM, idx), privileged::DIM)?,
-            privileged_raw: t2(gather(&r.privileged_raw, privileged::DIM, idx), privileged::DIM)?,
+            privileged_raw: t2(
+                gather(&r.privileged_raw, privileged::DIM, idx),
+                privileged::DIM,
+            )?,
             actions: t2(gather(&r.actions, NUM_JOINTS, idx), NUM_JOINTS)?,
             old_log_probs: t1(pick(&r.log_probs))?,
             old_values: t1(pick(&r.values))?,
@@ -228,7 +258,12 @@ impl Ppo {
         let n = r.len();
         // Advantages normalized over the whole batch (rsl_rl).
         let mean = r.advantages.iter().map(|&a| a as f64).sum::<f64>() / n as f64;
-        let var = r.advantages.iter().map(|&a| (a as f64 - mean).powi(2)).sum::<f64>() / n as f64;
+        let var = r
+            .advantages
+            .iter()
+            .map(|&a| (a as f64 - mean).powi(2))
+            .sum::<f64>()
+            / n as f64;
         let adv: Vec<f32> = r
             .advantages
             .iter()
@@ -268,7 +303,11 @@ impl Ppo {
                     .collect::<Result<_>>()?;
                 let mut sq = 0.0f64;
                 for t in &g {
-                    sq += t.sqr()?.sum_all()?.to_dtype(DType::F64)?.to_scalar::<f64>()?;
+                    sq += t
+                        .sqr()?
+                        .sum_all()?
+                        .to_dtype(DType::F64)?
+                        .to_scalar::<f64>()?;
                 }
                 let norm = sq.sqrt();
                 if norm > self.cfg.max_grad_norm {
@@ -307,7 +346,13 @@ impl Ppo {
         }
         stats.estimation_mse = est_sums.into_iter().map(|(n, s)| (n, s / count)).collect();
         stats.learning_rate = self.learning_rate;
-        stats.action_std = self.model.log_std.as_tensor().exp()?.mean_all()?.to_scalar::<f32>()? as f64;
+        stats.action_std = self
+            .model
+            .log_std
+            .as_tensor()
+            .exp()?
+            .mean_all()?
+            .to_scalar::<f32>()? as f64;
         Ok(stats)
     }
 }

@@ -28,7 +28,18 @@ use std::time::Instant;
 
 /// Seed of the runner's generator at `iteration`.
 fn iteration_seed(seed: u64, iteration: usize) -> u64 {
-    keyest_sim::vec_env::seed_for(seed ^ 0x5EED_0F_1EA2, iteration)
+    keyest_sim::vec_env::seed_for(seed ^ 0x005E_ED0F_1EA2, iteration)
+}
+
+/// What the policy says about the current state of every env.
+struct Evaluation {
+    /// Normalized histories, `n × 2450`.
+    histories: Vec<f32>,
+    /// Normalized privileged states, `n × 103`.
+    privileged: Vec<f32>,
+    /// Action means, `n × 12`.
+    means: Vec<f32>,
+    values: Vec<f32>,
 }
 
 pub struct Runner<E: TrainEnv> {
@@ -48,7 +59,12 @@ pub struct Runner<E: TrainEnv> {
 
 impl<E: TrainEnv> Runner<E> {
     /// A fresh run.
-    pub fn new(cfg: TrainConfig, env: E, device: &Device, policy_dt_s: f64) -> anyhow::Result<Self> {
+    pub fn new(
+        cfg: TrainConfig,
+        env: E,
+        device: &Device,
+        policy_dt_s: f64,
+    ) -> anyhow::Result<Self> {
         cfg.validate()?;
         let model = ActorCritic::new(cfg.variant, cfg.network.clone(), cfg.seed, device)?;
         let ppo = Ppo::new(model, cfg.ppo.clone())?;
@@ -72,7 +88,13 @@ impl<E: TrainEnv> Runner<E> {
     }
 
     /// Continues from a checkpoint directory.
-    pub fn resume(cfg: TrainConfig, env: E, device: &Device, policy_dt_s: f64, dir: &Path) -> anyhow::Result<Self> {
+    pub fn resume(
+        cfg: TrainConfig,
+        env: E,
+        device: &Device,
+        policy_dt_s: f64,
+        dir: &Path,
+    ) -> anyhow::Result<Self> {
         let ck = Checkpoint::load(dir, device, cfg.variant, &cfg.network)?;
         let mut r = Self::new(cfg, env, device, policy_dt_s)?;
         r.restore(ck)?;
@@ -104,7 +126,8 @@ impl<E: TrainEnv> Runner<E> {
 
     /// Cuts every episode and reseeds (the checkpoint boundary).
     fn cut_episodes(&mut self) -> anyhow::Result<()> {
-        self.env.reset_all(iteration_seed(self.cfg.seed, self.iteration))?;
+        self.env
+            .reset_all(iteration_seed(self.cfg.seed, self.iteration))?;
         self.rng = Pcg64::seed_from_u64(iteration_seed(self.cfg.seed, self.iteration) ^ 1);
         self.refill_histories();
         Ok(())
@@ -137,9 +160,8 @@ impl<E: TrainEnv> Runner<E> {
         self.ppo.model.device.clone()
     }
 
-    /// Policy outputs for the current histories: (normalized histories, normalized privileged,
-    /// action means, values).
-    fn evaluate(&self) -> anyhow::Result<(Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>)> {
+    /// Policy outputs for the current histories.
+    fn evaluate(&self) -> anyhow::Result<Evaluation> {
         let n = self.env.num_envs();
         let dev = self.device();
         let mut h = self.histories.clone();
@@ -152,9 +174,17 @@ impl<E: TrainEnv> Runner<E> {
         let enc = m.encode(&ht)?;
         let tail = m.latent_and_estimates(&enc, None)?;
         let current = ht.narrow(1, HISTORY_DIM - frame::DIM, frame::DIM)?;
-        let mean = m.action_mean(&current, tail.as_ref())?.flatten_all()?.to_vec1::<f32>()?;
+        let mean = m
+            .action_mean(&current, tail.as_ref())?
+            .flatten_all()?
+            .to_vec1::<f32>()?;
         let value = m.value(&current, &pt)?.to_vec1::<f32>()?;
-        Ok((h, p, mean, value))
+        Ok(Evaluation {
+            histories: h,
+            privileged: p,
+            means: mean,
+            values: value,
+        })
     }
 
     /// Collects one rollout.
@@ -170,9 +200,15 @@ impl<E: TrainEnv> Runner<E> {
             log_std: log_std.clone(),
             ..Default::default()
         };
-        let log_norm: f32 = log_std.iter().sum::<f32>() + 0.5 * (std::f32::consts::TAU).ln() * NUM_JOINTS as f32;
+        let log_norm: f32 =
+            log_std.iter().sum::<f32>() + 0.5 * (std::f32::consts::TAU).ln() * NUM_JOINTS as f32;
         for _ in 0..steps {
-            let (h, p, mean, value) = self.evaluate()?;
+            let Evaluation {
+                histories: h,
+                privileged: p,
+                means: mean,
+                values: value,
+            } = self.evaluate()?;
             let mut actions = vec![0.0f32; n * NUM_JOINTS];
             let mut log_probs = vec![0.0f32; n];
             for e in 0..n {
@@ -199,7 +235,8 @@ impl<E: TrainEnv> Runner<E> {
             r.values.extend_from_slice(&value);
             r.action_means.extend_from_slice(&mean);
             r.rewards.extend_from_slice(&rewards);
-            r.dones.extend((0..n).map(|e| t.terminated[e] || t.truncated[e]));
+            r.dones
+                .extend((0..n).map(|e| t.terminated[e] || t.truncated[e]));
             // Shift histories; a new episode starts from its first frame repeated.
             for e in 0..n {
                 let f = &t.frames[e * frame::DIM..(e + 1) * frame::DIM];
@@ -223,8 +260,16 @@ impl<E: TrainEnv> Runner<E> {
                 }
             }
         }
-        let (_, _, _, last_values) = self.evaluate()?;
-        let (adv, ret) = gae(&r.rewards, &r.values, &r.dones, &last_values, n, gamma, self.cfg.ppo.lambda as f32);
+        let last_values = self.evaluate()?.values;
+        let (adv, ret) = gae(
+            &r.rewards,
+            &r.values,
+            &r.dones,
+            &last_values,
+            n,
+            gamma,
+            self.cfg.ppo.lambda as f32,
+        );
         r.advantages = adv;
         r.returns = ret;
         Ok(r)
@@ -268,7 +313,7 @@ impl<E: TrainEnv> Runner<E> {
             wall_time_s: t_collect + t_learn,
         };
         self.metrics.push(m);
-        if self.iteration % self.cfg.checkpoint_every == 0 {
+        if self.iteration.is_multiple_of(self.cfg.checkpoint_every) {
             self.cut_episodes()?;
             if let Some(dir) = run_dir {
                 self.save_checkpoint(&dir.join("checkpoints"))?;
@@ -296,9 +341,13 @@ impl<E: TrainEnv> Runner<E> {
 
 /// Scale of an estimate's privileged field (network units per physical unit).
 fn estimate_scale(name: &str) -> f64 {
-    [Estimate::BaseLinVel, Estimate::FootHeightmap, Estimate::BaseHeight]
-        .into_iter()
-        .find(|e| e.name() == name)
-        .map(|e| e.field().scale as f64)
-        .unwrap_or(1.0)
+    [
+        Estimate::BaseLinVel,
+        Estimate::FootHeightmap,
+        Estimate::BaseHeight,
+    ]
+    .into_iter()
+    .find(|e| e.name() == name)
+    .map(|e| e.field().scale as f64)
+    .unwrap_or(1.0)
 }

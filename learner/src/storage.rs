@@ -59,7 +59,11 @@ pub fn gae(
     for t in (0..t_len).rev() {
         for e in 0..n {
             let i = t * n + e;
-            let next_value = if t + 1 == t_len { last_values[e] } else { values[i + n] };
+            let next_value = if t + 1 == t_len {
+                last_values[e]
+            } else {
+                values[i + n]
+            };
             let not_done = if dones[i] { 0.0 } else { 1.0 };
             let delta = rewards[i] + gamma * next_value * not_done - values[i];
             next_adv[e] = delta + gamma * lambda * not_done * next_adv[e];

@@ -32,7 +32,15 @@ fn gae_matches_a_hand_computed_case_with_a_failure_and_a_time_out() {
         assert!((ret[i] - (adv[i] + values[i])).abs() < 1e-6);
     }
     // Two envs interleaved time-major: env 1 never ends and bootstraps from last value.
-    let (adv2, _) = gae(&[0.0, 1.0, 0.0, 1.0], &[0.0, 0.0, 0.0, 0.0], &[false, false, false, false], &[0.0, 2.0], 2, 1.0, 1.0);
+    let (adv2, _) = gae(
+        &[0.0, 1.0, 0.0, 1.0],
+        &[0.0, 0.0, 0.0, 0.0],
+        &[false, false, false, false],
+        &[0.0, 2.0],
+        2,
+        1.0,
+        1.0,
+    );
     assert_eq!(adv2[3], 1.0 + 2.0);
     assert_eq!(adv2[1], 1.0 + 1.0 + 2.0);
 }
@@ -43,37 +51,60 @@ fn gaussian_terms_match_their_closed_forms() {
     let mean = Tensor::new(&[[0.5f32; NUM_JOINTS]], &dev).unwrap();
     let log_std = Tensor::new(&[-0.3f32; NUM_JOINTS], &dev).unwrap();
     let a = Tensor::new(&[[1.0f32; NUM_JOINTS]], &dev).unwrap();
-    let lp = gaussian_log_prob(&a, &mean, &log_std).unwrap().to_vec1::<f32>().unwrap()[0] as f64;
+    let lp = gaussian_log_prob(&a, &mean, &log_std)
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap()[0] as f64;
     let s = (-0.3f64).exp();
-    let want = NUM_JOINTS as f64 * (-0.5 * (0.5 / s).powi(2) - (-0.3) - 0.5 * (2.0 * std::f64::consts::PI).ln());
+    let want = NUM_JOINTS as f64
+        * (-0.5 * (0.5 / s).powi(2) - (-0.3) - 0.5 * (2.0 * std::f64::consts::PI).ln());
     assert!((lp - want).abs() < 1e-4, "{lp} vs {want}");
-    let h = gaussian_entropy(&log_std).unwrap().to_scalar::<f32>().unwrap() as f64;
-    let want_h = NUM_JOINTS as f64 * (0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln() - 0.3);
+    let h = gaussian_entropy(&log_std)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap() as f64;
+    let want_h =
+        NUM_JOINTS as f64 * (0.5 * (2.0 * std::f64::consts::PI * std::f64::consts::E).ln() - 0.3);
     assert!((h - want_h).abs() < 1e-4);
     // KL between N(0.5, e^-0.3) and N(0, 1), per dimension: ln(1/σ₀) + (σ₀² + 0.25)/2 − 1/2.
     let zero = Tensor::zeros((1, NUM_JOINTS), candle_core::DType::F32, &dev).unwrap();
     let zls = Tensor::zeros(NUM_JOINTS, candle_core::DType::F32, &dev).unwrap();
-    let kl = diag_gaussian_kl(&mean, &log_std, &zero, &zls).unwrap().to_scalar::<f32>().unwrap() as f64;
+    let kl = diag_gaussian_kl(&mean, &log_std, &zero, &zls)
+        .unwrap()
+        .to_scalar::<f32>()
+        .unwrap() as f64;
     let want_kl = NUM_JOINTS as f64 * (0.3 + (s * s + 0.25) / 2.0 - 0.5);
     assert!((kl - want_kl).abs() < 1e-4, "{kl} vs {want_kl}");
     // VAE KL: −½ Σ (1 + logvar − μ² − e^logvar), mean over the batch.
     let mu = Tensor::new(&[[0.2f32, -1.0], [0.0, 0.0]], &dev).unwrap();
     let lv = Tensor::new(&[[0.1f32, -0.4], [0.0, 0.0]], &dev).unwrap();
     let k = vae_kl(&mu, &lv).unwrap().to_scalar::<f32>().unwrap() as f64;
-    let row0: f64 = [(0.2f64, 0.1f64), (-1.0, -0.4)].iter().map(|(m, l)| -0.5 * (1.0 + l - m * m - l.exp())).sum();
+    let row0: f64 = [(0.2f64, 0.1f64), (-1.0, -0.4)]
+        .iter()
+        .map(|(m, l)| -0.5 * (1.0 + l - m * m - l.exp()))
+        .sum();
     assert!((k - row0 / 2.0).abs() < 1e-6, "{k} vs {}", row0 / 2.0);
 }
 
 fn tiny_batch(model: &ActorCritic, adv: [f32; 2], ratio_shift: f32) -> ppo::MiniBatch {
     let dev = Device::Cpu;
     let b = 2;
-    let histories = Tensor::from_vec((0..b * HISTORY_DIM).map(|i| ((i % 97) as f32 - 48.0) * 0.01).collect(), (b, HISTORY_DIM), &dev).unwrap();
+    let histories = Tensor::from_vec(
+        (0..b * HISTORY_DIM)
+            .map(|i| ((i % 97) as f32 - 48.0) * 0.01)
+            .collect(),
+        (b, HISTORY_DIM),
+        &dev,
+    )
+    .unwrap();
     let mean = model.act_mean(&histories).unwrap();
     let actions = (&mean + 0.3).unwrap().detach();
     let log_std = model.log_std.as_tensor().clone();
     // Behaviour log-probs shifted so the ratio is e^{±shift}: one sample clipped, one not.
     let lp = gaussian_log_prob(&actions, &mean, &log_std).unwrap();
-    let old_lp = (lp - Tensor::new(&[ratio_shift, -0.01], &dev).unwrap()).unwrap().detach();
+    let old_lp = (lp - Tensor::new(&[ratio_shift, -0.01], &dev).unwrap())
+        .unwrap()
+        .detach();
     ppo::MiniBatch {
         histories,
         privileged: Tensor::zeros((b, privileged::DIM), candle_core::DType::F32, &dev).unwrap(),
@@ -92,7 +123,10 @@ fn tiny_batch(model: &ActorCritic, adv: [f32; 2], ratio_shift: f32) -> ppo::Mini
 #[test]
 fn clipped_surrogate_and_its_gradient_match_a_hand_computation() {
     let model = ActorCritic::new(Variant::EstNet, NetworkConfig::cpu(), 5, &Device::Cpu).unwrap();
-    let cfg = PpoConfig { clip_param: 0.2, ..PpoConfig::default() };
+    let cfg = PpoConfig {
+        clip_param: 0.2,
+        ..PpoConfig::default()
+    };
     // Sample 0: ratio e^0.5 ≈ 1.65 with A = +1 → clipped at 1.2 (no gradient through it).
     // Sample 1: ratio e^−0.01 with A = −2 → unclipped: −A·ratio.
     let mb = tiny_batch(&model, [1.0, -2.0], 0.5);
@@ -104,15 +138,36 @@ fn clipped_surrogate_and_its_gradient_match_a_hand_computation() {
     // d surr / d log_std: only sample 1 contributes: ½·(−A₁)·r₁·d log π₁/d log σ, and
     // d log π/d log σ_k = z_k² − 1 with z = 0.3/σ for every dimension.
     let grads = l.surrogate.backward().unwrap();
-    let g = grads.get(model.log_std.as_tensor()).unwrap().to_vec1::<f32>().unwrap();
-    let sigma = model.log_std.as_tensor().exp().unwrap().to_vec1::<f32>().unwrap();
+    let g = grads
+        .get(model.log_std.as_tensor())
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
+    let sigma = model
+        .log_std
+        .as_tensor()
+        .exp()
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
     for k in 0..NUM_JOINTS {
         let z2 = (0.3 / sigma[k] as f64).powi(2);
         let want_g = 0.5 * 2.0 * r1 * (z2 - 1.0);
-        assert!((g[k] as f64 - want_g).abs() < 1e-3, "dim {k}: {} vs {want_g}", g[k]);
+        assert!(
+            (g[k] as f64 - want_g).abs() < 1e-3,
+            "dim {k}: {} vs {want_g}",
+            g[k]
+        );
     }
     // The value loss is the clipped one: old values 0, clip 0.2.
-    let v = model.value(&mb.histories.narrow(1, HISTORY_DIM - 49, 49).unwrap(), &mb.privileged).unwrap().to_vec1::<f32>().unwrap();
+    let v = model
+        .value(
+            &mb.histories.narrow(1, HISTORY_DIM - 49, 49).unwrap(),
+            &mb.privileged,
+        )
+        .unwrap()
+        .to_vec1::<f32>()
+        .unwrap();
     let ret = [1.0f64, -1.0];
     let want_v: f64 = (0..2)
         .map(|i| {
@@ -131,18 +186,51 @@ fn estimation_losses_have_the_papers_weights() {
     let model = ActorCritic::new(Variant::Key2, NetworkConfig::cpu(), 6, &Device::Cpu).unwrap();
     let mut mb = tiny_batch(&model, [0.0, 0.0], 0.0);
     mb.latent_noise = Some(Tensor::zeros((2, 16), candle_core::DType::F32, &Device::Cpu).unwrap());
-    let base = PpoConfig { value_loss_coef: 0.0, base_lin_vel_coef: 0.0, foot_heightmap_coef: 0.0, reconstruction_coef: 0.0, vae_beta: 0.0, ..PpoConfig::default() };
-    let total = |cfg: &PpoConfig| ppo::losses(&model, cfg, &mb).unwrap().total.to_scalar::<f32>().unwrap() as f64;
+    let base = PpoConfig {
+        value_loss_coef: 0.0,
+        base_lin_vel_coef: 0.0,
+        foot_heightmap_coef: 0.0,
+        reconstruction_coef: 0.0,
+        vae_beta: 0.0,
+        ..PpoConfig::default()
+    };
+    let total = |cfg: &PpoConfig| {
+        ppo::losses(&model, cfg, &mb)
+            .unwrap()
+            .total
+            .to_scalar::<f32>()
+            .unwrap() as f64
+    };
     let t0 = total(&base);
     let l = ppo::losses(&model, &base, &mb).unwrap();
-    let mse: Vec<f64> = l.estimation.iter().map(|(_, t)| t.to_scalar::<f32>().unwrap() as f64).collect();
+    let mse: Vec<f64> = l
+        .estimation
+        .iter()
+        .map(|(_, t)| t.to_scalar::<f32>().unwrap() as f64)
+        .collect();
     assert_eq!(l.estimation.len(), 2);
-    let t_vel = total(&PpoConfig { base_lin_vel_coef: 1.0, ..base.clone() });
+    let t_vel = total(&PpoConfig {
+        base_lin_vel_coef: 1.0,
+        ..base.clone()
+    });
     assert!((t_vel - t0 - mse[0]).abs() < 1e-4);
-    let t_hm = total(&PpoConfig { foot_heightmap_coef: 0.5, ..base.clone() });
+    let t_hm = total(&PpoConfig {
+        foot_heightmap_coef: 0.5,
+        ..base.clone()
+    });
     assert!((t_hm - t0 - 0.5 * mse[1]).abs() < 1e-4);
     let defaults = PpoConfig::default();
-    assert_eq!((defaults.base_lin_vel_coef, defaults.foot_heightmap_coef, defaults.base_height_coef), (1.0, 0.5, 2.0));
-    assert_eq!((defaults.reconstruction_coef, defaults.vae_beta), (2.0, 50.0));
+    assert_eq!(
+        (
+            defaults.base_lin_vel_coef,
+            defaults.foot_heightmap_coef,
+            defaults.base_height_coef
+        ),
+        (1.0, 0.5, 2.0)
+    );
+    assert_eq!(
+        (defaults.reconstruction_coef, defaults.vae_beta),
+        (2.0, 50.0)
+    );
     let _ = Var::new(&[0f32], &Device::Cpu);
 }

@@ -103,8 +103,14 @@ fn main() -> Result<()> {
     let env = VecEnv::new(shared, cfg.ppo.num_envs, cfg.seed)?;
     let device = keyest_learner::ppo::device(args.cuda)?;
     let mut runner = if args.resume {
-        Runner::resume(cfg.clone(), env, &device, policy_dt, &run_dir.join("checkpoints"))
-            .context("resuming (use a run name that has checkpoints, or drop --resume)")?
+        Runner::resume(
+            cfg.clone(),
+            env,
+            &device,
+            policy_dt,
+            &run_dir.join("checkpoints"),
+        )
+        .context("resuming (use a run name that has checkpoints, or drop --resume)")?
     } else {
         Runner::new(cfg.clone(), env, &device, policy_dt)?
     };
@@ -122,7 +128,9 @@ fn main() -> Result<()> {
         .append(true)
         .open(run_dir.join("metrics.jsonl"))?;
     let bar = ProgressBar::new(cfg.iterations as u64);
-    bar.set_style(ProgressStyle::with_template("{bar:30} {pos}/{len} iterations, {elapsed} elapsed, eta {eta}")?);
+    bar.set_style(ProgressStyle::with_template(
+        "{bar:30} {pos}/{len} iterations, {elapsed} elapsed, eta {eta}",
+    )?);
     bar.set_position(runner.iteration as u64);
     let say = |bar: &ProgressBar, line: String| {
         if bar.is_hidden() {
@@ -139,13 +147,20 @@ fn main() -> Result<()> {
         writeln!(log, "{}", serde_json::to_string(m)?)?;
         bar.set_position(runner.iteration as u64);
         runner.weights().save(&run_dir.join("policy.safetensors"))?;
-        if args.minutes.is_some_and(|mins| started.elapsed().as_secs_f64() > mins * 60.0) {
+        if args
+            .minutes
+            .is_some_and(|mins| started.elapsed().as_secs_f64() > mins * 60.0)
+        {
             say(&bar, "wall-time budget reached".to_string());
             break;
         }
     }
     runner.save_checkpoint(&run_dir.join("checkpoints"))?;
     bar.finish();
-    println!("done: iteration {}, weights {}", runner.iteration, run_dir.join("policy.safetensors").display());
+    println!(
+        "done: iteration {}, weights {}",
+        runner.iteration,
+        run_dir.join("policy.safetensors").display()
+    );
     Ok(())
 }

@@ -21,7 +21,12 @@ pub struct PointTask {
 
 impl PointTask {
     pub fn new(n: usize, seed: u64) -> Self {
-        let mut s = Self { q: vec![[0.0; NUM_JOINTS]; n], t: vec![0; n], ret: vec![0.0; n], rng: Pcg64::seed_from_u64(seed) };
+        let mut s = Self {
+            q: vec![[0.0; NUM_JOINTS]; n],
+            t: vec![0; n],
+            ret: vec![0.0; n],
+            rng: Pcg64::seed_from_u64(seed),
+        };
         for e in 0..n {
             s.respawn(e);
         }
@@ -54,7 +59,12 @@ impl TrainEnv for PointTask {
     }
     fn step(&mut self, actions: &[f32]) -> anyhow::Result<Transition> {
         let n = self.q.len();
-        let mut t = Transition { rewards: vec![0.0; n], terminated: vec![false; n], truncated: vec![false; n], ..Default::default() };
+        let mut t = Transition {
+            rewards: vec![0.0; n],
+            terminated: vec![false; n],
+            truncated: vec![false; n],
+            ..Default::default()
+        };
         for e in 0..n {
             for k in 0..NUM_JOINTS {
                 self.q[e][k] += 0.1 * actions[e * NUM_JOINTS + k].clamp(-1.0, 1.0);
@@ -66,7 +76,13 @@ impl TrainEnv for PointTask {
             self.t[e] += 1;
             if self.t[e] >= EPISODE_STEPS {
                 t.truncated[e] = true;
-                t.episodes.push(EpisodeEnd { env: e, return_sum: self.ret[e], length_steps: self.t[e], timed_out: true, ..Default::default() });
+                t.episodes.push(EpisodeEnd {
+                    env: e,
+                    return_sum: self.ret[e],
+                    length_steps: self.t[e],
+                    timed_out: true,
+                    ..Default::default()
+                });
                 self.respawn(e);
             }
         }

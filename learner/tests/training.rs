@@ -1,0 +1,206 @@
+//! Training end to end: PPO learns a small task, every variant trains on the real simulator,
+//! checkpoints resume exactly and bad ones are refused.
+mod common;
+use candle_core::Device;
+use common::{PointTask, EPISODE_STEPS};
+use keyest_learner::checkpoint::CheckpointError;
+use keyest_learner::{PpoConfig, Runner, TrainConfig};
+use keyest_policy::{NetworkConfig, Variant};
+use keyest_sim::config::{SimConfig, TerrainKind};
+use keyest_sim::{EnvShared, VecEnv};
+
+fn small_network() -> NetworkConfig {
+    NetworkConfig {
+        encoder_hidden: vec![64],
+        decoder_hidden: vec![32],
+        backbone_hidden: vec![64, 64],
+        critic_hidden: vec![64, 64],
+        latent_dim: 8,
+        init_action_std: 0.5,
+    }
+}
+
+#[test]
+fn ppo_solves_the_point_task() {
+    let cfg = TrainConfig {
+        variant: Variant::EstNet,
+        network: small_network(),
+        ppo: PpoConfig {
+            num_envs: 32,
+            steps_per_env: EPISODE_STEPS,
+            learning_rate: 1e-3,
+            gamma: 0.95,
+            mini_batches: 4,
+            learning_epochs: 5,
+            ..PpoConfig::default()
+        },
+        seed: 1,
+        iterations: 60,
+        checkpoint_every: 1000,
+    };
+    let mut runner = Runner::new(cfg, PointTask::new(32, 3), &Device::Cpu, 0.01).unwrap();
+    let first = runner.iterate(None).unwrap().mean_return;
+    let mut best = first;
+    for _ in 1..60 {
+        best = best.max(runner.iterate(None).unwrap().mean_return);
+        if best > 24.0 {
+            break;
+        }
+    }
+    eprintln!("point task: first iteration return {first:.2}, best {best:.2} of {EPISODE_STEPS}");
+    assert!(first < 16.0, "the task is not trivial: {first}");
+    assert!(best > 24.0, "PPO did not learn: best return {best}");
+}
+
+fn sim_env(n: usize, seed: u64) -> (VecEnv, f64) {
+    let mut sim = SimConfig::default();
+    sim.terrain.kind = TerrainKind::Flat;
+    let dt = sim.policy_dt_s() as f64;
+    let shared = EnvShared::wukong4(sim).unwrap();
+    (VecEnv::new(shared, n, seed).unwrap(), dt)
+}
+
+fn tiny_cfg(variant: Variant) -> TrainConfig {
+    TrainConfig {
+        variant,
+        network: small_network(),
+        ppo: PpoConfig {
+            num_envs: 4,
+            steps_per_env: 8,
+            mini_batches: 2,
+            learning_epochs: 2,
+            ..PpoConfig::default()
+        },
+        seed: 9,
+        iterations: 3,
+        checkpoint_every: 2,
+    }
+}
+
+fn params(r: &Runner<VecEnv>) -> Vec<Vec<f32>> {
+    r.ppo
+        .model
+        .named_parameters()
+        .iter()
+        .map(|(_, v)| {
+            v.as_tensor()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap()
+        })
+        .collect()
+}
+
+#[test]
+fn every_variant_trains_one_iteration_on_the_simulator() {
+    for v in Variant::ALL {
+        let (env, dt) = sim_env(4, 1);
+        let mut r = Runner::new(tiny_cfg(v), env, &Device::Cpu, dt).unwrap();
+        let before = params(&r);
+        let m = r.iterate(None).unwrap().clone();
+        assert!(
+            m.update.value.is_finite() && m.update.surrogate.is_finite(),
+            "{v}"
+        );
+        assert_eq!(m.estimate_rms.len(), v.estimates().len(), "{v}");
+        assert_eq!(
+            m.update.vae_kl > 0.0,
+            v.has_latent(),
+            "{v}: KL {}",
+            m.update.vae_kl
+        );
+        let after = params(&r);
+        assert_ne!(before, after, "{v}: the update changed the weights");
+    }
+}
+
+#[test]
+fn a_resumed_run_continues_exactly_like_an_uninterrupted_one() {
+    let dir = std::env::temp_dir().join(format!("keyest-resume-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let cfg = tiny_cfg(Variant::Key2);
+    // Uninterrupted: 3 iterations (a checkpoint boundary after the 2nd).
+    let (env, dt) = sim_env(4, 1);
+    let mut a = Runner::new(cfg.clone(), env, &Device::Cpu, dt).unwrap();
+    for _ in 0..3 {
+        a.iterate(Some(&dir)).unwrap();
+    }
+    // Interrupted after the checkpoint at 2, resumed in a fresh runner and env.
+    let (env, dt) = sim_env(4, 1);
+    let mut b =
+        Runner::resume(cfg.clone(), env, &Device::Cpu, dt, &dir.join("checkpoints")).unwrap();
+    assert_eq!(b.iteration, 2);
+    assert_eq!(b.metrics.len(), 2);
+    b.iterate(None).unwrap();
+    assert_eq!(
+        params(&a),
+        params(&b),
+        "iteration 3 is bit-identical after resuming"
+    );
+    assert_eq!(a.ppo.learning_rate, b.ppo.learning_rate);
+    assert_eq!(a.frame_norm, b.frame_norm);
+
+    // A missing checkpoint is an error, never a silent fresh start.
+    let (env, dt) = sim_env(4, 1);
+    let e = Runner::resume(cfg.clone(), env, &Device::Cpu, dt, &dir.join("nowhere"))
+        .err()
+        .expect("refused");
+    assert!(e.to_string().contains("no checkpoint"), "{e}");
+    // A truncated policy file.
+    let ck = dir.join("checkpoints").join(
+        std::fs::read_to_string(dir.join("checkpoints/latest"))
+            .unwrap()
+            .trim(),
+    );
+    let p = ck.join("policy.safetensors");
+    let bytes = std::fs::read(&p).unwrap();
+    std::fs::write(&p, &bytes[..bytes.len() / 3]).unwrap();
+    let (env, dt) = sim_env(4, 1);
+    let e = Runner::resume(cfg.clone(), env, &Device::Cpu, dt, &dir.join("checkpoints"))
+        .err()
+        .expect("refused");
+    assert!(
+        e.to_string().contains("truncated") || e.to_string().contains("safetensors"),
+        "{e}"
+    );
+    std::fs::write(&p, &bytes).unwrap();
+    // A checkpoint of another variant.
+    let (env, dt) = sim_env(4, 1);
+    let e = Runner::resume(
+        tiny_cfg(Variant::Key1),
+        env,
+        &Device::Cpu,
+        dt,
+        &dir.join("checkpoints"),
+    )
+    .err()
+    .expect("refused");
+    let e = e.downcast::<CheckpointError>().expect("a checkpoint error");
+    assert!(
+        e.to_string().contains("Key2") && e.to_string().contains("Key1"),
+        "{e}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_malformed_training_config_names_the_field() {
+    let good = TrainConfig::preset(keyest_learner::Preset::Cpu, Variant::Key2).to_toml();
+    assert!(TrainConfig::from_toml_str(&good, "t").is_ok());
+    let e = TrainConfig::from_toml_str(&good.replace("gamma = 0.996", "gamma = 1.5"), "t")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("ppo.gamma"), "{e}");
+    let e = TrainConfig::from_toml_str(
+        &good.replace("variant = \"Key2\"", "variant = \"Key9\""),
+        "t",
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.contains("Key9") || e.contains("variant"), "{e}");
+    let e = TrainConfig::from_toml_str(&format!("{good}\nbogus = 1\n"), "t")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("bogus"), "{e}");
+}
