@@ -212,7 +212,8 @@ impl Ppo {
         })
     }
 
-    fn minibatch(
+    /// The rows `idx` of a rollout as a mini-batch, with advantages `adv`.
+    pub fn minibatch(
         &self,
         r: &Rollout,
         idx: &[usize],

@@ -204,3 +204,24 @@ fn a_malformed_training_config_names_the_field() {
         .to_string();
     assert!(e.contains("bogus"), "{e}");
 }
+
+#[test]
+fn the_behaviour_policy_recorded_in_a_rollout_is_the_policy_the_update_sees() {
+    // Before any update, the update's recomputed log-probabilities and means must equal what
+    // the runner recorded while acting: ratio 1 and KL 0 on every sample.
+    let (env, dt) = sim_env(4, 2);
+    let mut r = Runner::new(tiny_cfg(Variant::Key2), env, &Device::Cpu, dt).unwrap();
+    let rollout = r.collect().unwrap();
+    let idx: Vec<usize> = (0..rollout.len()).collect();
+    let ones = vec![1.0f32; rollout.len()];
+    let mut rng = <rand_pcg::Pcg64 as rand::SeedableRng>::seed_from_u64(0);
+    let mb = r.ppo.minibatch(&rollout, &idx, &ones, &mut rng).unwrap();
+    let l = keyest_learner::ppo::losses(&r.ppo.model, &r.ppo.cfg, &mb).unwrap();
+    let kl = l.approx_kl.to_scalar::<f32>().unwrap();
+    let surr = l.surrogate.to_scalar::<f32>().unwrap();
+    assert!(kl.abs() < 1e-5, "KL {kl}");
+    assert!(
+        (surr + 1.0).abs() < 1e-4,
+        "with A = 1 and ratio 1 the surrogate is -1: {surr}"
+    );
+}

@@ -1,0 +1,62 @@
+//! `ppo-bench`: PPO update throughput (samples per second through forward, backward and the
+//! optimizer step) for the CPU and paper presets, on a synthetic rollout. Prints JSON lines;
+//! `bench/ppo_bench.sh` runs JAX on the same networks beside it.
+
+use anyhow::Result;
+use keyest_learner::ppo::Ppo;
+use keyest_learner::storage::Rollout;
+use keyest_learner::{Preset, TrainConfig};
+use keyest_policy::networks::HISTORY_DIM;
+use keyest_policy::{ActorCritic, Variant};
+use keyest_proto::{privileged, NUM_JOINTS};
+use rand::{Rng, SeedableRng};
+use std::time::Instant;
+
+fn main() -> Result<()> {
+    let cuda = std::env::args().any(|a| a == "--cuda");
+    let device = keyest_learner::ppo::device(cuda)?;
+    for (name, preset, batch) in [
+        ("cpu", Preset::Cpu, 768usize),
+        ("paper", Preset::Paper, 4096),
+    ] {
+        let cfg = TrainConfig::preset(preset, Variant::Key2);
+        let mut ppo_cfg = cfg.ppo.clone();
+        ppo_cfg.learning_epochs = 1;
+        ppo_cfg.mini_batches = 3;
+        let n = batch * ppo_cfg.mini_batches;
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(0);
+        let mut v =
+            |len: usize, s: f32| (0..len).map(|_| rng.gen_range(-s..s)).collect::<Vec<f32>>();
+        let rollout = Rollout {
+            num_envs: n,
+            steps: 1,
+            histories: v(n * HISTORY_DIM, 1.0),
+            privileged: v(n * privileged::DIM, 1.0),
+            privileged_raw: v(n * privileged::DIM, 1.0),
+            actions: v(n * NUM_JOINTS, 1.0),
+            log_probs: v(n, 1.0),
+            values: v(n, 1.0),
+            action_means: v(n * NUM_JOINTS, 1.0),
+            log_std: vec![0.0; NUM_JOINTS],
+            rewards: v(n, 1.0),
+            dones: vec![false; n],
+            returns: v(n, 1.0),
+            advantages: v(n, 1.0),
+        };
+        let model = ActorCritic::new(Variant::Key2, cfg.network.clone(), 0, &device)?;
+        let params = model.num_parameters();
+        let mut ppo = Ppo::new(model, ppo_cfg)?;
+        // Warm-up pass, then the timed one.
+        ppo.update(&rollout, &mut rng.clone())?;
+        let t0 = Instant::now();
+        ppo.update(&rollout, &mut rng.clone())?;
+        let secs = t0.elapsed().as_secs_f64();
+        println!(
+            "{{\"engine\":\"keyest-candle\",\"preset\":\"{name}\",\"device\":\"{}\",\"parameters\":{params},\"batch\":{batch},\"steps\":3,\"seconds_per_step\":{:.4},\"samples_per_s\":{:.0}}}",
+            if cuda { "cuda" } else { "cpu" },
+            secs / 3.0,
+            n as f64 / secs
+        );
+    }
+    Ok(())
+}
