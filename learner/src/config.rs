@@ -7,23 +7,9 @@ use keyest_policy::{NetworkConfig, Variant};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-/// Why a training configuration was refused.
-#[derive(Debug, thiserror::Error)]
-pub enum TrainConfigError {
-    #[error("cannot read {path}: {source}")]
-    Io {
-        path: String,
-        source: std::io::Error,
-    },
-    #[error("config {origin}: {message}")]
-    Parse { origin: String, message: String },
-    #[error("config field `{field}` = {value}: {why}")]
-    OutOfRange {
-        field: String,
-        value: String,
-        why: String,
-    },
-}
+/// Why a training configuration was refused (the simulator's config error: same loading,
+/// same messages).
+pub use keyest_sim::config::ConfigError as TrainConfigError;
 
 /// PPO and the estimation losses.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -149,20 +135,15 @@ impl TrainConfig {
     }
 
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, TrainConfigError> {
-        let c: TrainConfig = toml::from_str(text).map_err(|e| TrainConfigError::Parse {
-            origin: origin.into(),
-            message: e.to_string(),
-        })?;
+        let c: TrainConfig = keyest_sim::config::parse_toml(text, origin)?;
         c.validate()?;
         Ok(c)
     }
 
     pub fn from_file(path: &Path) -> Result<Self, TrainConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|source| TrainConfigError::Io {
-            path: path.display().to_string(),
-            source,
-        })?;
-        Self::from_toml_str(&text, &path.display().to_string())
+        let c: TrainConfig = keyest_sim::config::read_toml(path)?;
+        c.validate()?;
+        Ok(c)
     }
 
     pub fn to_toml(&self) -> String {
