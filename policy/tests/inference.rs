@@ -1,0 +1,55 @@
+//! Acting from a loaded weights file: batched, single-step and sampled agree.
+use candle_core::Device;
+use keyest_policy::networks::HISTORY_DIM;
+use keyest_policy::{ActorCritic, NetworkConfig, Policy, PolicyWeights, RunningNorm, Variant};
+use keyest_proto::{frame, privileged, NUM_JOINTS};
+
+#[test]
+fn batched_single_step_and_sampled_actions_agree() {
+    let model = ActorCritic::new(Variant::Key1, NetworkConfig::cpu(), 11, &Device::Cpu).unwrap();
+    let mut frame_norm = RunningNorm::new(frame::DIM);
+    frame_norm.update(
+        &(0..frame::DIM * 10)
+            .map(|i| (i % 13) as f32 * 0.1)
+            .collect::<Vec<_>>(),
+    );
+    let w = PolicyWeights {
+        model,
+        frame_norm,
+        privileged_norm: RunningNorm::new(privileged::DIM),
+        policy_version: 3,
+    };
+    let policy =
+        Policy::new(PolicyWeights::from_bytes(&w.to_bytes().unwrap(), &Device::Cpu, None).unwrap());
+    let histories: Vec<f32> = (0..3 * HISTORY_DIM)
+        .map(|i| ((i * 7) % 29) as f32 * 0.05 - 0.7)
+        .collect();
+    let batch = policy.act_mean_batch(&histories).unwrap();
+    assert_eq!(batch.len(), 3 * NUM_JOINTS);
+    assert!(batch.iter().all(|a| a.is_finite()));
+    for e in 0..3 {
+        let one = policy
+            .act_one(&histories[e * HISTORY_DIM..(e + 1) * HISTORY_DIM])
+            .unwrap();
+        for k in 0..NUM_JOINTS {
+            assert!((one[k] - batch[e * NUM_JOINTS + k]).abs() < 1e-5);
+        }
+    }
+    // Zero noise gives the mean; unit noise adds exactly one standard deviation.
+    let zero = policy
+        .act_sampled_batch(&histories, &vec![0.0; 3 * NUM_JOINTS])
+        .unwrap();
+    assert_eq!(zero, batch);
+    let unit = policy
+        .act_sampled_batch(&histories, &vec![1.0; 3 * NUM_JOINTS])
+        .unwrap();
+    let std = (NetworkConfig::cpu().init_action_std) as f32;
+    for i in 0..3 * NUM_JOINTS {
+        assert!((unit[i] - batch[i] - std).abs() < 1e-5);
+    }
+    // The normalizer is applied: the same raw history with other statistics acts differently.
+    let mut other = policy.weights.clone();
+    other.frame_norm = RunningNorm::new(frame::DIM);
+    let raw = Policy::new(other).act_mean_batch(&histories).unwrap();
+    assert_ne!(raw, batch);
+}
