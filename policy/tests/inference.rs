@@ -37,13 +37,13 @@ fn batched_single_step_and_sampled_actions_agree() {
     }
     // Zero noise gives the mean; unit noise adds exactly one standard deviation.
     let zero = policy
-        .act_sampled_batch(&histories, &vec![0.0; 3 * NUM_JOINTS])
+        .act_sampled_batch(&histories, &[0.0; 3 * NUM_JOINTS])
         .unwrap();
     assert_eq!(zero, batch);
     let unit = policy
-        .act_sampled_batch(&histories, &vec![1.0; 3 * NUM_JOINTS])
+        .act_sampled_batch(&histories, &[1.0; 3 * NUM_JOINTS])
         .unwrap();
-    let std = (NetworkConfig::cpu().init_action_std) as f32;
+    let std = NetworkConfig::cpu().init_action_std;
     for i in 0..3 * NUM_JOINTS {
         assert!((unit[i] - batch[i] - std).abs() < 1e-5);
     }
