@@ -302,15 +302,14 @@ impl Ppo {
                         None => v.as_tensor().zeros_like(),
                     })
                     .collect::<Result<_>>()?;
-                let mut sq = 0.0f64;
-                for t in &g {
-                    sq += t
-                        .sqr()?
-                        .sum_all()?
-                        .to_dtype(DType::F64)?
-                        .to_scalar::<f64>()?;
-                }
-                let norm = sq.sqrt();
+                let squares = g
+                    .iter()
+                    .map(|t| t.sqr()?.sum_all()?.to_dtype(DType::F64))
+                    .collect::<Result<Vec<_>>>()?;
+                let norm = Tensor::stack(&squares, 0)?
+                    .sum_all()?
+                    .to_scalar::<f64>()?
+                    .sqrt();
                 if norm > self.cfg.max_grad_norm {
                     let s = self.cfg.max_grad_norm / (norm + 1e-6);
                     g = g.iter().map(|t| t * s).collect::<Result<_>>()?;

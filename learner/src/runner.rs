@@ -195,8 +195,6 @@ impl<E: TrainEnv> Runner<E> {
         let log_std: Vec<f32> = self.ppo.model.log_std.as_tensor().to_vec1()?;
         let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
         let mut r = Rollout {
-            num_envs: n,
-            steps,
             log_std: log_std.clone(),
             ..Default::default()
         };

@@ -7,8 +7,6 @@
 /// What one iteration collected.
 #[derive(Debug, Clone, Default)]
 pub struct Rollout {
-    pub num_envs: usize,
-    pub steps: usize,
     /// `T·N × 2450`, normalized.
     pub histories: Vec<f32>,
     /// `T·N × 103`, normalized.

@@ -12,7 +12,7 @@ use crate::normalizer::RunningNorm;
 use crate::variant::Variant;
 use candle_core::{DType, Device, Tensor};
 use keyest_proto::{frame, privileged};
-use std::collections::{BTreeMap, HashMap};
+use std::collections::HashMap;
 use std::path::Path;
 
 pub const FORMAT: &str = "keyest-policy";
@@ -257,15 +257,6 @@ impl PolicyWeights {
             source,
         })?;
         Self::from_bytes(&bytes, device, expect)
-    }
-
-    /// Metadata of the file, for tools.
-    pub fn describe(&self) -> BTreeMap<&'static str, String> {
-        BTreeMap::from([
-            ("variant", self.model.variant.name().to_string()),
-            ("policy_version", self.policy_version.to_string()),
-            ("parameters", self.model.num_parameters().to_string()),
-        ])
     }
 }
 

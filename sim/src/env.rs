@@ -174,7 +174,6 @@ pub struct Env {
     pub last_terms: RewardTerms,
     term_sums: RewardTerms,
     return_sum: f32,
-    episodes_done: usize,
 }
 
 impl Env {
@@ -227,7 +226,6 @@ impl Env {
             last_terms: [0.0; NUM_TERMS],
             term_sums: [0.0; NUM_TERMS],
             return_sum: 0.0,
-            episodes_done: 0,
         };
         env.reset()?;
         Ok(env)
@@ -421,11 +419,12 @@ impl Env {
                 |x0, x1, y0, y1| terrain.max_height_in(x0, x1, y0, y1),
             );
         }
-        if cfg.physics.joint_limit_margin_rad > 0.0 {
-            let state = self.robot.joint_state(&self.world);
+        // The state read here serves the limit update and the first PD substep.
+        let mut first_state = Some(self.robot.joint_state(&self.world));
+        if let (Some(state), true) = (&first_state, cfg.physics.joint_limit_margin_rad > 0.0) {
             self.robot.update_joint_limits(
                 &mut self.world,
-                &state,
+                state,
                 cfg.physics.joint_limit_margin_rad,
                 cfg.policy_dt_s(),
             );
@@ -435,7 +434,9 @@ impl Env {
         let mut force = [[0.0f32; 3]; 2];
         let mut power = 0.0;
         for _ in 0..n {
-            let state = self.robot.joint_state(&self.world);
+            let state = first_state
+                .take()
+                .unwrap_or_else(|| self.robot.joint_state(&self.world));
             let tau = self.robot.pd_torques(&state, target_rad);
             self.robot.apply_torques(&mut self.world, &tau);
             power += tau
@@ -648,7 +649,6 @@ impl Env {
                 &mut self.rng,
             );
         }
-        self.episodes_done += 1;
         self.reset()?;
         Ok(info)
     }

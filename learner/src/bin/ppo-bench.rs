@@ -28,8 +28,6 @@ fn main() -> Result<()> {
         let mut v =
             |len: usize, s: f32| (0..len).map(|_| rng.gen_range(-s..s)).collect::<Vec<f32>>();
         let rollout = Rollout {
-            num_envs: n,
-            steps: 1,
             histories: v(n * HISTORY_DIM, 1.0),
             privileged: v(n * privileged::DIM, 1.0),
             privileged_raw: v(n * privileged::DIM, 1.0),
