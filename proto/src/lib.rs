@@ -6,9 +6,15 @@
 //! named, scaled fields so that the simulator, the learner and the robot agent index the same
 //! float the same way.
 //!
+//! It also owns the cluster's vocabulary: key expressions (`keys`) and the binary wire
+//! messages with their validating decoders (`wire`, over `codec`).
+//!
 //! Does not own: how the values are computed (that is `keyest-sim` for simulation and the robot
-//! agent for hardware) nor wire messages (they come with the cluster).
+//! agent for hardware), nor the transport (Zenoh sessions are `keyest-net`'s).
 
+pub mod codec;
+pub mod keys;
 pub mod layout;
+pub mod wire;
 
 pub use layout::*;

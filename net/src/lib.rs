@@ -1,0 +1,141 @@
+//! keyest-net: opens Zenoh sessions the way every keyest role needs them.
+//!
+//! Peer mode, multicast scouting off, explicit endpoints: on one machine the learner listens
+//! on a loopback port and everyone else connects to it; across hosts (Docker) everyone
+//! connects to a router or to the learner by name (`tcp/learner:7447`), because multicast
+//! scouting does not cross Docker bridges (`shared/notes/zenoh.md`).
+//!
+//! Also owns the small pieces every role shares around the session: a rate-limited warning
+//! for dropped messages, so a flood of bad input cannot flood the log.
+//!
+//! Does not own: key expressions or message encodings (`keyest-proto`), nor any role's logic.
+
+use serde::{Deserialize, Serialize};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+pub use zenoh;
+
+/// Where a session listens and what it connects to (Zenoh locators, `tcp/HOST:PORT`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct NetConfig {
+    /// Endpoints to listen on; empty listens nowhere (a pure client of `connect`).
+    pub listen: Vec<String>,
+    /// Endpoints to connect to (the learner or a router); retried until reachable.
+    pub connect: Vec<String>,
+}
+
+/// The learner's default endpoint on one machine.
+pub const DEFAULT_LEARNER_ENDPOINT: &str = "tcp/127.0.0.1:7447";
+
+#[derive(Debug, thiserror::Error)]
+pub enum NetError {
+    #[error("endpoint {0:?} is not a Zenoh locator like tcp/127.0.0.1:7447")]
+    BadEndpoint(String),
+    #[error("zenoh config {key}: {message}")]
+    Config { key: &'static str, message: String },
+    #[error("cannot open the Zenoh session (listen {listen:?}, connect {connect:?}): {message}")]
+    Open {
+        listen: Vec<String>,
+        connect: Vec<String>,
+        message: String,
+    },
+}
+
+impl NetConfig {
+    /// Applies `KEYEST_ZENOH_LISTEN` / `KEYEST_ZENOH_CONNECT` (comma-separated) when set, as a
+    /// container sets them.
+    pub fn with_env(mut self) -> Self {
+        let list = |v: String| {
+            v.split(',')
+                .map(str::trim)
+                .filter(|s| !s.is_empty())
+                .map(str::to_owned)
+                .collect::<Vec<_>>()
+        };
+        if let Ok(v) = std::env::var("KEYEST_ZENOH_LISTEN") {
+            self.listen = list(v);
+        }
+        if let Ok(v) = std::env::var("KEYEST_ZENOH_CONNECT") {
+            self.connect = list(v);
+        }
+        self
+    }
+
+    fn check(&self) -> Result<(), NetError> {
+        for e in self.listen.iter().chain(&self.connect) {
+            let ok = e
+                .split_once('/')
+                .is_some_and(|(proto, addr)| !proto.is_empty() && addr.contains(':'));
+            if !ok {
+                return Err(NetError::BadEndpoint(e.clone()));
+            }
+        }
+        Ok(())
+    }
+}
+
+fn json_list(v: &[String]) -> String {
+    let items: Vec<String> = v.iter().map(|s| format!("{s:?}")).collect();
+    format!("[{}]", items.join(","))
+}
+
+/// Opens a peer session. Connecting endpoints are retried forever in the background, so a
+/// worker started before its learner simply waits for it.
+pub fn open(cfg: &NetConfig) -> Result<zenoh::Session, NetError> {
+    cfg.check()?;
+    let mut z = zenoh::Config::default();
+    let set = |z: &mut zenoh::Config, key: &'static str, value: &str| {
+        z.insert_json5(key, value).map_err(|e| NetError::Config {
+            key,
+            message: e.to_string(),
+        })
+    };
+    set(&mut z, "mode", "\"peer\"")?;
+    set(&mut z, "scouting/multicast/enabled", "false")?;
+    set(&mut z, "listen/endpoints", &json_list(&cfg.listen))?;
+    set(&mut z, "connect/endpoints", &json_list(&cfg.connect))?;
+    // Keep retrying unreachable peers instead of failing the open (-1: forever).
+    set(&mut z, "connect/timeout_ms", "-1")?;
+    set(&mut z, "connect/exit_on_failure", "false")?;
+    set(&mut z, "listen/exit_on_failure", "true")?;
+    zenoh::open(z).wait().map_err(|e| NetError::Open {
+        listen: cfg.listen.clone(),
+        connect: cfg.connect.clone(),
+        message: e.to_string(),
+    })
+}
+
+/// Prints a warning at most once per `period`, counting what it suppressed in between.
+#[derive(Debug)]
+pub struct RateLimitedLog {
+    period: Duration,
+    last: Option<Instant>,
+    suppressed: u64,
+}
+
+impl RateLimitedLog {
+    pub fn new(period: Duration) -> Self {
+        Self {
+            period,
+            last: None,
+            suppressed: 0,
+        }
+    }
+    pub fn warn(&mut self, what: impl FnOnce() -> String) {
+        let now = Instant::now();
+        if self.last.is_none_or(|t| now - t >= self.period) {
+            let extra = if self.suppressed > 0 {
+                format!(" ({} similar suppressed)", self.suppressed)
+            } else {
+                String::new()
+            };
+            eprintln!("warning: {}{extra}", what());
+            self.last = Some(now);
+            self.suppressed = 0;
+        } else {
+            self.suppressed += 1;
+        }
+    }
+}
