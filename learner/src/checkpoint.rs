@@ -192,3 +192,23 @@ impl Checkpoint {
         })
     }
 }
+
+impl Checkpoint {
+    /// Puts the parameters, Adam moments and learning rate into `ppo` (the caller restores
+    /// normalizers, iteration and anything of its own).
+    pub fn restore_optimization(&self, ppo: &mut crate::ppo::Ppo) -> candle_core::Result<()> {
+        for ((_, dst), (_, src)) in ppo
+            .model
+            .named_parameters()
+            .iter()
+            .zip(self.weights.model.named_parameters().iter())
+        {
+            dst.set(src.as_tensor())?;
+        }
+        ppo.optimizer.first_moment = self.first_moment.clone();
+        ppo.optimizer.second_moment = self.second_moment.clone();
+        ppo.optimizer.step = self.adam_step;
+        ppo.learning_rate = self.learning_rate;
+        Ok(())
+    }
+}

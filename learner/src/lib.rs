@@ -11,10 +11,12 @@
 pub mod checkpoint;
 pub mod config;
 pub mod env;
+pub mod ingest;
 pub mod metrics;
 pub mod optimizer;
 pub mod ppo;
 pub mod runner;
+pub mod service;
 pub mod storage;
 
 pub use config::{PpoConfig, Preset, TrainConfig};

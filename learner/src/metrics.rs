@@ -97,3 +97,61 @@ impl IterationMetrics {
         )
     }
 }
+
+/// What one iteration did, gathered by the runner or the service.
+pub struct IterationInputs<'a> {
+    pub iteration: usize,
+    pub episodes: usize,
+    pub recent: &'a [EpisodeEnd],
+    pub policy_dt_s: f64,
+    pub terrain_levels: &'a [usize],
+    pub stats: UpdateStats,
+    pub samples: usize,
+    pub learning_epochs: usize,
+    pub collect_s: f64,
+    pub learn_s: f64,
+}
+
+impl IterationMetrics {
+    pub fn new(x: IterationInputs) -> Self {
+        let (mean_return, mean_len, timeout_fraction, vel_err, terms) =
+            summarize(x.recent, x.policy_dt_s);
+        let estimate_rms = x
+            .stats
+            .estimation_mse
+            .iter()
+            .map(|(name, mse)| (name.clone(), mse.sqrt() / estimate_scale(name)))
+            .collect();
+        let levels = x.terrain_levels;
+        let samples = x.samples as f64;
+        Self {
+            iteration: x.iteration,
+            episodes: x.episodes,
+            mean_return,
+            mean_episode_length_s: mean_len,
+            timeout_fraction,
+            rms_lin_vel_error_m_s: vel_err,
+            reward_terms: terms,
+            mean_terrain_level: levels.iter().sum::<usize>() as f64 / levels.len().max(1) as f64,
+            estimate_rms,
+            update: x.stats,
+            collection_samples_per_s: samples / x.collect_s.max(1e-9),
+            learning_samples_per_s: samples * x.learning_epochs as f64 / x.learn_s.max(1e-9),
+            wall_time_s: x.collect_s + x.learn_s,
+        }
+    }
+}
+
+/// Scale of an estimate's privileged field (network units per physical unit).
+fn estimate_scale(name: &str) -> f64 {
+    use keyest_policy::Estimate;
+    [
+        Estimate::BaseLinVel,
+        Estimate::FootHeightmap,
+        Estimate::BaseHeight,
+    ]
+    .into_iter()
+    .find(|e| e.name() == name)
+    .map(|e| e.field().scale as f64)
+    .unwrap_or(1.0)
+}

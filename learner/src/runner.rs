@@ -13,12 +13,13 @@
 use crate::checkpoint::{self, Checkpoint, CheckpointError};
 use crate::config::TrainConfig;
 use crate::env::{EpisodeEnd, TrainEnv};
-use crate::metrics::{self, IterationMetrics, EPISODE_WINDOW};
+use crate::metrics::{IterationInputs, IterationMetrics, EPISODE_WINDOW};
 use crate::ppo::{self, Ppo};
 use crate::storage::{gae, Rollout};
 use candle_core::{Device, Tensor};
+use keyest_policy::history::gaussian_log_prob;
 use keyest_policy::networks::HISTORY_DIM;
-use keyest_policy::{ActorCritic, Estimate, PolicyWeights, RunningNorm};
+use keyest_policy::{ActorCritic, Histories, PolicyWeights, RunningNorm};
 use keyest_proto::{frame, privileged, NUM_JOINTS};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
@@ -51,7 +52,7 @@ pub struct Runner<E: TrainEnv> {
     pub iteration: usize,
     pub metrics: Vec<IterationMetrics>,
     rng: Pcg64,
-    histories: Vec<f32>,
+    histories: Histories,
     privileged_now: Vec<f32>,
     recent: VecDeque<EpisodeEnd>,
     policy_dt_s: f64,
@@ -77,7 +78,7 @@ impl<E: TrainEnv> Runner<E> {
             privileged_norm: RunningNorm::new(privileged::DIM),
             iteration: 0,
             metrics: Vec::new(),
-            histories: Vec::new(),
+            histories: Histories::filled(&[]),
             privileged_now: Vec::new(),
             recent: VecDeque::new(),
             policy_dt_s,
@@ -102,19 +103,7 @@ impl<E: TrainEnv> Runner<E> {
     }
 
     fn restore(&mut self, ck: Checkpoint) -> anyhow::Result<()> {
-        for ((_, dst), (_, src)) in self
-            .ppo
-            .model
-            .named_parameters()
-            .iter()
-            .zip(ck.weights.model.named_parameters().iter())
-        {
-            dst.set(src.as_tensor())?;
-        }
-        self.ppo.optimizer.first_moment = ck.first_moment;
-        self.ppo.optimizer.second_moment = ck.second_moment;
-        self.ppo.optimizer.step = ck.adam_step;
-        self.ppo.learning_rate = ck.learning_rate;
+        ck.restore_optimization(&mut self.ppo)?;
         self.frame_norm = ck.weights.frame_norm;
         self.privileged_norm = ck.weights.privileged_norm;
         self.iteration = ck.iteration;
@@ -134,15 +123,7 @@ impl<E: TrainEnv> Runner<E> {
     }
 
     fn refill_histories(&mut self) {
-        let frames = self.env.frames();
-        let n = self.env.num_envs();
-        self.histories = Vec::with_capacity(n * HISTORY_DIM);
-        for e in 0..n {
-            let f = &frames[e * frame::DIM..(e + 1) * frame::DIM];
-            for _ in 0..frame::HISTORY_LEN {
-                self.histories.extend_from_slice(f);
-            }
-        }
+        self.histories = Histories::filled(&self.env.frames());
         self.privileged_now = self.env.privileged();
     }
 
@@ -164,7 +145,7 @@ impl<E: TrainEnv> Runner<E> {
     fn evaluate(&self) -> anyhow::Result<Evaluation> {
         let n = self.env.num_envs();
         let dev = self.device();
-        let mut h = self.histories.clone();
+        let mut h = self.histories.as_slice().to_vec();
         self.frame_norm.normalize_in_place(&mut h);
         let mut p = self.privileged_now.clone();
         self.privileged_norm.normalize_in_place(&mut p);
@@ -198,8 +179,6 @@ impl<E: TrainEnv> Runner<E> {
             log_std: log_std.clone(),
             ..Default::default()
         };
-        let log_norm: f32 =
-            log_std.iter().sum::<f32>() + 0.5 * (std::f32::consts::TAU).ln() * NUM_JOINTS as f32;
         for _ in 0..steps {
             let Evaluation {
                 histories: h,
@@ -209,14 +188,13 @@ impl<E: TrainEnv> Runner<E> {
             } = self.evaluate()?;
             let mut actions = vec![0.0f32; n * NUM_JOINTS];
             let mut log_probs = vec![0.0f32; n];
+            let mut z = [0.0f32; NUM_JOINTS];
             for e in 0..n {
-                let mut lp = -log_norm;
                 for k in 0..NUM_JOINTS {
-                    let z = ppo::standard_normal(&mut self.rng);
-                    actions[e * NUM_JOINTS + k] = mean[e * NUM_JOINTS + k] + std[k] * z;
-                    lp -= 0.5 * z * z;
+                    z[k] = ppo::standard_normal(&mut self.rng);
+                    actions[e * NUM_JOINTS + k] = mean[e * NUM_JOINTS + k] + std[k] * z[k];
                 }
-                log_probs[e] = lp;
+                log_probs[e] = gaussian_log_prob(&z, &log_std);
             }
             r.privileged_raw.extend_from_slice(&self.privileged_now);
             let t = self.env.step(&actions)?;
@@ -235,19 +213,8 @@ impl<E: TrainEnv> Runner<E> {
             r.rewards.extend_from_slice(&rewards);
             r.dones
                 .extend((0..n).map(|e| t.terminated[e] || t.truncated[e]));
-            // Shift histories; a new episode starts from its first frame repeated.
-            for e in 0..n {
-                let f = &t.frames[e * frame::DIM..(e + 1) * frame::DIM];
-                let hist = &mut self.histories[e * HISTORY_DIM..(e + 1) * HISTORY_DIM];
-                if t.terminated[e] || t.truncated[e] {
-                    for k in 0..frame::HISTORY_LEN {
-                        hist[k * frame::DIM..(k + 1) * frame::DIM].copy_from_slice(f);
-                    }
-                } else {
-                    hist.copy_within(frame::DIM.., 0);
-                    hist[HISTORY_DIM - frame::DIM..].copy_from_slice(f);
-                }
-            }
+            let restart: Vec<bool> = (0..n).map(|e| t.terminated[e] || t.truncated[e]).collect();
+            self.histories.push(&t.frames, &restart);
             self.frame_norm.update(&t.frames);
             self.privileged_norm.update(&t.privileged);
             self.privileged_now = t.privileged;
@@ -283,33 +250,19 @@ impl<E: TrainEnv> Runner<E> {
         let stats = self.ppo.update(&rollout, &mut self.rng)?;
         let t_learn = t1.elapsed().as_secs_f64();
         self.iteration += 1;
-        let samples = rollout.len() as f64;
-        let (mean_return, mean_len, timeout_fraction, vel_err, terms) =
-            metrics::summarize(self.recent.make_contiguous(), self.policy_dt_s);
         let levels = self.env.terrain_levels();
-        let estimate_rms = stats
-            .estimation_mse
-            .iter()
-            .map(|(name, mse)| {
-                let scale = estimate_scale(name);
-                (name.clone(), mse.sqrt() / scale)
-            })
-            .collect();
-        let m = IterationMetrics {
+        let m = IterationMetrics::new(IterationInputs {
             iteration: self.iteration,
             episodes: self.recent.len().saturating_sub(episodes_before),
-            mean_return,
-            mean_episode_length_s: mean_len,
-            timeout_fraction,
-            rms_lin_vel_error_m_s: vel_err,
-            reward_terms: terms,
-            mean_terrain_level: levels.iter().sum::<usize>() as f64 / levels.len().max(1) as f64,
-            estimate_rms,
-            update: stats,
-            collection_samples_per_s: samples / t_collect,
-            learning_samples_per_s: samples * self.cfg.ppo.learning_epochs as f64 / t_learn,
-            wall_time_s: t_collect + t_learn,
-        };
+            recent: self.recent.make_contiguous(),
+            policy_dt_s: self.policy_dt_s,
+            terrain_levels: &levels,
+            stats,
+            samples: rollout.len(),
+            learning_epochs: self.cfg.ppo.learning_epochs,
+            collect_s: t_collect,
+            learn_s: t_learn,
+        });
         self.metrics.push(m);
         if self.iteration.is_multiple_of(self.cfg.checkpoint_every) {
             self.cut_episodes()?;
@@ -335,17 +288,4 @@ impl<E: TrainEnv> Runner<E> {
         };
         checkpoint::save(dir, &ck)
     }
-}
-
-/// Scale of an estimate's privileged field (network units per physical unit).
-fn estimate_scale(name: &str) -> f64 {
-    [
-        Estimate::BaseLinVel,
-        Estimate::FootHeightmap,
-        Estimate::BaseHeight,
-    ]
-    .into_iter()
-    .find(|e| e.name() == name)
-    .map(|e| e.field().scale as f64)
-    .unwrap_or(1.0)
 }

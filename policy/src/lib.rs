@@ -7,12 +7,14 @@
 //! Does not own: how the networks are trained (`keyest-learner`), nor the observation layout
 //! (`keyest-proto`). CPU by default; the `cuda` feature builds candle with CUDA.
 
+pub mod history;
 pub mod inference;
 pub mod networks;
 pub mod normalizer;
 pub mod variant;
 pub mod weights;
 
+pub use history::Histories;
 pub use inference::Policy;
 pub use networks::{ActorCritic, NetworkConfig};
 pub use normalizer::RunningNorm;

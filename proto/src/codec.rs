@@ -235,11 +235,14 @@ impl<'a> Reader<'a> {
                 actual: n,
             });
         }
-        let b = self.take(field, n.checked_mul(4).ok_or(DecodeError::Truncated {
+        let b = self.take(
             field,
-            need: usize::MAX,
-            have: 0,
-        })?)?;
+            n.checked_mul(4).ok_or(DecodeError::Truncated {
+                field,
+                need: usize::MAX,
+                have: 0,
+            })?,
+        )?;
         let v: Vec<f32> = b
             .chunks_exact(4)
             .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
@@ -254,7 +257,11 @@ impl<'a> Reader<'a> {
         Ok(v)
     }
     /// Exactly `expected` 0/1 flags.
-    pub fn flags(&mut self, field: &'static str, expected: usize) -> Result<Vec<bool>, DecodeError> {
+    pub fn flags(
+        &mut self,
+        field: &'static str,
+        expected: usize,
+    ) -> Result<Vec<bool>, DecodeError> {
         let n = self.u32(field)? as usize;
         if n != expected {
             return Err(DecodeError::ShapeMismatch {

@@ -155,7 +155,12 @@ impl TrajectoryChunk {
         let learner_session = r.u64("learner_session")?;
         let policy_version = r.u64("policy_version")?;
         let n = in_range("num_envs", r.u32("num_envs")? as usize, 1, MAX_CHUNK_ENVS)?;
-        let t = in_range("num_steps", r.u32("num_steps")? as usize, 1, MAX_CHUNK_STEPS)?;
+        let t = in_range(
+            "num_steps",
+            r.u32("num_steps")? as usize,
+            1,
+            MAX_CHUNK_STEPS,
+        )?;
         in_range("num_envs × num_steps", n * t, 1, MAX_CHUNK_SAMPLES)?;
         let log_std = r.f32s("log_std", NUM_JOINTS)?;
         let history_before = r.f32s("history_before", n * HISTORY_BEFORE * frame::DIM)?;

@@ -5,7 +5,11 @@ use keyest_proto::wire::*;
 use keyest_proto::{frame, privileged, NUM_JOINTS};
 
 fn chunk(n: usize, t: usize) -> TrajectoryChunk {
-    let f = |len: usize, k: f32| (0..len).map(|i| (i as f32 * 0.37 + k).sin()).collect::<Vec<_>>();
+    let f = |len: usize, k: f32| {
+        (0..len)
+            .map(|i| (i as f32 * 0.37 + k).sin())
+            .collect::<Vec<_>>()
+    };
     let mut terminated = vec![false; n * t];
     let mut truncated = vec![false; n * t];
     terminated[1] = true;
@@ -41,7 +45,12 @@ fn chunk(n: usize, t: usize) -> TrajectoryChunk {
 
 /// Byte offset of the first float of the `frames` array in an encoded chunk.
 fn frames_offset(c: &TrajectoryChunk) -> usize {
-    HEADER_LEN + 2 + c.worker_id.len() + 8 * 3 + 4 * 2 + (4 + 4 * NUM_JOINTS)
+    HEADER_LEN
+        + 2
+        + c.worker_id.len()
+        + 8 * 3
+        + 4 * 2
+        + (4 + 4 * NUM_JOINTS)
         + (4 + 4 * c.history_before.len())
         + 4
 }
@@ -60,23 +69,39 @@ fn chunk_refusals_name_the_field() {
     let c = chunk(2, 4);
     let bytes = c.encode();
     // Truncated anywhere.
-    for cut in [0, 3, HEADER_LEN, HEADER_LEN + 5, bytes.len() / 2, bytes.len() - 1] {
+    for cut in [
+        0,
+        3,
+        HEADER_LEN,
+        HEADER_LEN + 5,
+        bytes.len() / 2,
+        bytes.len() - 1,
+    ] {
         let e = TrajectoryChunk::decode(&bytes[..cut]).unwrap_err();
         assert!(matches!(e, DecodeError::Truncated { .. }), "cut {cut}: {e}");
     }
     // Wrong magic, version, kind.
     let mut b = bytes.clone();
     b[0] = b'X';
-    assert!(matches!(TrajectoryChunk::decode(&b), Err(DecodeError::BadMagic(_))));
+    assert!(matches!(
+        TrajectoryChunk::decode(&b),
+        Err(DecodeError::BadMagic(_))
+    ));
     let mut b = bytes.clone();
     b[4] = 9;
     assert_eq!(
         TrajectoryChunk::decode(&b).unwrap_err(),
-        DecodeError::UnknownVersion { got: 9, supported: 1 }
+        DecodeError::UnknownVersion {
+            got: 9,
+            supported: 1
+        }
     );
     assert!(matches!(
         WeightsMessage::decode(&bytes),
-        Err(DecodeError::WrongKind { expected: 2, got: 1 })
+        Err(DecodeError::WrongKind {
+            expected: 2,
+            got: 1
+        })
     ));
     // NaN in a frame.
     let mut b = bytes.clone();
@@ -84,24 +109,56 @@ fn chunk_refusals_name_the_field() {
     b[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
     let e = TrajectoryChunk::decode(&b).unwrap_err();
     assert!(
-        matches!(e, DecodeError::NonFinite { field: "frames", index: 7, .. }),
+        matches!(
+            e,
+            DecodeError::NonFinite {
+                field: "frames",
+                index: 7,
+                ..
+            }
+        ),
         "{e}"
     );
     // Infinity in a reward.
     let mut bad = c.clone();
     bad.rewards[3] = f32::INFINITY;
     let e = TrajectoryChunk::decode(&bad.encode()).unwrap_err();
-    assert!(matches!(e, DecodeError::NonFinite { field: "rewards", index: 3, .. }));
+    assert!(matches!(
+        e,
+        DecodeError::NonFinite {
+            field: "rewards",
+            index: 3,
+            ..
+        }
+    ));
     // Shapes that disagree with num_envs × num_steps.
     let mut bad = c.clone();
     bad.privileged.pop();
     let e = TrajectoryChunk::decode(&bad.encode()).unwrap_err();
-    assert!(matches!(e, DecodeError::ShapeMismatch { field: "privileged", .. }), "{e}");
+    assert!(
+        matches!(
+            e,
+            DecodeError::ShapeMismatch {
+                field: "privileged",
+                ..
+            }
+        ),
+        "{e}"
+    );
     // Implausible sizes.
     let mut bad = c.clone();
     bad.num_envs = MAX_CHUNK_ENVS + 1;
     let e = TrajectoryChunk::decode(&bad.encode()).unwrap_err();
-    assert!(matches!(e, DecodeError::Implausible { field: "num_envs", .. }), "{e}");
+    assert!(
+        matches!(
+            e,
+            DecodeError::Implausible {
+                field: "num_envs",
+                ..
+            }
+        ),
+        "{e}"
+    );
     // Both done flags at once, an episode on a missing env, a bad id, trailing bytes.
     let mut bad = c.clone();
     bad.terminated[0] = true;
@@ -110,14 +167,29 @@ fn chunk_refusals_name_the_field() {
     let mut bad = c.clone();
     bad.episodes[0].env = 2;
     let e = TrajectoryChunk::decode(&bad.encode()).unwrap_err();
-    assert!(matches!(e, DecodeError::Implausible { field: "episode.env", .. }));
+    assert!(matches!(
+        e,
+        DecodeError::Implausible {
+            field: "episode.env",
+            ..
+        }
+    ));
     let mut bad = c.clone();
     bad.worker_id = "a/b".into();
     let e = TrajectoryChunk::decode(&bad.encode()).unwrap_err();
-    assert!(matches!(e, DecodeError::Implausible { field: "worker_id", .. }));
+    assert!(matches!(
+        e,
+        DecodeError::Implausible {
+            field: "worker_id",
+            ..
+        }
+    ));
     let mut b = bytes.clone();
     b.push(0);
-    assert_eq!(TrajectoryChunk::decode(&b).unwrap_err(), DecodeError::TrailingBytes(1));
+    assert_eq!(
+        TrajectoryChunk::decode(&b).unwrap_err(),
+        DecodeError::TrailingBytes(1)
+    );
 }
 
 #[test]
@@ -129,7 +201,13 @@ fn hostile_counts_do_not_allocate() {
     b[at..at + 4].copy_from_slice(&(MAX_CHUNK_ENVS as u32).to_le_bytes());
     b[at + 4..at + 8].copy_from_slice(&16u32.to_le_bytes());
     let e = TrajectoryChunk::decode(&b).unwrap_err();
-    assert!(matches!(e, DecodeError::ShapeMismatch { .. } | DecodeError::Truncated { .. }), "{e}");
+    assert!(
+        matches!(
+            e,
+            DecodeError::ShapeMismatch { .. } | DecodeError::Truncated { .. }
+        ),
+        "{e}"
+    );
 }
 
 #[test]
@@ -141,12 +219,18 @@ fn weights_message_checks_its_hash() {
     let mut bad = b.clone();
     let last = bad.len() - 1;
     bad[last] ^= 0xFF;
-    assert_eq!(WeightsMessage::decode(&bad).unwrap_err(), DecodeError::ShaMismatch);
+    assert_eq!(
+        WeightsMessage::decode(&bad).unwrap_err(),
+        DecodeError::ShaMismatch
+    );
     let mut bad = m.clone();
     bad.variant = "no such/variant".into();
     assert!(matches!(
         WeightsMessage::decode(&bad.encode()),
-        Err(DecodeError::Implausible { field: "variant", .. })
+        Err(DecodeError::Implausible {
+            field: "variant",
+            ..
+        })
     ));
 }
 
@@ -165,13 +249,19 @@ fn robot_messages_round_trip_and_refuse_implausible_values() {
     bad.joint_vel_rad_s[4] = 1e6;
     assert!(matches!(
         RobotState::decode(&bad.encode()),
-        Err(DecodeError::Implausible { field: "joint_vel_rad_s", .. })
+        Err(DecodeError::Implausible {
+            field: "joint_vel_rad_s",
+            ..
+        })
     ));
     let mut bad = s.clone();
     bad.projected_gravity[2] = f32::NAN;
     assert!(matches!(
         RobotState::decode(&bad.encode()),
-        Err(DecodeError::NonFinite { field: "projected_gravity", .. })
+        Err(DecodeError::NonFinite {
+            field: "projected_gravity",
+            ..
+        })
     ));
 
     let j = JointTargets {
@@ -195,7 +285,10 @@ fn robot_messages_round_trip_and_refuse_implausible_values() {
     };
     assert!(matches!(
         CmdVel::decode(&bad.encode()),
-        Err(DecodeError::Implausible { field: "lin_vel_x_m_s", .. })
+        Err(DecodeError::Implausible {
+            field: "lin_vel_x_m_s",
+            ..
+        })
     ));
 }
 

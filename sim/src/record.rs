@@ -28,21 +28,28 @@ pub enum RecordError {
     Mcap(#[from] mcap::McapError),
     #[error("JSON encoding failed: {0}")]
     Json(#[from] serde_json::Error),
+    #[error("no MCAP channel {0:?} was declared")]
+    UnknownChannel(String),
 }
 
 const FRAME_TRANSFORMS_SCHEMA: &str = r#"{"type":"object","properties":{"transforms":{"type":"array","items":{"type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"parent_frame_id":{"type":"string"},"child_frame_id":{"type":"string"},"translation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"rotation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}}"#;
 const OBJECT_SCHEMA: &str = r#"{"type":"object"}"#;
 
-/// Writes one env's steps to an MCAP file.
-pub struct Recorder {
+/// An MCAP file of JSON channels with JSON-schema schemas (what Foxglove plots without
+/// plugins). The simulator's recorder, the learner's metrics and the robot agent's telemetry
+/// all write through it.
+pub struct JsonMcap {
     writer: mcap::Writer<BufWriter<File>>,
-    channels: BTreeMap<&'static str, u16>,
+    channels: BTreeMap<String, u16>,
     sequence: u32,
 }
 
-impl Recorder {
-    /// Creates the file and declares the channels.
-    pub fn create(path: &Path) -> Result<Self, RecordError> {
+/// A generic object schema for channels whose fields are self-describing.
+pub const OBJECT_SCHEMA_JSON: &str = OBJECT_SCHEMA;
+
+impl JsonMcap {
+    /// Creates the file and declares `(topic, schema name, JSON schema)` channels.
+    pub fn create(path: &Path, channels: &[(&str, &str, &str)]) -> Result<Self, RecordError> {
         let file = File::create(path).map_err(|source| RecordError::Create {
             path: path.display().to_string(),
             source,
@@ -50,32 +57,31 @@ impl Recorder {
         let mut writer = mcap::WriteOptions::new()
             .profile("")
             .create(BufWriter::new(file))?;
-        let mut channels = BTreeMap::new();
-        for (topic, schema_name, schema) in [
-            ("/tf", "foxglove.FrameTransforms", FRAME_TRANSFORMS_SCHEMA),
-            ("/joint_states", "keyest.JointStates", OBJECT_SCHEMA),
-            ("/rewards", "keyest.RewardTerms", OBJECT_SCHEMA),
-            ("/base", "keyest.BaseState", OBJECT_SCHEMA),
-        ] {
+        let mut ids = BTreeMap::new();
+        for (topic, schema_name, schema) in channels {
             let schema_id = writer.add_schema(schema_name, "jsonschema", schema.as_bytes())?;
             let id = writer.add_channel(schema_id, topic, "json", &BTreeMap::new())?;
-            channels.insert(topic, id);
+            ids.insert(topic.to_string(), id);
         }
         Ok(Self {
             writer,
-            channels,
+            channels: ids,
             sequence: 0,
         })
     }
 
-    fn write(
+    /// Writes one message on a declared channel at `t_ns` (log and publish time).
+    pub fn write(
         &mut self,
-        topic: &'static str,
+        topic: &str,
         t_ns: u64,
         value: &serde_json::Value,
     ) -> Result<(), RecordError> {
         let data = serde_json::to_vec(value)?;
-        let channel_id = self.channels[topic];
+        let channel_id = *self
+            .channels
+            .get(topic)
+            .ok_or_else(|| RecordError::UnknownChannel(topic.to_string()))?;
         self.writer.write_to_known_channel(
             &MessageHeader {
                 channel_id,
@@ -85,7 +91,50 @@ impl Recorder {
             },
             &data,
         )?;
+        self.sequence = self.sequence.wrapping_add(1);
         Ok(())
+    }
+
+    /// Flushes what is written so far (a reader of a live file sees complete chunks).
+    pub fn flush(&mut self) -> Result<(), RecordError> {
+        self.writer.flush()?;
+        Ok(())
+    }
+
+    /// Writes the summary and closes the file.
+    pub fn finish(mut self) -> Result<(), RecordError> {
+        self.writer.finish()?;
+        Ok(())
+    }
+}
+
+/// Writes one env's steps to an MCAP file.
+pub struct Recorder {
+    mcap: JsonMcap,
+}
+
+impl Recorder {
+    /// Creates the file and declares the channels.
+    pub fn create(path: &Path) -> Result<Self, RecordError> {
+        let mcap = JsonMcap::create(
+            path,
+            &[
+                ("/tf", "foxglove.FrameTransforms", FRAME_TRANSFORMS_SCHEMA),
+                ("/joint_states", "keyest.JointStates", OBJECT_SCHEMA),
+                ("/rewards", "keyest.RewardTerms", OBJECT_SCHEMA),
+                ("/base", "keyest.BaseState", OBJECT_SCHEMA),
+            ],
+        )?;
+        Ok(Self { mcap })
+    }
+
+    fn write(
+        &mut self,
+        topic: &'static str,
+        t_ns: u64,
+        value: &serde_json::Value,
+    ) -> Result<(), RecordError> {
+        self.mcap.write(topic, t_ns, value)
     }
 
     /// Records the env's state after a step at simulated time `t_s`.
@@ -152,13 +201,11 @@ impl Recorder {
                 "foot_force_n": env.foot_force_n,
             }),
         )?;
-        self.sequence += 1;
         Ok(())
     }
 
     /// Writes the summary and closes the file.
-    pub fn finish(mut self) -> Result<(), RecordError> {
-        self.writer.finish()?;
-        Ok(())
+    pub fn finish(self) -> Result<(), RecordError> {
+        self.mcap.finish()
     }
 }

@@ -1,0 +1,143 @@
+//! One chunk of experience: `T` steps of the vectorized env under the held policy, sampled
+//! actions `a = μ + σ·z` with their behaviour log-probs, recorded in the chunk layout of
+//! `keyest_proto::wire::TrajectoryChunk`. Episodes run across chunks (the envs auto-reset);
+//! each chunk carries the 49 frames before it so the learner rebuilds the same histories.
+
+use crate::config::WorkerConfig;
+use keyest_policy::history::gaussian_log_prob;
+use keyest_policy::{Histories, Policy, PolicyWeights};
+use keyest_proto::wire::{EpisodeSummary, TrajectoryChunk};
+use keyest_proto::NUM_JOINTS;
+use keyest_sim::VecEnv;
+use rand::{Rng, SeedableRng};
+use rand_distr::StandardNormal;
+use rand_pcg::Pcg64;
+use std::time::Instant;
+
+pub struct Collector {
+    env: VecEnv,
+    histories: Histories,
+    privileged_now: Vec<f32>,
+    policy: Option<Policy>,
+    learner_session: u64,
+    rng: Pcg64,
+    sequence: u64,
+    steps: usize,
+    /// Samples per second of the last chunk (simulation and inference).
+    pub last_samples_per_s: f64,
+}
+
+impl Collector {
+    pub fn new(env: VecEnv, cfg: &WorkerConfig) -> Self {
+        let histories = Histories::filled(&env.frames());
+        let privileged_now = env.privileged();
+        let id_hash = cfg
+            .worker_id
+            .bytes()
+            .fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+                (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
+            });
+        Self {
+            env,
+            histories,
+            privileged_now,
+            policy: None,
+            learner_session: 0,
+            rng: Pcg64::seed_from_u64(cfg.seed ^ id_hash),
+            sequence: 0,
+            steps: cfg.steps_per_chunk,
+            last_samples_per_s: 0.0,
+        }
+    }
+
+    /// Swaps in new weights (between chunks; episodes carry on).
+    pub fn set_policy(&mut self, weights: PolicyWeights, learner_session: u64) {
+        self.policy = Some(Policy::new(weights));
+        self.learner_session = learner_session;
+    }
+
+    pub fn policy_version(&self) -> Option<u64> {
+        self.policy.as_ref().map(|p| p.weights.policy_version)
+    }
+
+    /// Collects one chunk with the held policy.
+    pub fn collect_chunk(&mut self, worker_id: &str) -> anyhow::Result<TrajectoryChunk> {
+        let policy = self
+            .policy
+            .as_ref()
+            .ok_or_else(|| anyhow::anyhow!("no weights held yet"))?;
+        let started = Instant::now();
+        let n = self.env.len();
+        let t_len = self.steps;
+        let log_std: Vec<f32> = policy.weights.model.log_std.as_tensor().to_vec1()?;
+        let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
+        let history_before = self.histories.before();
+        let mut frames = self.env.frames();
+        let mut privileged = self.privileged_now.clone();
+        frames.reserve(t_len * frames.len());
+        privileged.reserve(t_len * privileged.len());
+        let mut actions = Vec::with_capacity(t_len * n * NUM_JOINTS);
+        let mut action_means = Vec::with_capacity(t_len * n * NUM_JOINTS);
+        let mut log_probs = Vec::with_capacity(t_len * n);
+        let mut rewards = Vec::with_capacity(t_len * n);
+        let mut terminated = Vec::with_capacity(t_len * n);
+        let mut truncated = Vec::with_capacity(t_len * n);
+        let mut episodes = Vec::new();
+        let mut z = [0.0f32; NUM_JOINTS];
+        for _ in 0..t_len {
+            let means = policy.act_mean_batch(self.histories.as_slice())?;
+            let mut step_actions = vec![0.0f32; n * NUM_JOINTS];
+            for e in 0..n {
+                for k in 0..NUM_JOINTS {
+                    z[k] = self.rng.sample(StandardNormal);
+                    step_actions[e * NUM_JOINTS + k] = means[e * NUM_JOINTS + k] + std[k] * z[k];
+                }
+                log_probs.push(gaussian_log_prob(&z, &log_std));
+            }
+            let s = self.env.step(&step_actions)?;
+            let restart: Vec<bool> = (0..n).map(|e| s.terminated[e] || s.truncated[e]).collect();
+            self.histories.push(&s.frames, &restart);
+            frames.extend_from_slice(&s.frames);
+            privileged.extend_from_slice(&s.privileged);
+            actions.extend_from_slice(&step_actions);
+            action_means.extend_from_slice(&means);
+            rewards.extend_from_slice(&s.rewards);
+            terminated.extend_from_slice(&s.terminated);
+            truncated.extend_from_slice(&s.truncated);
+            for (env, info) in s.episodes {
+                episodes.push(EpisodeSummary {
+                    env: env as u32,
+                    return_sum: info.return_sum,
+                    length_steps: info.length_steps as u32,
+                    timed_out: info.reason.is_truncation(),
+                    rms_lin_vel_error_m_s: info.rms_lin_vel_error_m_s,
+                    terrain_level: info.terrain_level as u32,
+                    term_sums: info.term_sums.to_vec(),
+                });
+            }
+            self.privileged_now = s.privileged;
+        }
+        self.last_samples_per_s = (n * t_len) as f64 / started.elapsed().as_secs_f64().max(1e-9);
+        let chunk = TrajectoryChunk {
+            worker_id: worker_id.to_string(),
+            sequence: self.sequence,
+            learner_session: self.learner_session,
+            policy_version: policy.weights.policy_version,
+            num_envs: n,
+            num_steps: t_len,
+            log_std,
+            history_before,
+            frames,
+            privileged,
+            actions,
+            action_means,
+            log_probs,
+            rewards,
+            terminated,
+            truncated,
+            episodes,
+        };
+        self.sequence += 1;
+        Ok(chunk)
+    }
+}

@@ -1,0 +1,115 @@
+//! The worker's settings: a TOML file, then flags, then `KEYEST_*` environment variables (as a
+//! container sets them), each overriding the one before.
+
+use keyest_net::NetConfig;
+use keyest_sim::config::{SimConfig, TerrainKind};
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WorkerConfig {
+    /// Run name (the `<run>` of every key).
+    pub run: String,
+    /// This worker's id (a key chunk: `[A-Za-z0-9_-]`).
+    pub worker_id: String,
+    pub net: NetConfig,
+    /// Parallel environments (64 envs × 48 steps is the CPU preset's iteration).
+    pub num_envs: usize,
+    /// Policy steps per env per chunk (lab: 48, the trainer's steps per iteration).
+    pub steps_per_chunk: usize,
+    /// Seed of the envs and the action noise.
+    pub seed: u64,
+    /// Simulator config (TOML); keyest-sim's defaults when absent.
+    pub sim_config: Option<PathBuf>,
+    /// Overrides the simulator config's ground: flat or curriculum.
+    pub terrain: Option<String>,
+}
+
+impl Default for WorkerConfig {
+    fn default() -> Self {
+        Self {
+            run: "local".into(),
+            worker_id: "worker-0".into(),
+            net: NetConfig {
+                listen: vec![],
+                connect: vec![keyest_net::DEFAULT_LEARNER_ENDPOINT.into()],
+            },
+            num_envs: 32,
+            steps_per_chunk: 48,
+            seed: 1,
+            sim_config: None,
+            terrain: None,
+        }
+    }
+}
+
+impl WorkerConfig {
+    pub fn from_file(path: &std::path::Path) -> Result<Self, keyest_sim::config::ConfigError> {
+        keyest_sim::config::read_toml(path)
+    }
+
+    /// Applies `KEYEST_RUN`, `KEYEST_WORKER_ID`, `KEYEST_NUM_ENVS`, `KEYEST_SEED` and the
+    /// session's `KEYEST_ZENOH_*` when set.
+    pub fn with_env(mut self) -> Result<Self, String> {
+        let var = |k: &str| std::env::var(k).ok();
+        if let Some(v) = var("KEYEST_RUN") {
+            self.run = v;
+        }
+        if let Some(v) = var("KEYEST_WORKER_ID") {
+            self.worker_id = v;
+        }
+        if let Some(v) = var("KEYEST_NUM_ENVS") {
+            self.num_envs = v
+                .parse()
+                .map_err(|_| format!("KEYEST_NUM_ENVS={v:?} is not a count"))?;
+        }
+        if let Some(v) = var("KEYEST_SEED") {
+            self.seed = v
+                .parse()
+                .map_err(|_| format!("KEYEST_SEED={v:?} is not an integer"))?;
+        }
+        self.net = self.net.with_env();
+        Ok(self)
+    }
+
+    pub fn validate(&self) -> Result<(), String> {
+        keyest_proto::keys::check_chunk("run name", &self.run)?;
+        keyest_proto::keys::check_chunk("worker id", &self.worker_id)?;
+        let w = keyest_proto::wire::MAX_CHUNK_ENVS;
+        if self.num_envs == 0 || self.num_envs > w {
+            return Err(format!("num_envs = {} must be in 1..={w}", self.num_envs));
+        }
+        let s = keyest_proto::wire::MAX_CHUNK_STEPS;
+        if self.steps_per_chunk == 0 || self.steps_per_chunk > s {
+            return Err(format!(
+                "steps_per_chunk = {} must be in 1..={s}",
+                self.steps_per_chunk
+            ));
+        }
+        let m = keyest_proto::wire::MAX_CHUNK_SAMPLES;
+        if self.num_envs * self.steps_per_chunk > m {
+            return Err(format!(
+                "num_envs × steps_per_chunk = {} exceeds a chunk's {m} samples",
+                self.num_envs * self.steps_per_chunk
+            ));
+        }
+        Ok(())
+    }
+
+    /// The simulator config this worker runs.
+    pub fn sim_config(&self) -> anyhow::Result<SimConfig> {
+        let mut sim = match &self.sim_config {
+            Some(p) => SimConfig::from_file(p)?,
+            None => SimConfig::default(),
+        };
+        match self.terrain.as_deref() {
+            Some("flat") => sim.terrain.kind = TerrainKind::Flat,
+            Some("curriculum") => sim.terrain.kind = TerrainKind::Curriculum,
+            Some(other) => anyhow::bail!("unknown terrain {other:?}: flat or curriculum"),
+            None => {}
+        }
+        sim.validate()?;
+        Ok(sim)
+    }
+}

@@ -1,0 +1,594 @@
+//! The learner as a Zenoh service: trajectory chunks in, weights and metrics out.
+//!
+//! Threads: Zenoh's callbacks only decode keys and queue bytes (they never block: a full
+//! queue drops and counts); the caller's thread validates chunks, assembles iterations of at
+//! least `num_envs × steps_per_env` samples, runs PPO and publishes. Shared state for the live
+//! queries sits behind one mutex held for microseconds.
+//!
+//! Versions: the weights published after iteration `k` are version `k`. Each learner start
+//! draws a session id that weights and chunks carry, so after a restart chunks made with the
+//! previous session's weights are dropped (counted as `other_session`) instead of being
+//! mistaken for the resumed run's versions.
+
+use crate::checkpoint::{self, Checkpoint};
+use crate::config::TrainConfig;
+use crate::env::EpisodeEnd;
+use crate::ingest;
+use crate::metrics::{IterationInputs, IterationMetrics, EPISODE_WINDOW};
+use crate::ppo::Ppo;
+use anyhow::{Context, Result};
+use keyest_net::{zenoh, NetConfig, RateLimitedLog};
+use keyest_policy::{ActorCritic, PolicyWeights, RunningNorm};
+use keyest_proto::codec::DecodeError;
+use keyest_proto::keys;
+use keyest_proto::wire::{TrajectoryChunk, WeightsMessage};
+use keyest_proto::{frame, privileged};
+use rand::SeedableRng;
+use rand_pcg::Pcg64;
+use serde::{Deserialize, Serialize};
+use std::collections::{BTreeMap, VecDeque};
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+use zenoh::qos::CongestionControl;
+use zenoh::Wait;
+
+/// The service's settings (a TOML file, flags and `KEYEST_*` environment variables).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServiceConfig {
+    /// Run name: the `<run>` of every key, and `runs/<run>/` on disk.
+    pub run: String,
+    pub net: NetConfig,
+    /// The training run (its own file, `--train-config`; written to `runs/<run>/train.toml`).
+    #[serde(skip)]
+    pub train: TrainConfig,
+    /// Chunks older than this many versions are dropped (DESIGN.md: 1).
+    pub max_policy_lag: u64,
+    pub runs_dir: PathBuf,
+    /// Continue from `runs/<run>/checkpoints/latest`.
+    pub resume: bool,
+    /// Policy period of the workers' simulator (episode lengths in metrics), s.
+    pub policy_dt_s: f64,
+    /// Chunks waiting to be validated before the queue drops (each is a few MB).
+    pub queue_chunks: usize,
+    /// Stop after this many minutes (0: no limit).
+    pub minutes: f64,
+}
+
+impl Default for ServiceConfig {
+    fn default() -> Self {
+        Self {
+            run: "local".into(),
+            net: NetConfig {
+                listen: vec![keyest_net::DEFAULT_LEARNER_ENDPOINT.into()],
+                connect: vec![],
+            },
+            train: TrainConfig::preset(crate::Preset::Cpu, keyest_policy::Variant::Key2),
+            max_policy_lag: 1,
+            runs_dir: "runs".into(),
+            resume: false,
+            policy_dt_s: 0.01,
+            queue_chunks: 64,
+            minutes: 0.0,
+        }
+    }
+}
+
+/// One worker as the learner sees it.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct WorkerStats {
+    /// Liveliness token present now.
+    pub alive: bool,
+    pub joins: u64,
+    pub leaves: u64,
+    pub chunks_accepted: u64,
+    pub samples_accepted: u64,
+    /// Mean of (learner version − chunk version) over accepted chunks.
+    pub mean_policy_lag: f64,
+    /// Accepted samples per second since the worker's first accepted chunk.
+    pub samples_per_s: f64,
+    pub last_sequence: Option<u64>,
+    /// Dropped chunks by reason.
+    pub dropped: BTreeMap<String, u64>,
+    #[serde(skip)]
+    first_accepted: Option<Instant>,
+    #[serde(skip)]
+    lag_sum: u64,
+}
+
+/// What the live queries answer.
+#[derive(Debug, Default, Serialize)]
+pub struct Live {
+    pub run: String,
+    pub learner_session: u64,
+    pub policy_version: u64,
+    pub history: Vec<IterationMetrics>,
+    pub workers: BTreeMap<String, WorkerStats>,
+    /// Messages refused before a worker could be named (bad key), by reason.
+    pub dropped_unattributed: BTreeMap<String, u64>,
+    pub pending_samples: usize,
+}
+
+impl Live {
+    fn drop_chunk(&mut self, worker: &str, reason: &str) {
+        *self
+            .workers
+            .entry(worker.to_string())
+            .or_default()
+            .dropped
+            .entry(reason.to_string())
+            .or_default() += 1;
+    }
+
+    /// The JSON of one query item, or `None` for an unknown one.
+    pub fn item(&self, item: &str) -> Option<serde_json::Value> {
+        use serde_json::json;
+        Some(match item {
+            "latest" => json!({
+                "run": self.run,
+                "policy_version": self.policy_version,
+                "metrics": self.history.last(),
+            }),
+            "history" => serde_json::to_value(&self.history).ok()?,
+            "workers" => serde_json::to_value(&self.workers).ok()?,
+            "dropped" => {
+                let by_worker: BTreeMap<_, _> = self
+                    .workers
+                    .iter()
+                    .filter(|(_, w)| !w.dropped.is_empty())
+                    .map(|(id, w)| (id.clone(), w.dropped.clone()))
+                    .collect();
+                json!({"by_worker": by_worker, "unattributed": self.dropped_unattributed})
+            }
+            _ => return None,
+        })
+    }
+}
+
+/// Items served under `keyest/<run>/metrics/`.
+pub const METRICS_ITEMS: [&str; 4] = ["latest", "history", "workers", "dropped"];
+
+struct Incoming {
+    worker: String,
+    bytes: Vec<u8>,
+}
+
+/// Why a decoded chunk is not trained on.
+fn drop_reason(e: &DecodeError) -> &'static str {
+    match e {
+        DecodeError::Truncated { .. } => "truncated",
+        DecodeError::BadMagic(_) | DecodeError::WrongKind { .. } => "not_a_chunk",
+        DecodeError::UnknownVersion { .. } => "wrong_version",
+        DecodeError::NonFinite { .. } => "non_finite",
+        DecodeError::ShapeMismatch { .. } => "wrong_shape",
+        DecodeError::Implausible { .. } | DecodeError::TrailingBytes(_) => "implausible",
+        _ => "invalid",
+    }
+}
+
+/// A fresh session id (time and pid: distinct across restarts).
+fn new_session_id() -> u64 {
+    let t = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0);
+    keyest_sim::vec_env::seed_for(t, std::process::id() as usize)
+}
+
+/// Summary of a finished service run.
+#[derive(Debug, Clone)]
+pub struct ServiceSummary {
+    pub iterations: usize,
+    pub policy_version: u64,
+    pub run_dir: PathBuf,
+}
+
+/// Runs the learner until `train.iterations`, the time budget, or `stop`.
+pub fn run(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
+    keyest_proto::keys::check_chunk("run name", &cfg.run).map_err(anyhow::Error::msg)?;
+    cfg.train.validate()?;
+    let train = cfg.train.clone();
+    let run_dir = cfg.runs_dir.join(&cfg.run);
+    let ck_dir = run_dir.join("checkpoints");
+    std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
+    std::fs::write(
+        run_dir.join("learner.toml"),
+        toml::to_string(&cfg).context("serializing the config")?,
+    )?;
+    std::fs::write(run_dir.join("train.toml"), train.to_toml())?;
+    let device = candle_core::Device::Cpu;
+    let model = ActorCritic::new(train.variant, train.network.clone(), train.seed, &device)?;
+    let mut ppo = Ppo::new(model, train.ppo.clone())?;
+    let mut frame_norm = RunningNorm::new(frame::DIM);
+    let mut privileged_norm = RunningNorm::new(privileged::DIM);
+    let mut iteration = 0usize;
+    let mut history = Vec::new();
+    if cfg.resume {
+        let ck = Checkpoint::load(&ck_dir, &device, train.variant, &train.network)
+            .context("resuming (start without --resume for a fresh run)")?;
+        ck.restore_optimization(&mut ppo)?;
+        frame_norm = ck.weights.frame_norm.clone();
+        privileged_norm = ck.weights.privileged_norm.clone();
+        iteration = ck.iteration;
+        history = ck.metrics;
+        eprintln!(
+            "learner: resumed {} at iteration {iteration}",
+            ck_dir.display()
+        );
+    }
+    let session_id = new_session_id();
+    let live = Arc::new(Mutex::new(Live {
+        run: cfg.run.clone(),
+        learner_session: session_id,
+        policy_version: iteration as u64,
+        history,
+        ..Default::default()
+    }));
+
+    let session = keyest_net::open(&cfg.net)?;
+    let z = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
+
+    // Chunks: the callback queues, the loop validates.
+    let (tx, rx): (SyncSender<Incoming>, Receiver<Incoming>) = sync_channel(cfg.queue_chunks);
+    let traj_prefix = format!("keyest/{}/traj/", cfg.run);
+    let live_cb = live.clone();
+    let _traj_sub = session
+        .declare_subscriber(keys::traj_all(&cfg.run))
+        .callback(move |sample| {
+            let key = sample.key_expr().as_str();
+            let worker = key.strip_prefix(&traj_prefix).unwrap_or("").to_string();
+            if keys::check_chunk("worker", &worker).is_err() {
+                let mut l = live_cb.lock().unwrap_or_else(|p| p.into_inner());
+                *l.dropped_unattributed.entry("bad_key".into()).or_default() += 1;
+                return;
+            }
+            let bytes = sample.payload().to_bytes().into_owned();
+            if let Err(TrySendError::Full(m) | TrySendError::Disconnected(m)) =
+                tx.try_send(Incoming { worker, bytes })
+            {
+                let mut l = live_cb.lock().unwrap_or_else(|p| p.into_inner());
+                l.drop_chunk(&m.worker, "queue_full");
+            }
+        })
+        .wait()
+        .map_err(z)?;
+
+    // Worker membership from liveliness tokens.
+    let live_lv = live.clone();
+    let worker_prefix = format!("keyest/{}/status/worker/", cfg.run);
+    let _members = session
+        .liveliness()
+        .declare_subscriber(keys::status_role(&cfg.run, "worker"))
+        .history(true)
+        .callback(move |sample| {
+            let Some(id) = sample.key_expr().as_str().strip_prefix(&worker_prefix) else {
+                return;
+            };
+            let mut l = live_lv.lock().unwrap_or_else(|p| p.into_inner());
+            let w = l.workers.entry(id.to_string()).or_default();
+            match sample.kind() {
+                zenoh::sample::SampleKind::Put => {
+                    w.alive = true;
+                    w.joins += 1;
+                    eprintln!("learner: worker {id} joined");
+                }
+                zenoh::sample::SampleKind::Delete => {
+                    w.alive = false;
+                    w.leaves += 1;
+                    eprintln!("learner: worker {id} left");
+                }
+            }
+        })
+        .wait()
+        .map_err(z)?;
+
+    // Weights: broadcast (Block: megabytes must not be dropped) and a queryable cache of the
+    // newest for late joiners.
+    let weights_pub = session
+        .declare_publisher(keys::weights(&cfg.run))
+        .congestion_control(CongestionControl::Block)
+        .wait()
+        .map_err(z)?;
+    let latest_weights: Arc<Mutex<Option<Arc<Vec<u8>>>>> = Arc::new(Mutex::new(None));
+    let latest_cb = latest_weights.clone();
+    let latest_key = keys::weights_latest(&cfg.run);
+    let latest_key_cb = latest_key.clone();
+    let _weights_q = session
+        .declare_queryable(&latest_key)
+        .callback(move |query| {
+            let bytes = latest_cb.lock().unwrap_or_else(|p| p.into_inner()).clone();
+            if let Some(b) = bytes {
+                let _ = query.reply(&latest_key_cb, b.as_slice()).wait();
+            }
+        })
+        .wait()
+        .map_err(z)?;
+
+    // Metrics: a stream and the queryable.
+    let metrics_pub = session
+        .declare_publisher(keys::metrics(&cfg.run))
+        .wait()
+        .map_err(z)?;
+    let live_q = live.clone();
+    let run_q = cfg.run.clone();
+    let _metrics_q = session
+        .declare_queryable(keys::metrics_query(&cfg.run))
+        .callback(move |query| {
+            let asked = query.key_expr().clone();
+            for item in METRICS_ITEMS {
+                let key = keys::metrics_item(&run_q, item);
+                let Ok(k) = zenoh::key_expr::KeyExpr::new(key.as_str()) else {
+                    continue;
+                };
+                if !asked.intersects(&k) {
+                    continue;
+                }
+                let body = {
+                    let l = live_q.lock().unwrap_or_else(|p| p.into_inner());
+                    l.item(item).map(|v| v.to_string())
+                };
+                if let Some(body) = body {
+                    let _ = query.reply(&key, body).wait();
+                }
+            }
+        })
+        .wait()
+        .map_err(z)?;
+
+    let mut recorder = keyest_sim::record::JsonMcap::create(
+        &run_dir.join("metrics.mcap"),
+        &[(
+            "/metrics",
+            "keyest.IterationMetrics",
+            keyest_sim::record::OBJECT_SCHEMA_JSON,
+        )],
+    )?;
+    let mut jsonl = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(run_dir.join("metrics.jsonl"))?;
+
+    // Behaviour statistics of the versions still accepted.
+    let mut behaviour: BTreeMap<u64, (RunningNorm, RunningNorm)> = BTreeMap::new();
+    let publish = |version: u64,
+                   ppo: &Ppo,
+                   frame_norm: &RunningNorm,
+                   privileged_norm: &RunningNorm|
+     -> Result<()> {
+        let w = PolicyWeights {
+            model: ppo.model.clone(),
+            frame_norm: frame_norm.clone(),
+            privileged_norm: privileged_norm.clone(),
+            policy_version: version,
+        };
+        let msg = WeightsMessage::new(session_id, version, train.variant.name(), w.to_bytes()?);
+        let bytes = Arc::new(msg.encode());
+        *latest_weights.lock().unwrap_or_else(|p| p.into_inner()) = Some(bytes.clone());
+        weights_pub.put(bytes.as_slice()).wait().map_err(z)?;
+        w.save(&run_dir.join("policy.safetensors"))?;
+        Ok(())
+    };
+    let mut version = iteration as u64;
+    behaviour.insert(version, (frame_norm.clone(), privileged_norm.clone()));
+    publish(version, &ppo, &frame_norm, &privileged_norm)?;
+    eprintln!(
+        "learner: run {} session {session_id:016x}, {} {} parameters, {} samples per iteration, \
+         weights v{version} published",
+        cfg.run,
+        train.variant,
+        ppo.model.num_parameters(),
+        train.batch_size()
+    );
+
+    // Announced last: whoever sees the token finds the weights cache answering.
+    let _token = session
+        .liveliness()
+        .declare_token(keys::status(&cfg.run, "learner", "0"))
+        .wait()
+        .map_err(z)?;
+    let mut rng = Pcg64::seed_from_u64(keyest_sim::vec_env::seed_for(train.seed, iteration));
+    let mut pending: Vec<TrajectoryChunk> = Vec::new();
+    let mut pending_samples = 0usize;
+    let mut recent: VecDeque<EpisodeEnd> = VecDeque::new();
+    let mut episodes_this_iteration = 0usize;
+    let mut warn = RateLimitedLog::new(Duration::from_secs(5));
+    let started = Instant::now();
+    let mut collect_started = Instant::now();
+    let batch = train.batch_size();
+    while iteration < train.iterations && !stop.load(Ordering::Relaxed) {
+        if cfg.minutes > 0.0 && started.elapsed().as_secs_f64() > cfg.minutes * 60.0 {
+            eprintln!("learner: wall-time budget reached");
+            break;
+        }
+        let msg = match rx.recv_timeout(Duration::from_millis(100)) {
+            Ok(m) => m,
+            Err(RecvTimeoutError::Timeout) => continue,
+            Err(RecvTimeoutError::Disconnected) => break,
+        };
+        let chunk = match TrajectoryChunk::decode(&msg.bytes) {
+            Ok(c) => c,
+            Err(e) => {
+                warn.warn(|| format!("chunk from {} refused: {e}", msg.worker));
+                live.lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .drop_chunk(&msg.worker, drop_reason(&e));
+                continue;
+            }
+        };
+        let reason = if chunk.worker_id != msg.worker {
+            Some("id_mismatch")
+        } else if chunk.learner_session != session_id {
+            Some("other_session")
+        } else if chunk.policy_version > version {
+            Some("future_version")
+        } else if version - chunk.policy_version > cfg.max_policy_lag
+            || !behaviour.contains_key(&chunk.policy_version)
+        {
+            Some("stale")
+        } else if chunk
+            .episodes
+            .iter()
+            .any(|e| e.term_sums.len() != keyest_sim::rewards::TERM_NAMES.len())
+        {
+            Some("wrong_shape")
+        } else {
+            None
+        };
+        if let Some(reason) = reason {
+            live.lock()
+                .unwrap_or_else(|p| p.into_inner())
+                .drop_chunk(&msg.worker, reason);
+            continue;
+        }
+        {
+            let mut l = live.lock().unwrap_or_else(|p| p.into_inner());
+            let w = l.workers.entry(msg.worker.clone()).or_default();
+            let first = *w.first_accepted.get_or_insert_with(Instant::now);
+            w.chunks_accepted += 1;
+            w.samples_accepted += chunk.samples() as u64;
+            w.lag_sum += version - chunk.policy_version;
+            w.mean_policy_lag = w.lag_sum as f64 / w.chunks_accepted as f64;
+            w.samples_per_s = w.samples_accepted as f64 / first.elapsed().as_secs_f64().max(1e-3);
+            w.last_sequence = Some(chunk.sequence);
+            pending_samples += chunk.samples();
+            l.pending_samples = pending_samples;
+        }
+        for e in &chunk.episodes {
+            recent.push_back(ingest::episode_end(e));
+            episodes_this_iteration += 1;
+            while recent.len() > EPISODE_WINDOW {
+                recent.pop_front();
+            }
+        }
+        pending.push(chunk);
+        if pending_samples < batch {
+            continue;
+        }
+
+        // One iteration.
+        // The period between completed batches: the cluster's delivery rate, with chunks
+        // that arrived while the previous update ran.
+        let collect_s = collect_started.elapsed().as_secs_f64();
+        collect_started = Instant::now();
+        let t_learn = Instant::now();
+        let gamma = train.ppo.gamma as f32;
+        let lambda = train.ppo.lambda as f32;
+        let mut parts = Vec::with_capacity(pending.len());
+        for c in &pending {
+            let (fnorm, pnorm) = &behaviour[&c.policy_version];
+            parts.push(ingest::chunk_rollout(
+                c, &ppo.model, fnorm, pnorm, gamma, lambda,
+            )?);
+        }
+        for c in pending.drain(..) {
+            let n = c.num_envs;
+            frame_norm.update(&c.frames[n * frame::DIM..]);
+            privileged_norm.update(&c.privileged[n * privileged::DIM..]);
+        }
+        let rollout = ingest::concat(parts);
+        let stats = ppo.update(&rollout, &mut rng)?;
+        iteration += 1;
+        version = iteration as u64;
+        behaviour.insert(version, (frame_norm.clone(), privileged_norm.clone()));
+        behaviour.retain(|v, _| version - v <= cfg.max_policy_lag);
+        publish(version, &ppo, &frame_norm, &privileged_norm)?;
+        let levels: Vec<usize> = recent.iter().map(|e| e.terrain_level).collect();
+        let m = IterationMetrics::new(IterationInputs {
+            iteration,
+            episodes: episodes_this_iteration,
+            recent: recent.make_contiguous(),
+            policy_dt_s: cfg.policy_dt_s,
+            terrain_levels: &levels,
+            stats,
+            samples: rollout.len(),
+            learning_epochs: train.ppo.learning_epochs,
+            collect_s,
+            learn_s: t_learn.elapsed().as_secs_f64(),
+        });
+        episodes_this_iteration = 0;
+        pending_samples = 0;
+        let json = serde_json::to_value(&m)?;
+        let _ = metrics_pub.put(json.to_string()).wait();
+        use std::io::Write;
+        writeln!(jsonl, "{json}")?;
+        let t_ns = started.elapsed().as_nanos() as u64;
+        recorder.write("/metrics", t_ns, &json)?;
+        recorder.flush()?;
+        println!("{}", m.row());
+        let history_for_ck = {
+            let mut l = live.lock().unwrap_or_else(|p| p.into_inner());
+            l.history.push(m);
+            l.policy_version = version;
+            l.pending_samples = 0;
+            if iteration.is_multiple_of(train.checkpoint_every) {
+                Some(l.history.clone())
+            } else {
+                None
+            }
+        };
+        if let Some(metrics) = history_for_ck {
+            save_checkpoint(
+                &ck_dir,
+                &ppo,
+                &frame_norm,
+                &privileged_norm,
+                iteration,
+                &train,
+                metrics,
+            )?;
+        }
+    }
+    let metrics = live
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .history
+        .clone();
+    save_checkpoint(
+        &ck_dir,
+        &ppo,
+        &frame_norm,
+        &privileged_norm,
+        iteration,
+        &train,
+        metrics,
+    )?;
+    recorder.finish()?;
+    Ok(ServiceSummary {
+        iterations: iteration,
+        policy_version: version,
+        run_dir,
+    })
+}
+
+fn save_checkpoint(
+    dir: &std::path::Path,
+    ppo: &Ppo,
+    frame_norm: &RunningNorm,
+    privileged_norm: &RunningNorm,
+    iteration: usize,
+    train: &TrainConfig,
+    metrics: Vec<IterationMetrics>,
+) -> Result<()> {
+    let ck = Checkpoint {
+        weights: PolicyWeights {
+            model: ppo.model.clone(),
+            frame_norm: frame_norm.clone(),
+            privileged_norm: privileged_norm.clone(),
+            policy_version: iteration as u64,
+        },
+        first_moment: ppo.optimizer.first_moment.clone(),
+        second_moment: ppo.optimizer.second_moment.clone(),
+        adam_step: ppo.optimizer.step,
+        learning_rate: ppo.learning_rate,
+        iteration,
+        // The curriculum lives in the workers' envs.
+        terrain_levels: Vec::new(),
+        seed: train.seed,
+        metrics,
+    };
+    checkpoint::save(dir, &ck)?;
+    Ok(())
+}
