@@ -18,6 +18,12 @@ pub struct WorkerConfig {
     pub num_envs: usize,
     /// Policy steps per env per chunk (lab: 48, the trainer's steps per iteration).
     pub steps_per_chunk: usize,
+    /// Chunks collected per weights version before waiting for the next one (0: never wait).
+    /// 1 keeps the workers in step with the learner: no chunk goes stale while it trains.
+    pub chunks_per_version: usize,
+    /// Longest wait for the next version before collecting anyway (a learner short of
+    /// samples, e.g. after a worker died, gets them), s.
+    pub weights_wait_s: f64,
     /// Seed of the envs and the action noise.
     pub seed: u64,
     /// Simulator config (TOML); keyest-sim's defaults when absent.
@@ -37,6 +43,8 @@ impl Default for WorkerConfig {
             },
             num_envs: 32,
             steps_per_chunk: 48,
+            chunks_per_version: 1,
+            weights_wait_s: 5.0,
             seed: 1,
             sim_config: None,
             terrain: None,
@@ -92,6 +100,12 @@ impl WorkerConfig {
             return Err(format!(
                 "num_envs × steps_per_chunk = {} exceeds a chunk's {m} samples",
                 self.num_envs * self.steps_per_chunk
+            ));
+        }
+        if !(self.weights_wait_s.is_finite() && self.weights_wait_s >= 0.0) {
+            return Err(format!(
+                "weights_wait_s = {} must be ≥ 0",
+                self.weights_wait_s
             ));
         }
         Ok(())

@@ -136,6 +136,8 @@ pub fn run(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> 
     let mut last_query = None::<Instant>;
     let mut learner_seen = false;
     let mut epoch_queried = 0u64;
+    let mut chunks_this_version = 0usize;
+    let mut version_since = Instant::now();
     eprintln!(
         "worker {}: {} envs × {} steps per chunk, run {}",
         cfg.worker_id, cfg.num_envs, cfg.steps_per_chunk, cfg.run
@@ -154,6 +156,8 @@ pub fn run(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> 
                 collector.set_policy(w, msg.learner_session);
                 counters.weights_swapped.fetch_add(1, Ordering::Relaxed);
                 held = Some(msg);
+                chunks_this_version = 0;
+                version_since = Instant::now();
             }
         }
         let alive = learner_alive.load(Ordering::SeqCst);
@@ -197,12 +201,20 @@ pub fn run(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> 
             }
             continue;
         }
+        if cfg.chunks_per_version > 0
+            && chunks_this_version >= cfg.chunks_per_version
+            && version_since.elapsed().as_secs_f64() < cfg.weights_wait_s
+        {
+            std::thread::sleep(Duration::from_millis(2));
+            continue;
+        }
         let chunk = collector
             .collect_chunk(&cfg.worker_id)
             .context("collecting a chunk")?;
         let samples = chunk.samples() as u64;
         traj_pub.put(chunk.encode()).wait().map_err(z)?;
         counters.chunks_published.fetch_add(1, Ordering::Relaxed);
+        chunks_this_version += 1;
         counters
             .samples_published
             .fetch_add(samples, Ordering::Relaxed);

@@ -1,0 +1,245 @@
+//! `keyest`: the cluster on one machine, and a window into a running one.
+//!
+//! `keyest up` runs the learner service and N actor workers in one process, each role with its
+//! own Zenoh session talking over loopback exactly as separate processes or containers do.
+//! `keyest metrics` queries a running learner's `keyest/<run>/metrics/**` and prints tables.
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand};
+use keyest_actor_worker::WorkerConfig;
+use keyest_learner::metrics::IterationMetrics;
+use keyest_learner::service::{self, ServiceConfig};
+use keyest_learner::{Preset, TrainConfig};
+use keyest_net::zenoh::Wait;
+use keyest_net::NetConfig;
+use keyest_policy::Variant;
+use keyest_proto::keys;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+#[derive(Parser, Debug)]
+#[command(about = "keyest: train key-estimation humanoid policies on a Zenoh cluster")]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Learner + local workers on one machine over Zenoh on loopback.
+    Up(Up),
+    /// Live metrics of a running learner, as tables.
+    Metrics(Metrics),
+}
+
+#[derive(Parser, Debug)]
+struct Up {
+    #[arg(long, default_value = "local")]
+    run: String,
+    #[arg(long, default_value_t = 2)]
+    workers: usize,
+    /// Envs per worker; an iteration is workers × envs × 48 samples.
+    #[arg(long, default_value_t = 32)]
+    envs_per_worker: usize,
+    #[arg(long, default_value_t = 20)]
+    iterations: usize,
+    #[arg(long, default_value = "Key2")]
+    variant: Variant,
+    /// Training config (TOML); else the CPU preset.
+    #[arg(long)]
+    train_config: Option<PathBuf>,
+    /// Simulator config of the workers (TOML).
+    #[arg(long)]
+    sim_config: Option<PathBuf>,
+    /// flat or curriculum.
+    #[arg(long, default_value = "flat")]
+    terrain: String,
+    /// Loopback port of the learner.
+    #[arg(long, default_value_t = 7447)]
+    port: u16,
+    #[arg(long, default_value = "runs")]
+    runs_dir: PathBuf,
+    #[arg(long)]
+    resume: bool,
+}
+
+#[derive(Parser, Debug)]
+struct Metrics {
+    #[arg(long, default_value = "local")]
+    run: String,
+    /// The learner's (or a router's) endpoint.
+    #[arg(long, default_value = keyest_net::DEFAULT_LEARNER_ENDPOINT)]
+    connect: String,
+    /// latest, history, workers, dropped, or all.
+    #[arg(long, default_value = "all")]
+    item: String,
+    /// Print the raw JSON instead of tables.
+    #[arg(long)]
+    json: bool,
+}
+
+fn up(a: Up) -> Result<()> {
+    let endpoint = format!("tcp/127.0.0.1:{}", a.port);
+    let mut train = match &a.train_config {
+        Some(p) => TrainConfig::from_file(p)?,
+        None => TrainConfig::preset(Preset::Cpu, a.variant),
+    };
+    train.iterations = a.iterations;
+    train.ppo.num_envs = a.workers * a.envs_per_worker;
+    let steps = train.ppo.steps_per_env;
+    let cfg = ServiceConfig {
+        run: a.run.clone(),
+        net: NetConfig {
+            listen: vec![endpoint.clone()],
+            connect: vec![],
+        },
+        train,
+        runs_dir: a.runs_dir.clone(),
+        resume: a.resume,
+        ..Default::default()
+    };
+    let stop = AtomicBool::new(false);
+    std::thread::scope(|s| -> Result<()> {
+        let mut handles = Vec::new();
+        for i in 0..a.workers {
+            let w = WorkerConfig {
+                run: a.run.clone(),
+                worker_id: format!("worker-{i}"),
+                net: NetConfig {
+                    listen: vec![],
+                    connect: vec![endpoint.clone()],
+                },
+                num_envs: a.envs_per_worker,
+                steps_per_chunk: steps,
+                seed: 1 + i as u64,
+                sim_config: a.sim_config.clone(),
+                terrain: Some(a.terrain.clone()),
+                ..Default::default()
+            };
+            let stop = &stop;
+            handles.push(s.spawn(move || keyest_actor_worker::run(w, stop)));
+        }
+        let result = service::run(cfg, &stop);
+        stop.store(true, Ordering::Relaxed);
+        for h in handles {
+            match h.join() {
+                Ok(Ok(_)) => {}
+                Ok(Err(e)) => eprintln!("worker failed: {e:#}"),
+                Err(_) => eprintln!("worker panicked"),
+            }
+        }
+        let s = result?;
+        println!(
+            "done: {} iterations, weights v{} in {}; live metrics while running: keyest metrics --run {}",
+            s.iterations,
+            s.policy_version,
+            s.run_dir.join("policy.safetensors").display(),
+            a.run
+        );
+        Ok(())
+    })
+}
+
+fn metrics(a: Metrics) -> Result<()> {
+    keys::check_chunk("run name", &a.run).map_err(anyhow::Error::msg)?;
+    let session = keyest_net::open(&NetConfig {
+        listen: vec![],
+        connect: vec![a.connect.clone()],
+    })?;
+    let key = if a.item == "all" {
+        keys::metrics_query(&a.run)
+    } else {
+        keys::metrics_item(&a.run, &a.item)
+    };
+    // Wait for the connection, then ask; a learner answers within milliseconds.
+    let mut answers = Vec::new();
+    for _ in 0..20 {
+        let replies = session
+            .get(&key)
+            .timeout(Duration::from_secs(2))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
+        while let Ok(r) = replies.recv() {
+            if let Ok(s) = r.result() {
+                let body = String::from_utf8_lossy(&s.payload().to_bytes()).into_owned();
+                answers.push((s.key_expr().as_str().to_string(), body));
+            }
+        }
+        if !answers.is_empty() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(250));
+    }
+    if answers.is_empty() {
+        anyhow::bail!(
+            "no learner answered {key} via {} (is it running?)",
+            a.connect
+        );
+    }
+    answers.sort();
+    for (k, body) in answers {
+        let v: serde_json::Value =
+            serde_json::from_str(&body).with_context(|| format!("{k} is not JSON"))?;
+        println!("== {k}");
+        if a.json {
+            println!("{}", serde_json::to_string_pretty(&v)?);
+            continue;
+        }
+        print_item(k.rsplit('/').next().unwrap_or(""), &v)?;
+    }
+    Ok(())
+}
+
+fn print_item(item: &str, v: &serde_json::Value) -> Result<()> {
+    match item {
+        "latest" => {
+            println!("policy version {}", v["policy_version"]);
+            if let Ok(m) = serde_json::from_value::<IterationMetrics>(v["metrics"].clone()) {
+                println!("{}\n{}", IterationMetrics::header(), m.row());
+            } else {
+                println!("(no iteration finished yet)");
+            }
+        }
+        "history" => {
+            let h: Vec<IterationMetrics> = serde_json::from_value(v.clone())?;
+            println!("{}", IterationMetrics::header());
+            for m in h.iter().rev().take(10).rev() {
+                println!("{}", m.row());
+            }
+        }
+        "workers" => {
+            println!(
+                "{:<16} {:>5} {:>8} {:>10} {:>8} {:>10} {:>8}",
+                "worker", "alive", "chunks", "samples", "lag", "samples/s", "dropped"
+            );
+            if let Some(map) = v.as_object() {
+                for (id, w) in map {
+                    let dropped: u64 = w["dropped"]
+                        .as_object()
+                        .map(|d| d.values().filter_map(|x| x.as_u64()).sum())
+                        .unwrap_or(0);
+                    println!(
+                        "{:<16} {:>5} {:>8} {:>10} {:>8.2} {:>10.0} {:>8}",
+                        id,
+                        w["alive"],
+                        w["chunks_accepted"],
+                        w["samples_accepted"],
+                        w["mean_policy_lag"].as_f64().unwrap_or(0.0),
+                        w["samples_per_s"].as_f64().unwrap_or(0.0),
+                        dropped
+                    );
+                }
+            }
+        }
+        _ => println!("{}", serde_json::to_string_pretty(v)?),
+    }
+    Ok(())
+}
+
+fn main() -> Result<()> {
+    match Cli::parse().command {
+        Command::Up(a) => up(a),
+        Command::Metrics(a) => metrics(a),
+    }
+}

@@ -1,0 +1,195 @@
+//! keyest-tests: multi-process tests of the cluster. The tests start the real `learner` and
+//! `actor-worker` binaries (built by `cargo test --workspace`, found next to the test
+//! executable), talk to them over real Zenoh sessions on loopback, and kill and restart them.
+//!
+//! This library holds the shared plumbing: finding binaries, free ports, child processes that
+//! die with the test, and queries of the learner's live metrics.
+
+use keyest_net::zenoh::{self, Wait};
+use keyest_net::NetConfig;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+/// A workspace binary from the same target directory as the running test.
+pub fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().expect("test executable path");
+    let dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>/deps/<test>");
+    let p = dir.join(name);
+    assert!(
+        p.exists(),
+        "{} is missing: run the tests with `cargo test --workspace` (it builds every binary)",
+        p.display()
+    );
+    p
+}
+
+/// A loopback port nobody listens on now.
+pub fn free_port() -> u16 {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind port 0");
+    l.local_addr().expect("local addr").port()
+}
+
+/// A child process killed when dropped; its output goes to `log`.
+pub struct Proc {
+    pub name: String,
+    pub child: Child,
+    pub log: PathBuf,
+}
+
+impl Proc {
+    pub fn spawn(name: &str, binary: &str, args: &[String], dir: &Path) -> Self {
+        let log = dir.join(format!("{name}.log"));
+        let out = std::fs::File::create(&log).expect("log file");
+        let err = out.try_clone().expect("log file");
+        let child = Command::new(bin(binary))
+            .args(args)
+            .current_dir(dir)
+            .stdout(Stdio::from(out))
+            .stderr(Stdio::from(err))
+            .spawn()
+            .expect("spawn");
+        Self {
+            name: name.to_string(),
+            child,
+            log,
+        }
+    }
+    pub fn kill(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+    pub fn is_running(&mut self) -> bool {
+        matches!(self.child.try_wait(), Ok(None))
+    }
+    pub fn log_text(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+}
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        self.kill();
+    }
+}
+
+/// A Zenoh session connected to `endpoint`.
+pub fn session(endpoint: &str) -> zenoh::Session {
+    keyest_net::open(&NetConfig {
+        listen: vec![],
+        connect: vec![endpoint.to_string()],
+    })
+    .expect("open session")
+}
+
+/// A session connected to `endpoint` that also listens, so that the other peers (learned by
+/// gossip) connect to it directly and receive what it publishes.
+pub fn listening_session(endpoint: &str) -> zenoh::Session {
+    keyest_net::open(&NetConfig {
+        listen: vec![format!("tcp/127.0.0.1:{}", free_port())],
+        connect: vec![endpoint.to_string()],
+    })
+    .expect("open session")
+}
+
+/// One metrics item of a learner (`latest`, `history`, `workers`, `dropped`), or `None`.
+pub fn query(s: &zenoh::Session, run: &str, item: &str) -> Option<serde_json::Value> {
+    let replies = s
+        .get(keyest_proto::keys::metrics_item(run, item))
+        .timeout(Duration::from_secs(2))
+        .wait()
+        .ok()?;
+    let reply = replies.recv().ok()?;
+    let sample = reply.result().ok()?;
+    serde_json::from_slice(&sample.payload().to_bytes()).ok()
+}
+
+/// The learner's current policy version, if it answers.
+pub fn policy_version(s: &zenoh::Session, run: &str) -> Option<u64> {
+    query(s, run, "latest")?["policy_version"].as_u64()
+}
+
+/// Polls `f` until it returns `Some` or `timeout` passes; panics with `what` and the logs.
+pub fn wait_for<T>(
+    what: &str,
+    timeout: Duration,
+    procs: &[&Proc],
+    mut f: impl FnMut() -> Option<T>,
+) -> T {
+    let start = Instant::now();
+    loop {
+        if let Some(v) = f() {
+            return v;
+        }
+        if start.elapsed() > timeout {
+            let logs: Vec<String> = procs
+                .iter()
+                .map(|p| format!("--- {} ---\n{}", p.name, p.log_text()))
+                .collect();
+            panic!(
+                "timed out after {timeout:?} waiting for {what}\n{}",
+                logs.join("\n")
+            );
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// Learner arguments for a small, fast run.
+pub fn learner_args(run: &str, port: u16, iterations: usize, resume: bool) -> Vec<String> {
+    let mut a: Vec<String> = [
+        "--run",
+        run,
+        "--listen",
+        &format!("tcp/127.0.0.1:{port}"),
+        "--iterations",
+        &iterations.to_string(),
+        "--num-envs",
+        "8",
+        "--checkpoint-every",
+        "2",
+        "--runs-dir",
+        "runs",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    if resume {
+        a.push("--resume".into());
+    }
+    a
+}
+
+/// Worker arguments: 4 envs × 48 steps, flat ground, a short wait for the next version.
+pub fn worker_args(run: &str, port: u16, id: &str, dir: &Path) -> Vec<String> {
+    let cfg = dir.join(format!("{id}.toml"));
+    std::fs::write(
+        &cfg,
+        "num_envs = 4\nsteps_per_chunk = 48\nchunks_per_version = 1\nweights_wait_s = 0.5\nterrain = \"flat\"\n",
+    )
+    .expect("worker config");
+    [
+        "--config",
+        cfg.to_str().expect("utf-8 path"),
+        "--run",
+        run,
+        "--id",
+        id,
+        "--connect",
+        &format!("tcp/127.0.0.1:{port}"),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect()
+}
+
+/// A fresh scratch directory under the target directory.
+pub fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("keyest-test-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).expect("scratch dir");
+    d
+}

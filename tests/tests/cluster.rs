@@ -1,0 +1,259 @@
+//! The cluster end to end: real `learner` and `actor-worker` processes on loopback.
+
+use keyest_net::zenoh::Wait;
+use keyest_proto::keys;
+use keyest_proto::wire::{TrajectoryChunk, WeightsMessage, HISTORY_BEFORE};
+use keyest_proto::{frame, privileged, NUM_JOINTS};
+use keyest_tests::*;
+use std::time::Duration;
+
+const LONG: Duration = Duration::from_secs(120);
+
+fn accepted(s: &keyest_net::zenoh::Session, run: &str, worker: &str) -> u64 {
+    query(s, run, "workers")
+        .and_then(|w| w[worker]["chunks_accepted"].as_u64())
+        .unwrap_or(0)
+}
+
+/// Two workers train three iterations (metrics answer meanwhile); a killed worker leaves
+/// training going and a late joiner gets the current weights and contributes; the learner
+/// killed and restarted with --resume continues from its checkpoint while the same workers,
+/// never restarted, carry on.
+#[test]
+fn cluster_trains_survives_worker_and_learner_loss() {
+    let dir = scratch("churn");
+    let port = free_port();
+    let run = "churn";
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let mut learner = Proc::spawn(
+        "learner",
+        "learner",
+        &learner_args(run, port, 1000, false),
+        &dir,
+    );
+    let w0 = Proc::spawn(
+        "w0",
+        "actor-worker",
+        &worker_args(run, port, "w0", &dir),
+        &dir,
+    );
+    let mut w1 = Proc::spawn(
+        "w1",
+        "actor-worker",
+        &worker_args(run, port, "w1", &dir),
+        &dir,
+    );
+    let s = session(&endpoint);
+
+    let v = wait_for("3 iterations", LONG, &[&learner, &w0, &w1], || {
+        policy_version(&s, run).filter(|&v| v >= 3)
+    });
+    let history = query(&s, run, "history").expect("history answers during training");
+    assert!(
+        history.as_array().is_some_and(|h| h.len() >= 3),
+        "{history}"
+    );
+    assert!(accepted(&s, run, "w0") > 0 && accepted(&s, run, "w1") > 0);
+
+    // A worker dies: training goes on with the other one.
+    w1.kill();
+    wait_for("learner notices w1 left", LONG, &[&learner], || {
+        query(&s, run, "workers").filter(|w| w["w1"]["alive"] == false)
+    });
+    wait_for(
+        "2 more iterations without w1",
+        LONG,
+        &[&learner, &w0],
+        || policy_version(&s, run).filter(|&x| x >= v + 2),
+    );
+
+    // A late joiner receives the current weights and its chunks are accepted.
+    let w2 = Proc::spawn(
+        "w2",
+        "actor-worker",
+        &worker_args(run, port, "w2", &dir),
+        &dir,
+    );
+    wait_for("late joiner w2 contributes", LONG, &[&learner, &w2], || {
+        (accepted(&s, run, "w2") > 0).then_some(())
+    });
+
+    // The learner dies and restarts from its checkpoint; w0 and w2 keep running.
+    let before = policy_version(&s, run).expect("version");
+    learner.kill();
+    let ck = std::fs::read_to_string(dir.join("runs").join(run).join("checkpoints/latest"))
+        .expect("a checkpoint was written");
+    let ck_iter: u64 = ck
+        .trim()
+        .trim_start_matches("iter-")
+        .parse()
+        .expect("iter-N");
+    assert!(
+        ck_iter >= 2 && ck_iter <= before,
+        "checkpoint {ck_iter}, version {before}"
+    );
+    let learner2 = Proc::spawn(
+        "learner2",
+        "learner",
+        &learner_args(run, port, 1000, true),
+        &dir,
+    );
+    let resumed = wait_for("restarted learner answers", LONG, &[&learner2], || {
+        policy_version(&s, run)
+    });
+    assert!(
+        resumed >= ck_iter,
+        "resumed at {resumed}, checkpoint {ck_iter}"
+    );
+    let h = query(&s, run, "history").expect("history");
+    assert!(
+        h.as_array().is_some_and(|h| h.len() as u64 >= ck_iter),
+        "history restored"
+    );
+    wait_for(
+        "resumed learner trains on the old workers",
+        LONG,
+        &[&learner2, &w0, &w2],
+        || {
+            (policy_version(&s, run)? >= resumed + 2
+                && accepted(&s, run, "w0") > 0
+                && accepted(&s, run, "w2") > 0)
+                .then_some(())
+        },
+    );
+    assert!(
+        learner2.log_text().contains("resumed"),
+        "{}",
+        learner2.log_text()
+    );
+    drop(w0);
+}
+
+fn valid_chunk(session_id: u64, version: u64) -> TrajectoryChunk {
+    let (n, t) = (1, 2);
+    TrajectoryChunk {
+        worker_id: "evil".into(),
+        sequence: 0,
+        learner_session: session_id,
+        policy_version: version,
+        num_envs: n,
+        num_steps: t,
+        log_std: vec![0.0; NUM_JOINTS],
+        history_before: vec![0.0; n * HISTORY_BEFORE * frame::DIM],
+        frames: vec![0.0; (t + 1) * n * frame::DIM],
+        privileged: vec![0.0; (t + 1) * n * privileged::DIM],
+        actions: vec![0.0; t * n * NUM_JOINTS],
+        action_means: vec![0.0; t * n * NUM_JOINTS],
+        log_probs: vec![0.0; t * n],
+        rewards: vec![0.0; t * n],
+        terminated: vec![false; t * n],
+        truncated: vec![false; t * n],
+        episodes: vec![],
+    }
+}
+
+/// Malformed chunks (truncated, wrong version, NaN, oversized), chunks of another learner
+/// session and stale chunks are each counted by reason, and the learner keeps training;
+/// malformed weights are refused by a worker, which keeps working on the good ones.
+#[test]
+fn malformed_and_stale_messages_are_counted_and_nothing_crashes() {
+    let dir = scratch("malformed");
+    let port = free_port();
+    let run = "malformed";
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let learner = Proc::spawn(
+        "learner",
+        "learner",
+        &learner_args(run, port, 1000, false),
+        &dir,
+    );
+    let w0 = Proc::spawn(
+        "w0",
+        "actor-worker",
+        &worker_args(run, port, "w0", &dir),
+        &dir,
+    );
+    let w1 = Proc::spawn(
+        "w1",
+        "actor-worker",
+        &worker_args(run, port, "w1", &dir),
+        &dir,
+    );
+    let s = listening_session(&endpoint);
+    wait_for("2 iterations", LONG, &[&learner, &w0, &w1], || {
+        policy_version(&s, run).filter(|&v| v >= 2)
+    });
+    // The learner's session id, from its weights cache.
+    let replies = s
+        .get(keys::weights_latest(run))
+        .timeout(Duration::from_secs(5))
+        .wait()
+        .expect("get");
+    let reply = replies.recv().expect("weights cache answers");
+    let w = WeightsMessage::decode(&reply.result().expect("ok").payload().to_bytes())
+        .expect("valid weights");
+
+    let evil = s
+        .declare_publisher(keys::traj(run, "evil"))
+        .congestion_control(keyest_net::zenoh::qos::CongestionControl::Block)
+        .wait()
+        .expect("publisher");
+    let good = valid_chunk(w.learner_session, w.version).encode();
+    let mut wrong_version = good.clone();
+    wrong_version[4] = 99;
+    let mut nan = valid_chunk(w.learner_session, w.version);
+    nan.frames[5] = f32::NAN;
+    let mut oversized = good.clone();
+    let at = 8 + 2 + "evil".len() + 24;
+    oversized[at..at + 4].copy_from_slice(&100_000u32.to_le_bytes());
+    let other_session = valid_chunk(w.learner_session ^ 1, w.version).encode();
+    let stale = valid_chunk(w.learner_session, 0).encode();
+    let future = valid_chunk(w.learner_session, w.version + 100).encode();
+    for bytes in [
+        good[..good.len() / 2].to_vec(),
+        wrong_version,
+        nan.encode(),
+        oversized,
+        other_session,
+        stale,
+        future,
+        b"not a chunk at all".to_vec(),
+    ] {
+        evil.put(bytes).wait().expect("put");
+    }
+    // Garbage on the weights key: every worker must refuse it and keep going.
+    let weights_pub = s
+        .declare_publisher(keys::weights(run))
+        .wait()
+        .expect("publisher");
+    let mut bad_weights = w.encode();
+    let last = bad_weights.len() - 1;
+    bad_weights[last] ^= 0xFF;
+    wait_for("a worker refuses the bad weights", LONG, &[&w0], || {
+        weights_pub.put(bad_weights.clone()).wait().expect("put");
+        std::thread::sleep(Duration::from_millis(400));
+        w0.log_text().contains("weights refused").then_some(())
+    });
+
+    let dropped = wait_for("every bad chunk counted", LONG, &[&learner], || {
+        let d = query(&s, run, "dropped")?;
+        let e = d["by_worker"]["evil"].clone();
+        let n = |k: &str| e[k].as_u64().unwrap_or(0);
+        (n("truncated") >= 1
+            && n("wrong_version") >= 1
+            && n("non_finite") >= 1
+            && n("implausible") >= 1
+            && n("other_session") >= 1
+            && n("stale") >= 1
+            && n("future_version") >= 1
+            && n("not_a_chunk") >= 1)
+            .then_some(d)
+    });
+    let after = policy_version(&s, run).expect("learner still answers");
+    wait_for("training goes on", LONG, &[&learner, &w0, &w1], || {
+        policy_version(&s, run).filter(|&v| v >= after + 2)
+    });
+    // Nothing bad reached the policy: the evil worker contributed no samples.
+    assert_eq!(accepted(&s, run, "evil"), 0, "{dropped}");
+    assert!(w0.log_text().contains("sha256"), "{}", w0.log_text());
+}
