@@ -91,6 +91,8 @@ pub struct WorkerStats {
     /// Accepted samples per second since the worker's first accepted chunk.
     pub samples_per_s: f64,
     pub last_sequence: Option<u64>,
+    /// Encoded bytes of the accepted chunks.
+    pub bytes_accepted: u64,
     /// Dropped chunks by reason.
     pub dropped: BTreeMap<String, u64>,
     #[serde(skip)]
@@ -453,6 +455,7 @@ pub fn run(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
             w.mean_policy_lag = w.lag_sum as f64 / w.chunks_accepted as f64;
             w.samples_per_s = w.samples_accepted as f64 / first.elapsed().as_secs_f64().max(1e-3);
             w.last_sequence = Some(chunk.sequence);
+            w.bytes_accepted += msg.bytes.len() as u64;
             pending_samples += chunk.samples();
             l.pending_samples = pending_samples;
         }
@@ -541,11 +544,19 @@ pub fn run(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
             )?;
         }
     }
-    let metrics = live
-        .lock()
-        .unwrap_or_else(|p| p.into_inner())
-        .history
-        .clone();
+    let (metrics, bytes, samples) = {
+        let l = live.lock().unwrap_or_else(|p| p.into_inner());
+        let bytes: u64 = l.workers.values().map(|w| w.bytes_accepted).sum();
+        let samples: u64 = l.workers.values().map(|w| w.samples_accepted).sum();
+        (l.history.clone(), bytes, samples)
+    };
+    if samples > 0 {
+        eprintln!(
+            "learner: accepted {samples} samples in {bytes} bytes of chunks \
+             ({:.0} bytes per sample)",
+            bytes as f64 / samples as f64
+        );
+    }
     save_checkpoint(
         &ck_dir,
         &ppo,
