@@ -1,7 +1,8 @@
 //! `keyest`: the cluster on one machine, and a window into a running one.
 //!
-//! `keyest up` runs the learner service and N actor workers in one process, each role with its
-//! own Zenoh session talking over loopback exactly as separate processes or containers do.
+//! `keyest up` runs the learner service, N actor workers and a simulated robot agent in one
+//! process, each role with its own Zenoh session talking over loopback exactly as separate
+//! processes or containers do.
 //! `keyest metrics` queries a running learner's `keyest/<run>/metrics/**` and prints tables.
 
 use anyhow::{Context, Result};
@@ -14,6 +15,7 @@ use keyest_net::zenoh::Wait;
 use keyest_net::NetConfig;
 use keyest_policy::Variant;
 use keyest_proto::keys;
+use keyest_robot_agent::AgentConfig;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
@@ -44,6 +46,9 @@ struct Up {
     envs_per_worker: usize,
     #[arg(long, default_value_t = 20)]
     iterations: usize,
+    /// Stop after this many minutes of wall time (0: no limit).
+    #[arg(long, default_value_t = 0.0)]
+    minutes: f64,
     #[arg(long, default_value = "Key2")]
     variant: Variant,
     /// Training config (TOML); else the CPU preset.
@@ -62,6 +67,9 @@ struct Up {
     runs_dir: PathBuf,
     #[arg(long)]
     resume: bool,
+    /// Leave out the simulated robot agent (it follows the weights at 100 Hz).
+    #[arg(long)]
+    no_robot: bool,
 }
 
 #[derive(Parser, Debug)]
@@ -97,6 +105,7 @@ fn up(a: Up) -> Result<()> {
         train,
         runs_dir: a.runs_dir.clone(),
         resume: a.resume,
+        minutes: a.minutes,
         ..Default::default()
     };
     let stop = AtomicBool::new(false);
@@ -120,6 +129,20 @@ fn up(a: Up) -> Result<()> {
             let stop = &stop;
             handles.push(s.spawn(move || keyest_actor_worker::run(w, stop)));
         }
+        let robot = (!a.no_robot).then(|| {
+            let r = AgentConfig {
+                run: a.run.clone(),
+                robot_id: "sim0".into(),
+                net: NetConfig {
+                    listen: vec![],
+                    connect: vec![endpoint.clone()],
+                },
+                sim_config: a.sim_config.clone(),
+                ..Default::default()
+            };
+            let stop = &stop;
+            s.spawn(move || keyest_robot_agent::run(r, stop))
+        });
         let result = service::run(cfg, &stop);
         stop.store(true, Ordering::Relaxed);
         for h in handles {
@@ -127,6 +150,22 @@ fn up(a: Up) -> Result<()> {
                 Ok(Ok(_)) => {}
                 Ok(Err(e)) => eprintln!("worker failed: {e:#}"),
                 Err(_) => eprintln!("worker panicked"),
+            }
+        }
+        if let Some(h) = robot {
+            match h.join() {
+                Ok(Ok(r)) => println!(
+                    "robot agent sim0: {} ticks, {} deadline misses, jitter p99 {:.0} µs, \
+                     inference p50 {:.0} µs, {} weight swaps (p99 {:.1} ms after publication)",
+                    r.ticks,
+                    r.deadline_misses,
+                    r.loop_jitter.p99_us,
+                    r.inference.p50_us,
+                    r.weights_swapped,
+                    r.weight_swap_latency.p99_us / 1e3
+                ),
+                Ok(Err(e)) => eprintln!("robot agent failed: {e:#}"),
+                Err(_) => eprintln!("robot agent panicked"),
             }
         }
         let s = result?;

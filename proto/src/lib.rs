@@ -15,6 +15,7 @@
 pub mod codec;
 pub mod keys;
 pub mod layout;
+pub mod observe;
 pub mod wire;
 
 pub use layout::*;

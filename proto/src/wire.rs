@@ -240,6 +240,8 @@ impl TrajectoryChunk {
 pub struct WeightsMessage {
     pub learner_session: u64,
     pub version: u64,
+    /// Publisher's wall clock at publication, ns since the Unix epoch (swap latency).
+    pub published_unix_ns: u64,
     /// Variant name (the policy crate checks it against the file's own metadata).
     pub variant: String,
     pub sha256: [u8; 32],
@@ -253,6 +255,7 @@ impl WeightsMessage {
         Self {
             learner_session,
             version,
+            published_unix_ns: unix_ns(),
             variant: variant.to_owned(),
             sha256: sha256(&safetensors),
             safetensors,
@@ -263,6 +266,7 @@ impl WeightsMessage {
         let mut w = Writer::new(kind::WEIGHTS, self.safetensors.len() + 128);
         w.u64(self.learner_session);
         w.u64(self.version);
+        w.u64(self.published_unix_ns);
         w.str(&self.variant);
         w.bytes_fixed(&self.sha256);
         w.blob(&self.safetensors);
@@ -274,6 +278,7 @@ impl WeightsMessage {
         let mut r = Reader::new(bytes, kind::WEIGHTS)?;
         let learner_session = r.u64("learner_session")?;
         let version = r.u64("version")?;
+        let published_unix_ns = r.u64("published_unix_ns")?;
         let variant = r.str("variant", MAX_ID_LEN)?;
         check_id("variant", &variant)?;
         let sha = r.bytes_fixed::<32>("sha256")?;
@@ -285,6 +290,7 @@ impl WeightsMessage {
         Ok(Self {
             learner_session,
             version,
+            published_unix_ns,
             variant,
             sha256: sha,
             safetensors: file.to_vec(),
@@ -295,6 +301,14 @@ impl WeightsMessage {
     pub fn sha256_hex(&self) -> String {
         self.sha256.iter().map(|b| format!("{b:02x}")).collect()
     }
+}
+
+/// Wall clock, ns since the Unix epoch (0 if the clock is before it).
+pub fn unix_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| d.as_nanos() as u64)
+        .unwrap_or(0)
 }
 
 pub fn sha256(bytes: &[u8]) -> [u8; 32] {

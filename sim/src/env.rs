@@ -14,13 +14,12 @@ use crate::model::RobotModel;
 use crate::rewards::{self, RewardInputs, RewardTerms, NUM_TERMS};
 use crate::robot::{Robot, RobotError, RobotParams};
 use crate::terrain::{self, Terrain};
-use keyest_proto::{command, frame, obs, privileged, NUM_JOINTS};
+use keyest_proto::{frame, obs, privileged, NUM_JOINTS};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use rapier3d::math::{Pose, Rotation, Vector};
 use rapier3d::prelude::*;
 use std::collections::VecDeque;
-use std::f32::consts::TAU;
 use std::path::PathBuf;
 use std::sync::Arc;
 
@@ -503,6 +502,15 @@ impl Env {
         (*b.position(), b.linvel(), b.angvel())
     }
 
+    /// What an IMU measures, noise-free: gravity direction and angular velocity, base frame.
+    pub fn imu(&self) -> ([f32; 3], [f32; 3]) {
+        let (pose, _, angvel) = self.base_state();
+        let inv = pose.rotation.inverse();
+        let g = inv * Vector::new(0.0, 0.0, -1.0);
+        let w = inv * angvel;
+        ([g.x, g.y, g.z], [w.x, w.y, w.z])
+    }
+
     /// World poses of every body, model order, with their names.
     pub fn link_poses(&self) -> Vec<(&str, Pose)> {
         self.robot
@@ -653,6 +661,18 @@ impl Env {
         Ok(info)
     }
 
+    /// The gait signal and velocity command the policy is given now.
+    pub fn command_signal(&self) -> keyest_proto::observe::CommandSignal {
+        keyest_proto::observe::CommandSignal {
+            gait_phase: self.gait_phase,
+            gait_frequency_hz: self.command.gait_frequency_hz,
+            swing_ratio: self.command.swing_ratio,
+            lin_vel_x_m_s: self.command.lin_vel_x_m_s,
+            lin_vel_y_m_s: self.command.lin_vel_y_m_s,
+            yaw_rate_rad_s: self.command.yaw_rate_rad_s,
+        }
+    }
+
     /// Swing indicators (1 = swing) of the right and left foot at the current gait phase.
     pub fn swing(&self) -> [f32; 2] {
         let w = self.shared.cfg.gait.transition_width;
@@ -685,43 +705,29 @@ impl Env {
         let joint = self.robot.joint_state(&self.world);
         let default = self.default_angles();
 
-        // Proprioception in physical units plus noise, then scaled.
-        let mut o = [0.0f32; obs::DIM];
-        let f = &obs::FIELDS;
+        // Proprioception in physical units plus noise, then scaled by the shared builder.
+        let mut p = keyest_proto::observe::Proprioception {
+            prev_action: self.prev_action,
+            ..Default::default()
+        };
         for a in 0..3 {
-            o[f[obs::PROJECTED_GRAVITY].offset + a] =
-                (gravity_b[a] + self.noise(nz.gravity)) * f[obs::PROJECTED_GRAVITY].scale;
-            o[f[obs::BASE_ANG_VEL].offset + a] =
-                (w_b[a] + self.noise(nz.ang_vel_rad_s)) * f[obs::BASE_ANG_VEL].scale;
+            p.projected_gravity[a] = gravity_b[a] + self.noise(nz.gravity);
+            p.base_ang_vel_rad_s[a] = w_b[a] + self.noise(nz.ang_vel_rad_s);
         }
-        for k in 0..NUM_JOINTS {
-            o[f[obs::JOINT_POS].offset + k] = (joint.pos_rad[k] - default[k]
-                + self.noise(nz.joint_pos_rad))
-                * f[obs::JOINT_POS].scale;
-            o[f[obs::JOINT_VEL].offset + k] =
-                (joint.vel_rad_s[k] + self.noise(nz.joint_vel_rad_s)) * f[obs::JOINT_VEL].scale;
-            o[f[obs::PREV_ACTION].offset + k] = self.prev_action[k] * f[obs::PREV_ACTION].scale;
+        // One noise draw per joint position then velocity, joint by joint.
+        for (k, d) in default.iter().enumerate() {
+            p.joint_pos_offset_rad[k] = joint.pos_rad[k] - d + self.noise(nz.joint_pos_rad);
+            p.joint_vel_rad_s[k] = joint.vel_rad_s[k] + self.noise(nz.joint_vel_rad_s);
         }
+        let o = keyest_proto::observe::observation(&p);
         // Latency: the policy sees the observation `latency_steps` policy steps old.
         self.obs_delay.push_back(o);
         while self.obs_delay.len() > self.params.latency_steps + 1 {
             self.obs_delay.pop_front();
         }
         let delayed = self.obs_delay.front().copied().unwrap_or(o);
-        self.frame[..obs::DIM].copy_from_slice(&delayed);
-        let c = &command::FIELDS;
-        let fr = frame::COMMAND_OFFSET;
-        let phase = TAU * self.gait_phase;
-        let cmd = [
-            phase.sin() * c[command::GAIT_PHASE].scale,
-            phase.cos() * c[command::GAIT_PHASE].scale,
-            self.command.gait_frequency_hz * c[command::GAIT_FREQUENCY].scale,
-            self.command.swing_ratio * c[command::SWING_RATIO].scale,
-            self.command.lin_vel_x_m_s * c[command::LIN_VEL].scale,
-            self.command.lin_vel_y_m_s * c[command::LIN_VEL].scale,
-            self.command.yaw_rate_rad_s * c[command::YAW_RATE].scale,
-        ];
-        self.frame[fr..fr + command::DIM].copy_from_slice(&cmd);
+        let cmd = keyest_proto::observe::command_block(&self.command_signal());
+        self.frame = keyest_proto::observe::actor_frame(&delayed, &cmd);
 
         // Privileged truth: no noise, no delay.
         let p = &privileged::FIELDS;

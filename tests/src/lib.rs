@@ -193,3 +193,15 @@ pub fn scratch(name: &str) -> PathBuf {
     std::fs::create_dir_all(&d).expect("scratch dir");
     d
 }
+
+/// A robot agent's status, if it answers.
+pub fn robot_status(s: &zenoh::Session, robot: &str) -> Option<serde_json::Value> {
+    let replies = s
+        .get(keyest_proto::keys::robot(robot, "status"))
+        .timeout(Duration::from_secs(2))
+        .wait()
+        .ok()?;
+    let reply = replies.recv().ok()?;
+    let sample = reply.result().ok()?;
+    serde_json::from_slice(&sample.payload().to_bytes()).ok()
+}

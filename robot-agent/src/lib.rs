@@ -1,0 +1,21 @@
+//! keyest-robot-agent: runs a trained policy on a robot at 100 Hz.
+//!
+//! The loop keeps absolute deadlines (`start + k·10 ms`; sleep, then spin the last 300 µs):
+//! read the state, build the actor frame with `keyest_proto::observe` (the simulator's own
+//! builder), push it into the 50-frame history, run encoder and backbone, send targets
+//! `default + scale·clip(a)`. New weights are decoded and validated (sha256, metadata, shapes,
+//! finite) on a validator thread and swapped in between ticks by moving one pointer. With no
+//! weights, a stale state or a non-finite action the agent sends damping targets (the PD holds
+//! the joints where they are: τ = −Kd·q̇) and says why; it leaves a NaN damping only for new
+//! weights. It keeps running on the last good weights when the learner is gone.
+//!
+//! Owns: the loop, the robot interface trait with its simulated and Zenoh-bridge
+//! implementations, telemetry, status and timing statistics. Does not own the policy
+//! (`keyest-policy`), the physics (`keyest-sim`) or the messages (`keyest-proto`).
+
+mod agent;
+pub mod interface;
+pub mod stats;
+
+pub use agent::{run, run_with, AgentConfig, AgentReport, InterfaceKind};
+pub use interface::{RobotError, RobotInterface, SimRobot, ZenohRobot};

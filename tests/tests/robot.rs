@@ -1,0 +1,221 @@
+//! The robot agent as a real process beside a training cluster.
+
+use keyest_net::zenoh::Wait;
+use keyest_proto::keys;
+use keyest_proto::wire::{CmdVel, JointTargets, RobotState};
+use keyest_proto::NUM_JOINTS;
+use keyest_tests::*;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+const LONG: Duration = Duration::from_secs(120);
+
+fn robot_args(run: &str, port: u16, id: &str, extra: &[&str]) -> Vec<String> {
+    let mut a: Vec<String> = [
+        "--run",
+        run,
+        "--id",
+        id,
+        "--connect",
+        &format!("tcp/127.0.0.1:{port}"),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    a.extend(extra.iter().map(|s| s.to_string()));
+    a
+}
+
+/// A robot agent joining a running cluster gets the current weights from the cache, then swaps
+/// in each new version while two workers and the learner load both cores, without missing a
+/// deadline (when the OS grants it real-time scheduling); bad cmd_vel messages are refused and
+/// counted, good ones reach the loop.
+#[test]
+fn robot_agent_follows_weights_under_load() {
+    let dir = scratch("robot-load");
+    let port = free_port();
+    let run = "robotload";
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let learner = Proc::spawn(
+        "learner",
+        "learner",
+        &learner_args(run, port, 1000, false),
+        &dir,
+    );
+    let w0 = Proc::spawn(
+        "w0",
+        "actor-worker",
+        &worker_args(run, port, "w0", &dir),
+        &dir,
+    );
+    let w1 = Proc::spawn(
+        "w1",
+        "actor-worker",
+        &worker_args(run, port, "w1", &dir),
+        &dir,
+    );
+    let s = listening_session(&endpoint);
+    let v0 = wait_for("2 iterations", LONG, &[&learner, &w0, &w1], || {
+        policy_version(&s, run).filter(|&v| v >= 2)
+    });
+    let robot = Proc::spawn(
+        "robot",
+        "robot-agent",
+        &robot_args(run, port, "r1", &[]),
+        &dir,
+    );
+    let st = wait_for(
+        "late-joining robot holds the current weights",
+        LONG,
+        &[&robot],
+        || robot_status(&s, "r1").filter(|st| st["policy_version"].as_u64() >= Some(v0)),
+    );
+    let swaps0 = st["weights_swapped"].as_u64().unwrap_or(0);
+    // Commands: garbage is refused, a valid one is used.
+    let cmd = s
+        .declare_publisher(keys::robot("r1", "cmd_vel"))
+        .wait()
+        .expect("publisher");
+    let good = CmdVel {
+        lin_vel_x_m_s: 0.5,
+        lin_vel_y_m_s: 0.0,
+        yaw_rate_rad_s: 0.1,
+    };
+    let too_fast = CmdVel {
+        lin_vel_x_m_s: 50.0,
+        ..good
+    };
+    let st = wait_for(
+        "robot swaps 3 more versions; cmd_vel handled",
+        LONG,
+        &[&robot, &learner],
+        || {
+            cmd.put(good.encode()).wait().expect("put");
+            cmd.put(too_fast.encode()).wait().expect("put");
+            cmd.put(&b"\x00\x01"[..]).wait().expect("put");
+            let st = robot_status(&s, "r1")?;
+            (st["weights_swapped"].as_u64()? >= swaps0 + 3 && st["cmd_vel_refused"].as_u64()? >= 2)
+                .then_some(st)
+        },
+    );
+    assert_eq!(st["mode"], "policy", "{st}");
+    assert_eq!(st["weights_refused"], 0, "{st}");
+    let ticks = st["ticks"].as_u64().expect("ticks");
+    let misses = st["deadline_misses"].as_u64().expect("misses");
+    if robot.log_text().contains("SCHED_FIFO") {
+        assert_eq!(misses, 0, "{st}");
+        assert!(
+            st["loop_jitter"]["p99_us"].as_f64().expect("p99") < 1000.0,
+            "{st}"
+        );
+    } else {
+        // Without real-time priority the loop shares the cores with training: bound it.
+        assert!(
+            misses * 50 < ticks,
+            "{misses} misses in {ticks} ticks: {st}"
+        );
+    }
+    assert!(
+        st["weight_swap_latency"]["p99_us"].as_f64().expect("p99") < 1e6,
+        "{st}"
+    );
+}
+
+/// Over the Zenoh bridge: with fresh states the agent runs the policy and publishes targets;
+/// when states stop it goes to damping and says the state is stale; malformed states are
+/// counted and never reach the policy.
+#[test]
+fn robot_bridge_damps_on_stale_state_and_refuses_malformed() {
+    let dir = scratch("robot-bridge");
+    let port = free_port();
+    let run = "bridge";
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    // A learner alone publishes version 0: enough weights to drive the robot.
+    let learner = Proc::spawn(
+        "learner",
+        "learner",
+        &learner_args(run, port, 1000, false),
+        &dir,
+    );
+    let s = listening_session(&endpoint);
+    wait_for("learner up", LONG, &[&learner], || policy_version(&s, run));
+    let robot = Proc::spawn(
+        "robot",
+        "robot-agent",
+        &robot_args(run, port, "b1", &["--interface", "zenoh-bridge"]),
+        &dir,
+    );
+    let targets: Arc<Mutex<Vec<JointTargets>>> = Arc::default();
+    let t2 = targets.clone();
+    let _sub = s
+        .declare_subscriber(keys::robot("b1", "joint_targets"))
+        .callback(move |x| {
+            if let Ok(t) = JointTargets::decode(&x.payload().to_bytes()) {
+                t2.lock().expect("lock").push(t);
+            }
+        })
+        .wait()
+        .expect("subscriber");
+    wait_for("bridge agent up", LONG, &[&robot], || {
+        robot_status(&s, "b1")
+    });
+
+    // A driver publishing states at 100 Hz.
+    let publishing = Arc::new(AtomicBool::new(true));
+    let state_pub = s
+        .declare_publisher(keys::robot("b1", "state"))
+        .wait()
+        .expect("publisher");
+    let p2 = publishing.clone();
+    let driver = std::thread::spawn(move || {
+        let mut seq = 0;
+        while p2.load(Ordering::Relaxed) {
+            seq += 1;
+            let st = RobotState {
+                sequence: seq,
+                stamp_s: seq as f64 * 0.01,
+                base_ang_vel_rad_s: [0.0; 3],
+                projected_gravity: [0.0, 0.0, -1.0],
+                joint_pos_rad: [0.1; NUM_JOINTS],
+                joint_vel_rad_s: [0.0; NUM_JOINTS],
+            };
+            state_pub.put(st.encode()).wait().expect("put");
+            if seq % 10 == 0 {
+                let mut bad = st.encode();
+                bad.truncate(20);
+                state_pub.put(bad).wait().expect("put");
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    });
+    let st = wait_for("policy mode on fresh states", LONG, &[&robot], || {
+        robot_status(&s, "b1").filter(|st| st["mode"] == "policy")
+    });
+    assert!(st["policy_version"].as_u64().is_some(), "{st}");
+    wait_for("policy targets arrive", LONG, &[&robot], || {
+        targets
+            .lock()
+            .expect("lock")
+            .iter()
+            .any(|t| !t.damping && t.joint_pos_target_rad.iter().all(|x| x.is_finite()))
+            .then_some(())
+    });
+    publishing.store(false, Ordering::Relaxed);
+    driver.join().expect("driver");
+    let st = wait_for("damping on stale state", LONG, &[&robot], || {
+        robot_status(&s, "b1").filter(|st| st["mode"] == "damping")
+    });
+    assert!(
+        st["mode_reason"]
+            .as_str()
+            .is_some_and(|r| r.contains("stale")),
+        "{st}"
+    );
+    assert!(st["states_refused"].as_u64() >= Some(1), "{st}");
+    let n = targets.lock().expect("lock").len();
+    wait_for("damping targets keep coming", LONG, &[&robot], || {
+        let t = targets.lock().expect("lock");
+        (t.len() > n + 5 && t.last().is_some_and(|t| t.damping)).then_some(())
+    });
+}
