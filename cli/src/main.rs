@@ -154,16 +154,23 @@ fn up(a: Up) -> Result<()> {
         }
         if let Some(h) = robot {
             match h.join() {
-                Ok(Ok(r)) => println!(
-                    "robot agent sim0: {} ticks, {} deadline misses, jitter p99 {:.0} µs, \
+                Ok(Ok(r)) => {
+                    let path = a.runs_dir.join(&a.run).join("robot-sim0.json");
+                    if let Ok(j) = serde_json::to_string_pretty(&r) {
+                        let _ = std::fs::write(&path, j);
+                    }
+                    println!(
+                        "robot agent sim0: {} ticks, {} deadline misses, jitter p99 {:.0} µs, \
                      inference p50 {:.0} µs, {} weight swaps (p99 {:.1} ms after publication)",
-                    r.ticks,
-                    r.deadline_misses,
-                    r.loop_jitter.p99_us,
-                    r.inference.p50_us,
-                    r.weights_swapped,
-                    r.weight_swap_latency.p99_us / 1e3
-                ),
+                        r.ticks,
+                        r.deadline_misses,
+                        r.loop_jitter.p99_us,
+                        r.inference.p50_us,
+                        r.weights_swapped,
+                        r.weight_swap_latency.p99_us / 1e3
+                    );
+                    println!("robot agent report: {}", path.display());
+                }
                 Ok(Err(e)) => eprintln!("robot agent failed: {e:#}"),
                 Err(_) => eprintln!("robot agent panicked"),
             }

@@ -72,15 +72,28 @@ pub struct Linear {
     pub bias: Var,
 }
 
+/// How new parameters are filled: seeded (training starts) or zeros (about to be overwritten
+/// by a weights file, where drawing millions of random numbers would be wasted time).
+enum Init<'a> {
+    Seeded(&'a mut SplitMix),
+    Zeros,
+}
+
 impl Linear {
-    fn new(inp: usize, out: usize, gain: f64, rng: &mut SplitMix, dev: &Device) -> Result<Self> {
-        // Uniform with the variance of a normal Kaiming init, scaled by `gain`.
-        let bound = gain * (3.0 / inp as f64).sqrt();
-        let w: Vec<f32> = (0..inp * out)
-            .map(|_| ((rng.next_f64() * 2.0 - 1.0) * bound) as f32)
-            .collect();
+    fn new(inp: usize, out: usize, gain: f64, init: &mut Init, dev: &Device) -> Result<Self> {
+        let weight = match init {
+            Init::Seeded(rng) => {
+                // Uniform with the variance of a normal Kaiming init, scaled by `gain`.
+                let bound = gain * (3.0 / inp as f64).sqrt();
+                let w: Vec<f32> = (0..inp * out)
+                    .map(|_| ((rng.next_f64() * 2.0 - 1.0) * bound) as f32)
+                    .collect();
+                Tensor::from_vec(w, (out, inp), dev)?
+            }
+            Init::Zeros => Tensor::zeros((out, inp), DType::F32, dev)?,
+        };
         Ok(Self {
-            weight: Var::from_tensor(&Tensor::from_vec(w, (out, inp), dev)?)?,
+            weight: Var::from_tensor(&weight)?,
             bias: Var::from_tensor(&Tensor::zeros(out, DType::F32, dev)?)?,
         })
     }
@@ -103,7 +116,7 @@ impl Mlp {
         hidden: &[usize],
         out: usize,
         out_gain: f64,
-        rng: &mut SplitMix,
+        init: &mut Init,
         dev: &Device,
     ) -> Result<Self> {
         let mut sizes = vec![inp];
@@ -113,7 +126,7 @@ impl Mlp {
         let layers = (0..n)
             .map(|i| {
                 let gain = if i + 1 == n { out_gain } else { 2f64.sqrt() };
-                Linear::new(sizes[i], sizes[i + 1], gain, rng, dev)
+                Linear::new(sizes[i], sizes[i + 1], gain, init, dev)
             })
             .collect::<Result<_>>()?;
         Ok(Self { layers })
@@ -181,6 +194,20 @@ impl ActorCritic {
         device: &Device,
     ) -> Result<Self> {
         let mut rng = SplitMix(seed);
+        Self::build(variant, config, &mut Init::Seeded(&mut rng), device)
+    }
+
+    /// Networks of the right shapes, all zeros (for loading a weights file into).
+    pub fn zeroed(variant: Variant, config: NetworkConfig, device: &Device) -> Result<Self> {
+        Self::build(variant, config, &mut Init::Zeros, device)
+    }
+
+    fn build(
+        variant: Variant,
+        config: NetworkConfig,
+        init: &mut Init,
+        device: &Device,
+    ) -> Result<Self> {
         let est = variant.estimate_dim();
         let lat = if variant.has_latent() {
             config.latent_dim
@@ -192,7 +219,7 @@ impl ActorCritic {
             &config.encoder_hidden,
             est + 2 * lat,
             1.0,
-            &mut rng,
+            init,
             device,
         )?;
         let decoder = if variant.has_latent() {
@@ -201,7 +228,7 @@ impl ActorCritic {
                 &config.decoder_hidden,
                 obs::DIM,
                 1.0,
-                &mut rng,
+                init,
                 device,
             )?)
         } else {
@@ -212,7 +239,7 @@ impl ActorCritic {
             &config.backbone_hidden,
             NUM_JOINTS,
             0.01,
-            &mut rng,
+            init,
             device,
         )?;
         let critic = Mlp::new(
@@ -220,7 +247,7 @@ impl ActorCritic {
             &config.critic_hidden,
             1,
             1.0,
-            &mut rng,
+            init,
             device,
         )?;
         let log_std = Var::from_tensor(&Tensor::full(

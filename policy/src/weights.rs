@@ -158,13 +158,26 @@ impl PolicyWeights {
                 });
             }
         }
-        let model = ActorCritic::new(variant, network, 0, device)?;
+        let model = ActorCritic::zeroed(variant, network, device)?;
         let mut seen = std::collections::BTreeSet::new();
         let load = |name: &str| -> Result<Tensor, WeightsError> {
             let view = st.tensor(name).map_err(|_| WeightsError::Tensor {
                 name: name.to_string(),
                 what: "missing".into(),
             })?;
+            // Finite check on the raw little-endian bytes, before any tensor is built.
+            if view.dtype() == safetensors::Dtype::F32 {
+                if let Some(i) = view
+                    .data()
+                    .chunks_exact(4)
+                    .position(|b| !f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite())
+                {
+                    return Err(WeightsError::Tensor {
+                        name: name.to_string(),
+                        what: format!("contains NaN or infinity (element {i})"),
+                    });
+                }
+            }
             let t: Tensor = candle_core::safetensors::Load::load(&view, device)?;
             Ok(t)
         };
@@ -179,17 +192,6 @@ impl PolicyWeights {
                         t.dtype(),
                         var.as_tensor().dims()
                     ),
-                });
-            }
-            let finite = t
-                .flatten_all()?
-                .to_vec1::<f32>()?
-                .iter()
-                .all(|x| x.is_finite());
-            if !finite {
-                return Err(WeightsError::Tensor {
-                    name,
-                    what: "contains NaN or infinity".into(),
                 });
             }
             var.set(&t)?;

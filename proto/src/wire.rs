@@ -252,12 +252,14 @@ pub struct WeightsMessage {
 impl WeightsMessage {
     /// Builds the message, hashing the file.
     pub fn new(learner_session: u64, version: u64, variant: &str, safetensors: Vec<u8>) -> Self {
+        // Hash first: the publication time is stamped when the message is ready to go.
+        let sha = sha256(&safetensors);
         Self {
             learner_session,
             version,
             published_unix_ns: unix_ns(),
             variant: variant.to_owned(),
-            sha256: sha256(&safetensors),
+            sha256: sha,
             safetensors,
         }
     }
@@ -275,6 +277,14 @@ impl WeightsMessage {
 
     /// Decodes and checks the sha256 against the bytes.
     pub fn decode(bytes: &[u8]) -> Result<Self, DecodeError> {
+        let m = Self::decode_unverified(bytes)?;
+        m.verify()?;
+        Ok(m)
+    }
+
+    /// Decodes everything but the hash check; call [`WeightsMessage::verify`] before using
+    /// the file (a receiver may verify in parallel with parsing the file).
+    pub fn decode_unverified(bytes: &[u8]) -> Result<Self, DecodeError> {
         let mut r = Reader::new(bytes, kind::WEIGHTS)?;
         let learner_session = r.u64("learner_session")?;
         let version = r.u64("version")?;
@@ -284,9 +294,6 @@ impl WeightsMessage {
         let sha = r.bytes_fixed::<32>("sha256")?;
         let file = r.blob("safetensors", MAX_WEIGHTS_BYTES)?;
         r.finish()?;
-        if sha256(file) != sha {
-            return Err(DecodeError::ShaMismatch);
-        }
         Ok(Self {
             learner_session,
             version,
@@ -295,6 +302,15 @@ impl WeightsMessage {
             sha256: sha,
             safetensors: file.to_vec(),
         })
+    }
+
+    /// `Ok` when the file's sha256 is the message's.
+    pub fn verify(&self) -> Result<(), DecodeError> {
+        if sha256(&self.safetensors) == self.sha256 {
+            Ok(())
+        } else {
+            Err(DecodeError::ShaMismatch)
+        }
     }
 
     /// Lower-case hex of the sha256.

@@ -155,9 +155,18 @@ struct Ready {
 }
 
 fn validate(bytes: &[u8], want: Option<Variant>) -> Result<Ready, String> {
-    let msg = WeightsMessage::decode(bytes).map_err(|e| e.to_string())?;
-    let w = PolicyWeights::from_bytes(&msg.safetensors, &candle_core::Device::Cpu, None)
-        .map_err(|e| e.to_string())?;
+    let msg = WeightsMessage::decode_unverified(bytes).map_err(|e| e.to_string())?;
+    // The hash and the file's own checks run side by side; both must pass.
+    let (sha, loaded) = std::thread::scope(|s| {
+        let sha = s.spawn(|| msg.verify());
+        let loaded = PolicyWeights::from_bytes(&msg.safetensors, &candle_core::Device::Cpu, None);
+        (sha.join(), loaded)
+    });
+    match sha {
+        Ok(r) => r.map_err(|e| e.to_string())?,
+        Err(_) => return Err("sha256 check panicked".into()),
+    }
+    let w = loaded.map_err(|e| e.to_string())?;
     if w.model.variant.name() != msg.variant {
         return Err(format!(
             "message says {} but the file holds {}",
@@ -259,12 +268,14 @@ pub fn run_with(
 
     // Weights: the subscriber only queues bytes; the validator thread does the work.
     let ready: Arc<Mutex<Option<Ready>>> = Arc::new(Mutex::new(None));
-    let (tx, rx) = mpsc::sync_channel::<Vec<u8>>(4);
+    // The payload travels as Zenoh's own buffer: the one contiguous copy happens on the
+    // validator thread, not in Zenoh's callback.
+    let (tx, rx) = mpsc::sync_channel::<zenoh::bytes::ZBytes>(4);
     let tx_sub = tx.clone();
     let _weights_sub = session
         .declare_subscriber(keys::weights(&cfg.run))
         .callback(move |s| {
-            let _ = tx_sub.try_send(s.payload().to_bytes().into_owned());
+            let _ = tx_sub.try_send(s.payload().clone());
         })
         .wait()
         .map_err(z)?;
@@ -277,7 +288,7 @@ pub fn run_with(
                 let Ok(bytes) = rx.recv_timeout(Duration::from_millis(100)) else {
                     continue;
                 };
-                match validate(&bytes, want) {
+                match validate(&bytes.to_bytes(), want) {
                     Ok(r) => *ready.lock().unwrap_or_else(|p| p.into_inner()) = Some(r),
                     Err(e) => {
                         shared.refused.fetch_add(1, Ordering::Relaxed);
@@ -301,7 +312,7 @@ pub fn run_with(
         // A late joiner takes the learner's cached newest weights.
         while let Ok(r) = replies.recv() {
             if let Ok(s) = r.result() {
-                let _ = tx.try_send(s.payload().to_bytes().into_owned());
+                let _ = tx.try_send(s.payload().clone());
             }
         }
     }

@@ -23,9 +23,13 @@ use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::sync::Arc;
 
-/// Path of the Wukong-IV model shipped with this crate.
+/// Path of the Wukong-IV model: `KEYEST_MODEL` when set (a container ships the file beside
+/// its binaries), else the one in this crate's source tree.
 pub fn default_model_path() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/wukong4.urdf")
+    match std::env::var_os("KEYEST_MODEL") {
+        Some(p) => PathBuf::from(p),
+        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/wukong4.urdf"),
+    }
 }
 
 /// Why an environment could not be built.

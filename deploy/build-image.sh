@@ -1,0 +1,19 @@
+#!/usr/bin/env bash
+# Builds the `keyest:local` image offline: release binaries from this machine's cargo, the
+# shared libraries `ldd` lists for them, and the robot model, in a FROM-scratch image.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+cargo build --release -p keyest-learner -p keyest-actor-worker -p keyest-robot-agent -p keyest
+root=deploy/rootfs
+rm -rf "$root"
+mkdir -p "$root/usr/local/bin" "$root/opt/keyest" "$root/data" "$root/tmp"
+for b in learner actor-worker robot-agent keyest; do
+  cp "target/release/$b" "$root/usr/local/bin/"
+  ldd "target/release/$b" | awk '/=> \//{print $3} /^\s*\/lib/{print $1}' | while read -r lib; do
+    mkdir -p "$root$(dirname "$lib")"
+    cp -L "$lib" "$root$lib"
+  done
+done
+cp sim/assets/wukong4.urdf "$root/opt/keyest/"
+docker build -q -t keyest:local -f deploy/Dockerfile deploy
+echo "built keyest:local ($(du -sh "$root" | cut -f1) of files)"
