@@ -9,7 +9,8 @@ rm -rf "$root"
 mkdir -p "$root/usr/local/bin" "$root/opt/keyest" "$root/data" "$root/tmp"
 for b in learner actor-worker robot-agent keyest; do
   cp "target/release/$b" "$root/usr/local/bin/"
-  ldd "target/release/$b" | awk '/=> \//{print $3} /^\s*\/lib/{print $1}' | while read -r lib; do
+  # Every absolute path ldd names: the libraries and the dynamic loader itself.
+  ldd "target/release/$b" | grep -o '/[^ ]*' | while read -r lib; do
     mkdir -p "$root$(dirname "$lib")"
     cp -L "$lib" "$root$lib"
   done

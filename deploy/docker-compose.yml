@@ -26,6 +26,8 @@ services:
     image: keyest:local
     command: ["robot-agent", "--run", "cluster", "--id", "sim0"]
     environment: {KEYEST_ZENOH_CONNECT: "tcp/learner:7447"}
-    # SCHED_FIFO for the 100 Hz loop.
+    # SCHED_FIFO for the 100 Hz loop (granted only where the host lets containers use
+    # real-time scheduling; otherwise the agent says so and runs at normal priority).
+    # (here the engine refuses an rtprio ulimit, so the agent runs at normal priority).
     cap_add: [SYS_NICE]
     depends_on: [learner]
