@@ -145,6 +145,15 @@ impl<'a> Reader<'a> {
                 got: magic[6],
             });
         }
+        // Reserved for later versions: a sender that sets it speaks a format this build
+        // does not (found by the fuzzer: accepting it broke decode-encode identity).
+        if magic[7] != 0 {
+            return Err(DecodeError::Implausible {
+                field: "header.reserved",
+                value: magic[7].to_string(),
+                allowed: "0".into(),
+            });
+        }
         Ok(r)
     }
 
