@@ -27,10 +27,19 @@ pub fn bin(name: &str) -> PathBuf {
     p
 }
 
-/// A loopback port nobody listens on now.
+/// A loopback port nobody listens on now, never the same twice in this test process (tests
+/// run in parallel, and a port handed out is bound by its process only a moment later).
 pub fn free_port() -> u16 {
-    let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind port 0");
-    l.local_addr().expect("local addr").port()
+    static GIVEN: std::sync::Mutex<Vec<u16>> = std::sync::Mutex::new(Vec::new());
+    let mut given = GIVEN.lock().unwrap_or_else(|p| p.into_inner());
+    loop {
+        let l = std::net::TcpListener::bind("127.0.0.1:0").expect("bind port 0");
+        let port = l.local_addr().expect("local addr").port();
+        if !given.contains(&port) {
+            given.push(port);
+            return port;
+        }
+    }
 }
 
 /// A child process killed when dropped; its output goes to `log`.
@@ -89,7 +98,8 @@ pub fn session(endpoint: &str) -> zenoh::Session {
 /// gossip) connect to it directly and receive what it publishes.
 pub fn listening_session(endpoint: &str) -> zenoh::Session {
     keyest_net::open(&NetConfig {
-        listen: vec![format!("tcp/127.0.0.1:{}", free_port())],
+        // Port 0: Zenoh binds a free port itself, so nothing can take it in between.
+        listen: vec!["tcp/127.0.0.1:0".to_string()],
         connect: vec![endpoint.to_string()],
     })
     .expect("open session")
@@ -204,4 +214,83 @@ pub fn robot_status(s: &zenoh::Session, robot: &str) -> Option<serde_json::Value
     let reply = replies.recv().ok()?;
     let sample = reply.result().ok()?;
     serde_json::from_slice(&sample.payload().to_bytes()).ok()
+}
+
+/// A learner and workers started for one test, with a listening session to watch them.
+pub struct Cluster {
+    pub dir: PathBuf,
+    pub port: u16,
+    pub run: String,
+    pub endpoint: String,
+    pub learner: Proc,
+    pub workers: Vec<Proc>,
+    pub session: zenoh::Session,
+}
+
+impl Cluster {
+    /// A learner (1000 iterations of 384 samples, checkpoint every 2) and the named workers.
+    pub fn start(run: &str, worker_ids: &[&str]) -> Self {
+        let dir = scratch(run);
+        let port = free_port();
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let learner = Proc::spawn(
+            "learner",
+            "learner",
+            &learner_args(run, port, 1000, false),
+            &dir,
+        );
+        let workers = worker_ids
+            .iter()
+            .map(|id| Proc::spawn(id, "actor-worker", &worker_args(run, port, id, &dir), &dir))
+            .collect();
+        let session = listening_session(&endpoint);
+        Self {
+            dir,
+            port,
+            run: run.to_string(),
+            endpoint,
+            learner,
+            workers,
+            session,
+        }
+    }
+
+    /// Another worker.
+    pub fn spawn_worker(&self, id: &str) -> Proc {
+        Proc::spawn(
+            id,
+            "actor-worker",
+            &worker_args(&self.run, self.port, id, &self.dir),
+            &self.dir,
+        )
+    }
+
+    /// A learner resuming the run from its checkpoint.
+    pub fn spawn_resumed_learner(&self, name: &str) -> Proc {
+        Proc::spawn(
+            name,
+            "learner",
+            &learner_args(&self.run, self.port, 1000, true),
+            &self.dir,
+        )
+    }
+
+    /// Waits until the learner has published at least `version`; returns the version seen.
+    pub fn wait_version(&self, version: u64) -> u64 {
+        let mut procs: Vec<&Proc> = vec![&self.learner];
+        procs.extend(self.workers.iter());
+        wait_for(
+            &format!("weights version {version}"),
+            Duration::from_secs(120),
+            &procs,
+            || policy_version(&self.session, &self.run).filter(|&v| v >= version),
+        )
+    }
+
+    /// Chunks of `worker` the learner has accepted.
+    pub fn accepted(&self, worker: &str) -> u64 {
+        query(&self.session, &self.run, "workers")
+            .and_then(|w| w[worker]["chunks_accepted"].as_u64())
+            .unwrap_or(0)
+    }
 }

@@ -9,80 +9,43 @@ use std::time::Duration;
 
 const LONG: Duration = Duration::from_secs(120);
 
-fn accepted(s: &keyest_net::zenoh::Session, run: &str, worker: &str) -> u64 {
-    query(s, run, "workers")
-        .and_then(|w| w[worker]["chunks_accepted"].as_u64())
-        .unwrap_or(0)
-}
-
 /// Two workers train three iterations (metrics answer meanwhile); a killed worker leaves
 /// training going and a late joiner gets the current weights and contributes; the learner
 /// killed and restarted with --resume continues from its checkpoint while the same workers,
 /// never restarted, carry on.
 #[test]
 fn cluster_trains_survives_worker_and_learner_loss() {
-    let dir = scratch("churn");
-    let port = free_port();
-    let run = "churn";
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let mut learner = Proc::spawn(
-        "learner",
-        "learner",
-        &learner_args(run, port, 1000, false),
-        &dir,
-    );
-    let w0 = Proc::spawn(
-        "w0",
-        "actor-worker",
-        &worker_args(run, port, "w0", &dir),
-        &dir,
-    );
-    let mut w1 = Proc::spawn(
-        "w1",
-        "actor-worker",
-        &worker_args(run, port, "w1", &dir),
-        &dir,
-    );
-    let s = session(&endpoint);
-
-    let v = wait_for("3 iterations", LONG, &[&learner, &w0, &w1], || {
-        policy_version(&s, run).filter(|&v| v >= 3)
-    });
-    let history = query(&s, run, "history").expect("history answers during training");
+    let mut c = Cluster::start("churn", &["w0", "w1"]);
+    let run = c.run.clone();
+    let v = c.wait_version(3);
+    let history = query(&c.session, &run, "history").expect("history answers during training");
     assert!(
         history.as_array().is_some_and(|h| h.len() >= 3),
         "{history}"
     );
-    assert!(accepted(&s, run, "w0") > 0 && accepted(&s, run, "w1") > 0);
+    assert!(c.accepted("w0") > 0 && c.accepted("w1") > 0);
 
     // A worker dies: training goes on with the other one.
-    w1.kill();
-    wait_for("learner notices w1 left", LONG, &[&learner], || {
-        query(&s, run, "workers").filter(|w| w["w1"]["alive"] == false)
+    c.workers[1].kill();
+    wait_for("learner notices w1 left", LONG, &[&c.learner], || {
+        query(&c.session, &run, "workers").filter(|w| w["w1"]["alive"] == false)
     });
-    wait_for(
-        "2 more iterations without w1",
-        LONG,
-        &[&learner, &w0],
-        || policy_version(&s, run).filter(|&x| x >= v + 2),
-    );
+    c.wait_version(v + 2);
 
     // A late joiner receives the current weights and its chunks are accepted.
-    let w2 = Proc::spawn(
-        "w2",
-        "actor-worker",
-        &worker_args(run, port, "w2", &dir),
-        &dir,
+    let w2 = c.spawn_worker("w2");
+    wait_for(
+        "late joiner w2 contributes",
+        LONG,
+        &[&c.learner, &w2],
+        || (c.accepted("w2") > 0).then_some(()),
     );
-    wait_for("late joiner w2 contributes", LONG, &[&learner, &w2], || {
-        (accepted(&s, run, "w2") > 0).then_some(())
-    });
 
     // The learner dies and restarts from its checkpoint; w0 and w2 keep running.
-    let before = policy_version(&s, run).expect("version");
-    learner.kill();
-    let ck = std::fs::read_to_string(dir.join("runs").join(run).join("checkpoints/latest"))
-        .expect("a checkpoint was written");
+    let before = policy_version(&c.session, &run).expect("version");
+    c.learner.kill();
+    let latest = c.dir.join("runs").join(&run).join("checkpoints/latest");
+    let ck = std::fs::read_to_string(latest).expect("a checkpoint was written");
     let ck_iter: u64 = ck
         .trim()
         .trim_start_matches("iter-")
@@ -92,41 +55,36 @@ fn cluster_trains_survives_worker_and_learner_loss() {
         ck_iter >= 2 && ck_iter <= before,
         "checkpoint {ck_iter}, version {before}"
     );
-    let learner2 = Proc::spawn(
-        "learner2",
-        "learner",
-        &learner_args(run, port, 1000, true),
-        &dir,
-    );
-    let resumed = wait_for("restarted learner answers", LONG, &[&learner2], || {
-        policy_version(&s, run)
+    c.learner = c.spawn_resumed_learner("learner2");
+    let resumed = wait_for("restarted learner answers", LONG, &[&c.learner], || {
+        policy_version(&c.session, &run)
     });
     assert!(
         resumed >= ck_iter,
         "resumed at {resumed}, checkpoint {ck_iter}"
     );
-    let h = query(&s, run, "history").expect("history");
+    let h = query(&c.session, &run, "history").expect("history");
     assert!(
         h.as_array().is_some_and(|h| h.len() as u64 >= ck_iter),
         "history restored"
     );
+    // Accepted counts restart with the new learner: these are the resumed session's.
     wait_for(
         "resumed learner trains on the old workers",
         LONG,
-        &[&learner2, &w0, &w2],
+        &[&c.learner, &w2],
         || {
-            (policy_version(&s, run)? >= resumed + 2
-                && accepted(&s, run, "w0") > 0
-                && accepted(&s, run, "w2") > 0)
+            (policy_version(&c.session, &run)? >= resumed + 2
+                && c.accepted("w0") > 0
+                && c.accepted("w2") > 0)
                 .then_some(())
         },
     );
     assert!(
-        learner2.log_text().contains("resumed"),
+        c.learner.log_text().contains("resumed"),
         "{}",
-        learner2.log_text()
+        c.learner.log_text()
     );
-    drop(w0);
 }
 
 fn valid_chunk(session_id: u64, version: u64) -> TrajectoryChunk {
@@ -157,32 +115,9 @@ fn valid_chunk(session_id: u64, version: u64) -> TrajectoryChunk {
 /// malformed weights are refused by a worker, which keeps working on the good ones.
 #[test]
 fn malformed_and_stale_messages_are_counted_and_nothing_crashes() {
-    let dir = scratch("malformed");
-    let port = free_port();
-    let run = "malformed";
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let learner = Proc::spawn(
-        "learner",
-        "learner",
-        &learner_args(run, port, 1000, false),
-        &dir,
-    );
-    let w0 = Proc::spawn(
-        "w0",
-        "actor-worker",
-        &worker_args(run, port, "w0", &dir),
-        &dir,
-    );
-    let w1 = Proc::spawn(
-        "w1",
-        "actor-worker",
-        &worker_args(run, port, "w1", &dir),
-        &dir,
-    );
-    let s = listening_session(&endpoint);
-    wait_for("2 iterations", LONG, &[&learner, &w0, &w1], || {
-        policy_version(&s, run).filter(|&v| v >= 2)
-    });
+    let c = Cluster::start("malformed", &["w0", "w1"]);
+    let (run, s) = (c.run.as_str(), &c.session);
+    c.wait_version(2);
     // The learner's session id, from its weights cache.
     let replies = s
         .get(keys::weights_latest(run))
@@ -229,14 +164,15 @@ fn malformed_and_stale_messages_are_counted_and_nothing_crashes() {
     let mut bad_weights = w.encode();
     let last = bad_weights.len() - 1;
     bad_weights[last] ^= 0xFF;
-    wait_for("a worker refuses the bad weights", LONG, &[&w0], || {
+    let w0 = &c.workers[0];
+    wait_for("a worker refuses the bad weights", LONG, &[w0], || {
         weights_pub.put(bad_weights.clone()).wait().expect("put");
         std::thread::sleep(Duration::from_millis(400));
         w0.log_text().contains("weights refused").then_some(())
     });
 
-    let dropped = wait_for("every bad chunk counted", LONG, &[&learner], || {
-        let d = query(&s, run, "dropped")?;
+    let dropped = wait_for("every bad chunk counted", LONG, &[&c.learner], || {
+        let d = query(s, run, "dropped")?;
         let e = d["by_worker"]["evil"].clone();
         let n = |k: &str| e[k].as_u64().unwrap_or(0);
         (n("truncated") >= 1
@@ -249,11 +185,9 @@ fn malformed_and_stale_messages_are_counted_and_nothing_crashes() {
             && n("not_a_chunk") >= 1)
             .then_some(d)
     });
-    let after = policy_version(&s, run).expect("learner still answers");
-    wait_for("training goes on", LONG, &[&learner, &w0, &w1], || {
-        policy_version(&s, run).filter(|&v| v >= after + 2)
-    });
+    let after = policy_version(s, run).expect("learner still answers");
+    c.wait_version(after + 2);
     // Nothing bad reached the policy: the evil worker contributed no samples.
-    assert_eq!(accepted(&s, run, "evil"), 0, "{dropped}");
+    assert_eq!(c.accepted("evil"), 0, "{dropped}");
     assert!(w0.log_text().contains("sha256"), "{}", w0.log_text());
 }

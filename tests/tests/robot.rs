@@ -33,43 +33,20 @@ fn robot_args(run: &str, port: u16, id: &str, extra: &[&str]) -> Vec<String> {
 /// counted, good ones reach the loop.
 #[test]
 fn robot_agent_follows_weights_under_load() {
-    let dir = scratch("robot-load");
-    let port = free_port();
-    let run = "robotload";
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let learner = Proc::spawn(
-        "learner",
-        "learner",
-        &learner_args(run, port, 1000, false),
-        &dir,
-    );
-    let w0 = Proc::spawn(
-        "w0",
-        "actor-worker",
-        &worker_args(run, port, "w0", &dir),
-        &dir,
-    );
-    let w1 = Proc::spawn(
-        "w1",
-        "actor-worker",
-        &worker_args(run, port, "w1", &dir),
-        &dir,
-    );
-    let s = listening_session(&endpoint);
-    let v0 = wait_for("2 iterations", LONG, &[&learner, &w0, &w1], || {
-        policy_version(&s, run).filter(|&v| v >= 2)
-    });
+    let c = Cluster::start("robotload", &["w0", "w1"]);
+    let (run, port, dir, s) = (c.run.as_str(), c.port, &c.dir, &c.session);
+    let v0 = c.wait_version(2);
     let robot = Proc::spawn(
         "robot",
         "robot-agent",
         &robot_args(run, port, "r1", &[]),
-        &dir,
+        dir,
     );
     let st = wait_for(
         "late-joining robot holds the current weights",
         LONG,
         &[&robot],
-        || robot_status(&s, "r1").filter(|st| st["policy_version"].as_u64() >= Some(v0)),
+        || robot_status(s, "r1").filter(|st| st["policy_version"].as_u64() >= Some(v0)),
     );
     let swaps0 = st["weights_swapped"].as_u64().unwrap_or(0);
     // Commands: garbage is refused, a valid one is used.
@@ -89,12 +66,12 @@ fn robot_agent_follows_weights_under_load() {
     let st = wait_for(
         "robot swaps 3 more versions; cmd_vel handled",
         LONG,
-        &[&robot, &learner],
+        &[&robot, &c.learner],
         || {
             cmd.put(good.encode()).wait().expect("put");
             cmd.put(too_fast.encode()).wait().expect("put");
             cmd.put(&b"\x00\x01"[..]).wait().expect("put");
-            let st = robot_status(&s, "r1")?;
+            let st = robot_status(s, "r1")?;
             (st["weights_swapped"].as_u64()? >= swaps0 + 3 && st["cmd_vel_refused"].as_u64()? >= 2)
                 .then_some(st)
         },
@@ -127,24 +104,15 @@ fn robot_agent_follows_weights_under_load() {
 /// counted and never reach the policy.
 #[test]
 fn robot_bridge_damps_on_stale_state_and_refuses_malformed() {
-    let dir = scratch("robot-bridge");
-    let port = free_port();
-    let run = "bridge";
-    let endpoint = format!("tcp/127.0.0.1:{port}");
     // A learner alone publishes version 0: enough weights to drive the robot.
-    let learner = Proc::spawn(
-        "learner",
-        "learner",
-        &learner_args(run, port, 1000, false),
-        &dir,
-    );
-    let s = listening_session(&endpoint);
-    wait_for("learner up", LONG, &[&learner], || policy_version(&s, run));
+    let c = Cluster::start("bridge", &[]);
+    let (run, port, dir, s) = (c.run.as_str(), c.port, &c.dir, &c.session);
+    c.wait_version(0);
     let robot = Proc::spawn(
         "robot",
         "robot-agent",
         &robot_args(run, port, "b1", &["--interface", "zenoh-bridge"]),
-        &dir,
+        dir,
     );
     let targets: Arc<Mutex<Vec<JointTargets>>> = Arc::default();
     let t2 = targets.clone();
@@ -157,9 +125,7 @@ fn robot_bridge_damps_on_stale_state_and_refuses_malformed() {
         })
         .wait()
         .expect("subscriber");
-    wait_for("bridge agent up", LONG, &[&robot], || {
-        robot_status(&s, "b1")
-    });
+    wait_for("bridge agent up", LONG, &[&robot], || robot_status(s, "b1"));
 
     // A driver publishing states at 100 Hz.
     let publishing = Arc::new(AtomicBool::new(true));
@@ -190,7 +156,7 @@ fn robot_bridge_damps_on_stale_state_and_refuses_malformed() {
         }
     });
     let st = wait_for("policy mode on fresh states", LONG, &[&robot], || {
-        robot_status(&s, "b1").filter(|st| st["mode"] == "policy")
+        robot_status(s, "b1").filter(|st| st["mode"] == "policy")
     });
     assert!(st["policy_version"].as_u64().is_some(), "{st}");
     wait_for("policy targets arrive", LONG, &[&robot], || {
@@ -204,7 +170,7 @@ fn robot_bridge_damps_on_stale_state_and_refuses_malformed() {
     publishing.store(false, Ordering::Relaxed);
     driver.join().expect("driver");
     let st = wait_for("damping on stale state", LONG, &[&robot], || {
-        robot_status(&s, "b1").filter(|st| st["mode"] == "damping")
+        robot_status(s, "b1").filter(|st| st["mode"] == "damping")
     });
     assert!(
         st["mode_reason"]
