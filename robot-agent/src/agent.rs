@@ -91,13 +91,15 @@ pub struct AgentReport {
     pub policy_version: Option<u64>,
     pub ticks: u64,
     pub deadline_misses: u64,
-    /// Wake-up lateness against the absolute deadline.
+    /// Wake-up lateness against the absolute deadline (timing series cover the last ≤ 20 min).
     pub loop_jitter: Percentiles,
     /// Encoder + backbone per tick.
     pub inference: Percentiles,
     /// Whole tick (state, inference, send, telemetry).
     pub tick: Percentiles,
     pub weights_swapped: u64,
+    /// Ticks that swapped weights in and missed their deadline (swapping must cost nothing).
+    pub swap_deadline_misses: u64,
     pub weights_refused: u64,
     /// From the learner's publication to swapped in at a tick.
     pub weight_swap_latency: Percentiles,
@@ -105,6 +107,17 @@ pub struct AgentReport {
     pub cmd_vel_refused: u64,
     /// Malformed robot states refused (Zenoh bridge).
     pub states_refused: u64,
+}
+
+/// Timing samples kept per series: 20 minutes at 100 Hz. Older halves are dropped, so a robot
+/// running for days neither grows without bound nor copies megabytes per status query.
+const TIMING_WINDOW: usize = 120_000;
+
+fn push_bounded(v: &mut Vec<f32>, x: f32) {
+    if v.len() >= TIMING_WINDOW {
+        v.drain(..TIMING_WINDOW / 2);
+    }
+    v.push(x);
 }
 
 #[derive(Default)]
@@ -280,12 +293,15 @@ pub fn run_with(
         .wait()
         .map_err(z)?;
     let validator_done = Arc::new(AtomicBool::new(false));
+    // Replaced policies are freed here too, not on the loop's thread (megabytes to unmap).
+    let (retire, retired) = mpsc::channel::<Policy>();
     let validator = {
         let (ready, shared, done) = (ready.clone(), shared.clone(), validator_done.clone());
         let want = cfg.variant;
         std::thread::spawn(move || {
             while !done.load(Ordering::Relaxed) {
-                let Ok(bytes) = rx.recv_timeout(Duration::from_millis(100)) else {
+                while retired.try_recv().is_ok() {}
+                let Ok(bytes) = rx.recv_timeout(Duration::from_millis(20)) else {
                     continue;
                 };
                 match validate(&bytes.to_bytes(), want) {
@@ -406,7 +422,9 @@ pub fn run_with(
             if let Some(r) = slot.take() {
                 swap_us = Some(unix_ns().saturating_sub(r.published_unix_ns) as f64 / 1e3);
                 let v = r.policy.weights.policy_version;
-                policy = Some(r.policy);
+                if let Some(old) = policy.replace(r.policy) {
+                    let _ = retire.send(old);
+                }
                 nan_latched = false;
                 let mut rep = shared.report.lock().unwrap_or_else(|p| p.into_inner());
                 rep.policy_version = Some(v);
@@ -518,13 +536,13 @@ pub fn run_with(
         let tick_us = woke.elapsed().as_secs_f64() * 1e6;
         {
             let mut t = shared.timing.lock().unwrap_or_else(|p| p.into_inner());
-            t.jitter_us.push(jitter_us as f32);
-            t.tick_us.push(tick_us as f32);
+            push_bounded(&mut t.jitter_us, jitter_us as f32);
+            push_bounded(&mut t.tick_us, tick_us as f32);
             if let Some(i) = infer_us {
-                t.inference_us.push(i as f32);
+                push_bounded(&mut t.inference_us, i as f32);
             }
             if let Some(s) = swap_us {
-                t.swap_us.push(s as f32);
+                push_bounded(&mut t.swap_us, s as f32);
             }
         }
         {
@@ -538,6 +556,9 @@ pub fn run_with(
             }
             if Instant::now() > deadline + period {
                 rep.deadline_misses += 1;
+                if swap_us.is_some() {
+                    rep.swap_deadline_misses += 1;
+                }
             }
         }
         k += 1;
