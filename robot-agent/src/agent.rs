@@ -98,8 +98,10 @@ pub struct AgentReport {
     /// Whole tick (state, inference, send, telemetry).
     pub tick: Percentiles,
     pub weights_swapped: u64,
-    /// Ticks that swapped weights in and missed their deadline (swapping must cost nothing).
+    /// Ticks that swapped weights in and missed their deadline.
     pub swap_deadline_misses: u64,
+    /// Longest time the loop itself spent swapping (taking the validated policy), µs.
+    pub swap_in_loop_max_us: f64,
     pub weights_refused: u64,
     /// From the learner's publication to swapped in at a tick.
     pub weight_swap_latency: Percentiles,
@@ -418,6 +420,7 @@ pub fn run_with(
 
         // Swap in validated weights between ticks.
         let mut swap_us = None;
+        let swap_started = Instant::now();
         if let Ok(mut slot) = ready.try_lock() {
             if let Some(r) = slot.take() {
                 swap_us = Some(unix_ns().saturating_sub(r.published_unix_ns) as f64 / 1e3);
@@ -426,9 +429,11 @@ pub fn run_with(
                     let _ = retire.send(old);
                 }
                 nan_latched = false;
+                let in_loop_us = swap_started.elapsed().as_secs_f64() * 1e6;
                 let mut rep = shared.report.lock().unwrap_or_else(|p| p.into_inner());
                 rep.policy_version = Some(v);
                 rep.weights_swapped += 1;
+                rep.swap_in_loop_max_us = rep.swap_in_loop_max_us.max(in_loop_us);
             }
         }
 
