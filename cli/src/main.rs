@@ -4,6 +4,10 @@
 //! process, each role with its own Zenoh session talking over loopback exactly as separate
 //! processes or containers do.
 //! `keyest metrics` queries a running learner's `keyest/<run>/metrics/**` and prints tables.
+//! `keyest eval`, `keyest saliency` and `keyest compare` run the paper's analysis
+//! (`keyest-analysis`).
+
+mod analysis;
 
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
@@ -33,6 +37,12 @@ enum Command {
     Up(Up),
     /// Live metrics of a running learner, as tables.
     Metrics(Metrics),
+    /// The paper's evaluation protocol for one weights file.
+    Eval(analysis::Eval),
+    /// Integrated-gradients saliency of one weights file.
+    Saliency(analysis::Saliency),
+    /// Train, evaluate and tabulate the six variants over several seeds (resumable).
+    Compare(analysis::Compare),
 }
 
 #[derive(Parser, Debug)]
@@ -287,5 +297,8 @@ fn main() -> Result<()> {
     match Cli::parse().command {
         Command::Up(a) => up(a),
         Command::Metrics(a) => metrics(a),
+        Command::Eval(a) => analysis::eval(a),
+        Command::Saliency(a) => analysis::saliency(a),
+        Command::Compare(a) => analysis::compare(a),
     }
 }

@@ -3,7 +3,8 @@
 //! rsl_rl's split: [`ppo`] (the algorithm, one file), [`storage`] (rollouts and GAE),
 //! [`runner`] (the collect–update loop, metrics, checkpoint boundaries), [`env`] (the
 //! environment interface the runner drives), plus [`optimizer`] (Adam with checkpointable
-//! state), [`checkpoint`], [`metrics`] and [`config`] (every hyperparameter, with sources).
+//! state), [`checkpoint`], [`metrics`], [`config`] (every hyperparameter, with sources) and [`train`]
+//! (one run written under its run directory).
 //!
 //! Does not own the networks (`keyest-policy`) or the simulator (`keyest-sim`). The Zenoh
 //! service comes with the cluster and will reuse all of this.
@@ -18,6 +19,7 @@ pub mod ppo;
 pub mod runner;
 pub mod service;
 pub mod storage;
+pub mod train;
 
 pub use config::{PpoConfig, Preset, TrainConfig};
 pub use runner::Runner;

@@ -12,6 +12,10 @@ pub struct IterationMetrics {
     pub episodes: usize,
     /// Means over the last `EPISODE_WINDOW` finished episodes.
     pub mean_return: f64,
+    /// Mean return of the last [`FINAL_EPISODES`] finished episodes (the paper's r̄_final when
+    /// read at the last iteration).
+    #[serde(default)]
+    pub mean_return_last10: f64,
     pub mean_episode_length_s: f64,
     /// Fraction of those episodes that timed out rather than failed.
     pub timeout_fraction: f64,
@@ -29,6 +33,8 @@ pub struct IterationMetrics {
 
 /// Episodes averaged in the running means.
 pub const EPISODE_WINDOW: usize = 100;
+/// Episodes averaged in the final reward level (paper section III-D: the last 10).
+pub const FINAL_EPISODES: usize = 10;
 
 /// Running statistics over recent episodes.
 pub fn summarize(
@@ -122,12 +128,19 @@ impl IterationMetrics {
             .iter()
             .map(|(name, mse)| (name.clone(), mse.sqrt() / estimate_scale(name)))
             .collect();
+        let last = &x.recent[x.recent.len().saturating_sub(FINAL_EPISODES)..];
+        let mean_return_last10 = if last.is_empty() {
+            0.0
+        } else {
+            last.iter().map(|e| e.return_sum as f64).sum::<f64>() / last.len() as f64
+        };
         let levels = x.terrain_levels;
         let samples = x.samples as f64;
         Self {
             iteration: x.iteration,
             episodes: x.episodes,
             mean_return,
+            mean_return_last10,
             mean_episode_length_s: mean_len,
             timeout_fraction,
             rms_lin_vel_error_m_s: vel_err,

@@ -83,6 +83,12 @@ impl Histories {
             slot.copy_from_slice(f);
         }
     }
+
+    /// Overwrites env `e`'s newest frame (its command changed after the frame was shifted in).
+    pub fn replace_newest(&mut self, e: usize, f: &[f32]) {
+        let end = (e + 1) * HISTORY_DIM;
+        self.data[end - frame::DIM..end].copy_from_slice(f);
+    }
 }
 
 /// Log-density of a diagonal Gaussian action at `mean + exp(log_std) ⊙ z`, from the standard

@@ -677,6 +677,15 @@ impl Env {
         }
     }
 
+    /// Replaces the velocity command and gait signal (evaluation scripts its commands). The
+    /// current frame's command block is rewritten at once; the delayed observation is kept.
+    /// Commands are still resampled every `commands.resample_interval_s`.
+    pub fn set_command(&mut self, c: Command) {
+        self.command = c;
+        let block = keyest_proto::observe::command_block(&self.command_signal());
+        self.frame[frame::COMMAND_OFFSET..].copy_from_slice(&block);
+    }
+
     /// Swing indicators (1 = swing) of the right and left foot at the current gait phase.
     pub fn swing(&self) -> [f32; 2] {
         let w = self.shared.cfg.gait.transition_width;

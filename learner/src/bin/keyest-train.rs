@@ -3,15 +3,14 @@
 //! configuration), `metrics.jsonl` (one line per iteration), `checkpoints/` and
 //! `policy.safetensors` (the latest weights).
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
 use clap::Parser;
 use indicatif::{ProgressBar, ProgressStyle};
 use keyest_learner::metrics::IterationMetrics;
-use keyest_learner::{Preset, Runner, TrainConfig};
+use keyest_learner::train::{self, TrainJob};
+use keyest_learner::{Preset, TrainConfig};
 use keyest_policy::Variant;
 use keyest_sim::config::{SimConfig, TerrainKind};
-use keyest_sim::{EnvShared, VecEnv};
-use std::io::Write;
 use std::path::PathBuf;
 
 #[derive(Parser, Debug)]
@@ -94,44 +93,18 @@ fn main() -> Result<()> {
         Some(other) => bail!("unknown terrain {other:?}: flat or curriculum"),
         None => {}
     }
-    sim.validate()?;
-    std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
-    std::fs::write(run_dir.join("train.toml"), cfg.to_toml())?;
-    std::fs::write(run_dir.join("sim.toml"), sim.to_toml())?;
-    let policy_dt = sim.policy_dt_s() as f64;
-    let shared = EnvShared::wukong4(sim)?;
-    let env = VecEnv::new(shared, cfg.ppo.num_envs, cfg.seed)?;
-    let device = keyest_learner::ppo::device(args.cuda)?;
-    let mut runner = if args.resume {
-        Runner::resume(
-            cfg.clone(),
-            env,
-            &device,
-            policy_dt,
-            &run_dir.join("checkpoints"),
-        )
-        .context("resuming (use a run name that has checkpoints, or drop --resume)")?
-    } else {
-        Runner::new(cfg.clone(), env, &device, policy_dt)?
+    let job = TrainJob {
+        cfg: cfg.clone(),
+        sim,
+        run_dir,
+        resume: args.resume,
+        minutes: args.minutes,
+        cuda: args.cuda,
     };
-    println!(
-        "{} {} parameters, {} envs × {} steps = {} samples per iteration; run dir {}",
-        cfg.variant,
-        runner.ppo.model.num_parameters(),
-        cfg.ppo.num_envs,
-        cfg.ppo.steps_per_env,
-        cfg.batch_size(),
-        run_dir.display()
-    );
-    let mut log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(run_dir.join("metrics.jsonl"))?;
     let bar = ProgressBar::new(cfg.iterations as u64);
     bar.set_style(ProgressStyle::with_template(
         "{bar:30} {pos}/{len} iterations, {elapsed} elapsed, eta {eta}",
     )?);
-    bar.set_position(runner.iteration as u64);
     let say = |bar: &ProgressBar, line: String| {
         if bar.is_hidden() {
             println!("{line}");
@@ -139,28 +112,26 @@ fn main() -> Result<()> {
             bar.println(line);
         }
     };
-    say(&bar, IterationMetrics::header());
-    let started = std::time::Instant::now();
-    while runner.iteration < cfg.iterations {
-        let m = runner.iterate(Some(&run_dir))?;
-        say(&bar, m.row());
-        writeln!(log, "{}", serde_json::to_string(m)?)?;
-        bar.set_position(runner.iteration as u64);
-        runner.weights().save(&run_dir.join("policy.safetensors"))?;
-        if args
-            .minutes
-            .is_some_and(|mins| started.elapsed().as_secs_f64() > mins * 60.0)
-        {
-            say(&bar, "wall-time budget reached".to_string());
-            break;
-        }
-    }
-    runner.save_checkpoint(&run_dir.join("checkpoints"))?;
+    let out = train::run(
+        &job,
+        |line, iteration| {
+            say(&bar, line.to_string());
+            say(&bar, IterationMetrics::header());
+            bar.set_position(iteration as u64);
+        },
+        |m| {
+            say(&bar, m.row());
+            bar.set_position(m.iteration as u64);
+        },
+    )?;
     bar.finish();
+    if !out.finished {
+        println!("wall-time budget reached");
+    }
     println!(
         "done: iteration {}, weights {}",
-        runner.iteration,
-        run_dir.join("policy.safetensors").display()
+        out.iteration,
+        out.weights.display()
     );
     Ok(())
 }

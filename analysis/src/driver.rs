@@ -1,0 +1,119 @@
+//! Runs a trained policy in simulated envs, as a robot would run it: deterministic mean action
+//! from the 50-frame history, the weights' own normalizer.
+//!
+//! Each step also yields what the analysis needs beside the action: the policy's explicit
+//! estimates (network units, variant order) and, when asked, the backbone's input
+//! `(o_t, command, z, ê)` that saliency attributes the action to.
+
+use crate::AnalysisError;
+use candle_core::Tensor;
+use keyest_policy::networks::HISTORY_DIM;
+use keyest_policy::{Histories, PolicyWeights};
+use keyest_proto::frame;
+use keyest_sim::env::Command;
+use keyest_sim::vec_env::VecStep;
+use keyest_sim::VecEnv;
+
+/// What the policy computed for one step of every env.
+#[derive(Debug, Clone, Default)]
+pub struct PolicyStep {
+    /// `n × 12` mean actions.
+    pub actions: Vec<f32>,
+    /// `n × estimate_dim` explicit estimates in network units (empty for Implicit).
+    pub estimates: Vec<f32>,
+    /// `n × backbone_input_dim` backbone inputs, when asked for.
+    pub backbone_inputs: Option<Vec<f32>>,
+}
+
+/// A policy driving a vector of envs.
+pub struct Driver {
+    pub weights: PolicyWeights,
+    pub env: VecEnv,
+    histories: Histories,
+}
+
+impl Driver {
+    pub fn new(weights: PolicyWeights, env: VecEnv) -> Self {
+        let histories = Histories::filled(&env.frames());
+        Self {
+            weights,
+            env,
+            histories,
+        }
+    }
+
+    pub fn num_envs(&self) -> usize {
+        self.env.len()
+    }
+
+    /// Width of the backbone's input: current frame, latent, estimates.
+    pub fn backbone_input_dim(&self) -> usize {
+        let v = self.weights.model.variant;
+        frame::DIM
+            + if v.has_latent() {
+                self.weights.model.config.latent_dim
+            } else {
+                0
+            }
+            + v.estimate_dim()
+    }
+
+    /// Resets env `e` (a new trial) and restarts its history.
+    pub fn reset_env(&mut self, e: usize) -> Result<(), AnalysisError> {
+        self.env.envs_mut()[e].reset()?;
+        let f = *self.env.envs()[e].frame();
+        self.histories.restart(e, &f);
+        Ok(())
+    }
+
+    /// Gives env `e` a new command, visible to the policy at its next step.
+    pub fn set_command(&mut self, e: usize, c: Command) {
+        let env = &mut self.env.envs_mut()[e];
+        env.set_command(c);
+        let f = *env.frame();
+        self.histories.replace_newest(e, &f);
+    }
+
+    /// The policy's outputs for the current histories.
+    pub fn evaluate(&self, keep_inputs: bool) -> Result<PolicyStep, AnalysisError> {
+        let m = &self.weights.model;
+        let n = self.num_envs();
+        let mut h = self.histories.as_slice().to_vec();
+        self.weights.frame_norm.normalize_in_place(&mut h);
+        let ht = Tensor::from_vec(h, (n, HISTORY_DIM), &m.device)?;
+        let enc = m.encode(&ht)?;
+        let tail = m.latent_and_estimates(&enc, None)?;
+        let current = ht.narrow(1, HISTORY_DIM - frame::DIM, frame::DIM)?;
+        let x = match &tail {
+            Some(t) => Tensor::cat(&[&current, t], 1)?,
+            None => current,
+        };
+        let actions = m.backbone.forward(&x)?.flatten_all()?.to_vec1()?;
+        let estimates = match &enc.estimates {
+            Some(e) => e.flatten_all()?.to_vec1()?,
+            None => Vec::new(),
+        };
+        let backbone_inputs = if keep_inputs {
+            Some(x.flatten_all()?.to_vec1()?)
+        } else {
+            None
+        };
+        Ok(PolicyStep {
+            actions,
+            estimates,
+            backbone_inputs,
+        })
+    }
+
+    /// One policy step of every env: evaluate, act, advance histories (an env whose episode
+    /// ended has already reset itself; its history restarts).
+    pub fn step(&mut self, keep_inputs: bool) -> Result<(PolicyStep, VecStep), AnalysisError> {
+        let p = self.evaluate(keep_inputs)?;
+        let s = self.env.step(&p.actions)?;
+        let restart: Vec<bool> = (0..self.num_envs())
+            .map(|e| s.terminated[e] || s.truncated[e])
+            .collect();
+        self.histories.push(&s.frames, &restart);
+        Ok((p, s))
+    }
+}

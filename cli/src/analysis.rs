@@ -1,0 +1,289 @@
+//! `keyest eval`, `keyest saliency` and `keyest compare`: the paper's analysis from the
+//! command line (the work is in `keyest-analysis`).
+
+use anyhow::{bail, Context, Result};
+use clap::Parser;
+use keyest_analysis::compare::{self, CompareJob, SaliencyConfig};
+use keyest_analysis::protocol::{self, EvalConfig};
+use keyest_analysis::saliency;
+use keyest_learner::{Preset, TrainConfig};
+use keyest_policy::{PolicyWeights, Variant};
+use keyest_sim::config::SimConfig;
+use std::path::{Path, PathBuf};
+
+/// Protocol settings shared by `eval` and `compare`.
+#[derive(Parser, Debug, Clone)]
+pub struct EvalArgs {
+    /// Evaluation config (TOML, fields of EvalConfig); defaults are the paper's protocol.
+    #[arg(long)]
+    eval_config: Option<PathBuf>,
+    /// Overrides: random constant commands (paper 1024).
+    #[arg(long)]
+    tracking_commands: Option<usize>,
+    /// Overrides: trials per evaluation terrain (paper 20).
+    #[arg(long)]
+    traversal_trials: Option<usize>,
+    /// Overrides: trials of the template trajectory.
+    #[arg(long)]
+    template_trials: Option<usize>,
+}
+
+impl EvalArgs {
+    fn config(&self) -> Result<EvalConfig> {
+        let mut c = match &self.eval_config {
+            Some(p) => {
+                let text = std::fs::read_to_string(p)
+                    .with_context(|| format!("reading {}", p.display()))?;
+                toml::from_str(&text).with_context(|| format!("parsing {}", p.display()))?
+            }
+            None => EvalConfig::default(),
+        };
+        if let Some(n) = self.tracking_commands {
+            c.tracking_commands = n;
+        }
+        if let Some(n) = self.traversal_trials {
+            c.traversal_trials = n;
+        }
+        if let Some(n) = self.template_trials {
+            c.template_trials = n;
+        }
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+fn sim_config(path: Option<&Path>) -> Result<SimConfig> {
+    Ok(match path {
+        Some(p) => SimConfig::from_file(p)?,
+        None => SimConfig::default(),
+    })
+}
+
+/// The sim config of a weights file's run: `--sim-config`, else `sim.toml` beside the weights.
+fn run_sim_config(weights: &Path, explicit: Option<&Path>) -> Result<SimConfig> {
+    if explicit.is_some() {
+        return sim_config(explicit);
+    }
+    let beside = weights.with_file_name("sim.toml");
+    if beside.exists() {
+        Ok(SimConfig::from_file(&beside)?)
+    } else {
+        Ok(SimConfig::default())
+    }
+}
+
+fn load_weights(path: &Path) -> Result<PolicyWeights> {
+    PolicyWeights::load(path, &candle_core::Device::Cpu, None)
+        .with_context(|| format!("loading {}", path.display()))
+}
+
+#[derive(Parser, Debug)]
+pub struct Eval {
+    /// Weights file (policy.safetensors of a run).
+    #[arg(long)]
+    weights: PathBuf,
+    /// Simulator config of the run (default: sim.toml beside the weights, else the defaults).
+    #[arg(long)]
+    sim_config: Option<PathBuf>,
+    #[command(flatten)]
+    eval: EvalArgs,
+    /// Write the full evaluation as JSON here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+pub fn eval(a: Eval) -> Result<()> {
+    let weights = load_weights(&a.weights)?;
+    let sim = run_sim_config(&a.weights, a.sim_config.as_deref())?;
+    let cfg = a.eval.config()?;
+    let bytes = std::fs::read(&a.weights)?;
+    let sha = keyest_proto::wire::sha256(&bytes)
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    let metrics = a
+        .weights
+        .parent()
+        .and_then(|d| compare::read_metrics(d).ok());
+    let e = protocol::evaluate(&weights, sha, &sim, &cfg, metrics.as_deref())?;
+    println!(
+        "{} v{}: tracking RMS {:.3} m/s (sagittal {:.3}, coronal {:.3}), falls {:.0} %; \
+         orientation RMS {:.4}; final reward {}",
+        e.variant,
+        e.policy_version,
+        e.tracking.rms_planar_m_s,
+        e.tracking.rms_sagittal_m_s,
+        e.tracking.rms_coronal_m_s,
+        100.0 * e.tracking.fall_fraction,
+        e.template.rms_orientation,
+        e.final_reward
+            .map(|r| format!("{r:.1}"))
+            .unwrap_or_else(|| "– (no metrics.jsonl beside the weights)".into())
+    );
+    for (name, rms) in &e.tracking.estimate_rms {
+        println!("  estimate {name}: RMS {rms:.4}");
+    }
+    for t in &e.traversal {
+        println!(
+            "  traversal {}: {:.2} success over {} trials",
+            t.terrain,
+            t.success_rate,
+            t.outcomes.len()
+        );
+    }
+    println!("  ({:.0} s)", e.wall_s);
+    if let Some(p) = a.out {
+        std::fs::write(&p, serde_json::to_vec_pretty(&e)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+        println!("written {}", p.display());
+    }
+    Ok(())
+}
+
+#[derive(Parser, Debug)]
+pub struct Saliency {
+    #[arg(long)]
+    weights: PathBuf,
+    #[arg(long)]
+    sim_config: Option<PathBuf>,
+    /// Backbone inputs attributed (N).
+    #[arg(long, default_value_t = 2048)]
+    samples: usize,
+    /// Integral horizon p (paper 25).
+    #[arg(long, default_value_t = saliency::PAPER_STEPS)]
+    steps: usize,
+    #[arg(long, default_value_t = 32)]
+    num_envs: usize,
+    #[arg(long, default_value_t = 77)]
+    seed: u64,
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+pub fn saliency(a: Saliency) -> Result<()> {
+    let weights = load_weights(&a.weights)?;
+    let sim = run_sim_config(&a.weights, a.sim_config.as_deref())?;
+    let r = saliency::policy_saliency(&weights, &sim, a.samples, a.num_envs, a.seed, a.steps)?;
+    println!(
+        "{}: {} samples, p = {}, ε = {:.4}",
+        r.variant, r.samples, r.steps_p, r.importance.epsilon
+    );
+    println!(
+        "{:<22} {:>5} {:>10} {:>10} {:>12}",
+        "group", "dim", "I_o", "ι (all)", "ι (estimates)"
+    );
+    for (k, g) in r.groups.iter().enumerate() {
+        println!(
+            "{:<22} {:>5} {:>10.3} {:>10.3} {:>12}",
+            g.name,
+            g.range.len(),
+            r.importance.group[k],
+            r.importance.relative[k],
+            if g.estimate {
+                format!("{:.3}", r.importance.relative_estimates[k])
+            } else {
+                "".into()
+            }
+        );
+    }
+    if let Some(p) = a.out {
+        std::fs::write(&p, serde_json::to_vec_pretty(&r)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+        println!("written {}", p.display());
+    }
+    Ok(())
+}
+
+#[derive(Parser, Debug)]
+pub struct Compare {
+    /// Everything of the comparison goes here; re-running the same command resumes it.
+    #[arg(long, default_value = "runs/compare")]
+    out: PathBuf,
+    /// Variants, comma-separated, or "all".
+    #[arg(long, default_value = "all")]
+    variants: String,
+    /// Seeds, comma-separated.
+    #[arg(long, default_value = "0,1")]
+    seeds: String,
+    /// Training budget of every run, iterations.
+    #[arg(long, default_value_t = 100)]
+    iterations: usize,
+    /// Training config (TOML) shared by every run; else the CPU preset.
+    #[arg(long)]
+    train_config: Option<PathBuf>,
+    /// Parallel environments per run (overrides the training config).
+    #[arg(long)]
+    num_envs: Option<usize>,
+    #[arg(long)]
+    sim_config: Option<PathBuf>,
+    #[command(flatten)]
+    eval: EvalArgs,
+    /// Backbone inputs attributed for the FullEst saliency.
+    #[arg(long, default_value_t = 2048)]
+    saliency_samples: usize,
+    #[arg(long)]
+    cuda: bool,
+}
+
+fn parse_list<T: std::str::FromStr>(s: &str, what: &str) -> Result<Vec<T>>
+where
+    T::Err: std::fmt::Display,
+{
+    s.split(',')
+        .map(|x| x.trim())
+        .filter(|x| !x.is_empty())
+        .map(|x| {
+            x.parse::<T>()
+                .map_err(|e| anyhow::anyhow!("{what} {x:?}: {e}"))
+        })
+        .collect()
+}
+
+pub fn compare(a: Compare) -> Result<()> {
+    let variants: Vec<Variant> = if a.variants == "all" {
+        Variant::ALL.to_vec()
+    } else {
+        parse_list(&a.variants, "variant")?
+    };
+    let seeds: Vec<u64> = parse_list(&a.seeds, "seed")?;
+    if variants.is_empty() || seeds.is_empty() {
+        bail!("--variants and --seeds must each name at least one");
+    }
+    let mut train = match &a.train_config {
+        Some(p) => TrainConfig::from_file(p)?,
+        None => TrainConfig::preset(Preset::Cpu, Variant::Key2),
+    };
+    if let Some(n) = a.num_envs {
+        train.ppo.num_envs = n;
+    }
+    let job = CompareJob {
+        out_dir: a.out.clone(),
+        variants,
+        seeds,
+        iterations: a.iterations,
+        train,
+        sim: sim_config(a.sim_config.as_deref())?,
+        eval: a.eval.config()?,
+        saliency: SaliencyConfig {
+            samples: a.saliency_samples,
+            ..Default::default()
+        },
+        cuda: a.cuda,
+    };
+    let started = std::time::Instant::now();
+    let r = job.run(|line| println!("[{:>6.0} s] {line}", started.elapsed().as_secs_f64()))?;
+    println!(
+        "trained {}, evaluated {}, saliency {}, already done {}",
+        r.trained.len(),
+        r.evaluated.len(),
+        r.saliency.len(),
+        r.skipped.len()
+    );
+    println!("\n{}", r.table_markdown);
+    println!(
+        "table: {} and {}",
+        a.out.join("table.md").display(),
+        a.out.join("table.csv").display()
+    );
+    Ok(())
+}

@@ -1,0 +1,144 @@
+//! One training run in one process, written under a run directory: what `keyest-train` does and
+//! what the analysis crate's comparison repeats for every (variant, seed).
+//!
+//! Layout of a run directory: `train.toml` and `sim.toml` (the full configuration),
+//! `metrics.jsonl` (one line per iteration), `checkpoints/` and `policy.safetensors` (the
+//! latest weights, rewritten atomically after every iteration).
+
+use crate::metrics::IterationMetrics;
+use crate::{Runner, TrainConfig};
+use anyhow::{Context, Result};
+use keyest_sim::config::SimConfig;
+use keyest_sim::{EnvShared, VecEnv};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+/// Everything one run needs.
+#[derive(Debug, Clone)]
+pub struct TrainJob {
+    pub cfg: TrainConfig,
+    pub sim: SimConfig,
+    pub run_dir: PathBuf,
+    /// Continue from `run_dir/checkpoints` (an error if there is none).
+    pub resume: bool,
+    /// Stop after this much wall time, checkpointing first.
+    pub minutes: Option<f64>,
+    pub cuda: bool,
+}
+
+/// How a run ended.
+#[derive(Debug, Clone)]
+pub struct TrainOutcome {
+    /// Iterations done in total (including those before a resume).
+    pub iteration: usize,
+    /// True when `cfg.iterations` were reached (not cut by the wall-time budget).
+    pub finished: bool,
+    pub weights: PathBuf,
+}
+
+/// Path of a run's latest weights.
+pub fn weights_path(run_dir: &Path) -> PathBuf {
+    run_dir.join("policy.safetensors")
+}
+
+/// Trains `job`, calling `on_start` with a one-line description of the run and `on_iteration`
+/// after every iteration.
+pub fn run(
+    job: &TrainJob,
+    on_start: impl FnOnce(&str, usize),
+    mut on_iteration: impl FnMut(&IterationMetrics),
+) -> Result<TrainOutcome> {
+    let (cfg, run_dir) = (&job.cfg, &job.run_dir);
+    cfg.validate()?;
+    job.sim.validate()?;
+    std::fs::create_dir_all(run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
+    std::fs::write(run_dir.join("train.toml"), cfg.to_toml())?;
+    std::fs::write(run_dir.join("sim.toml"), job.sim.to_toml())?;
+    let policy_dt = job.sim.policy_dt_s() as f64;
+    let shared = EnvShared::wukong4(job.sim.clone())?;
+    let env = VecEnv::new(shared, cfg.ppo.num_envs, cfg.seed)?;
+    let device = crate::ppo::device(job.cuda)?;
+    let checkpoints = run_dir.join("checkpoints");
+    let mut runner = if job.resume {
+        Runner::resume(cfg.clone(), env, &device, policy_dt, &checkpoints).with_context(|| {
+            format!(
+                "resuming from {} (use a run that has checkpoints, or drop --resume)",
+                checkpoints.display()
+            )
+        })?
+    } else {
+        Runner::new(cfg.clone(), env, &device, policy_dt)?
+    };
+    on_start(
+        &format!(
+            "{} {} parameters, {} envs × {} steps = {} samples per iteration; run dir {}",
+            cfg.variant,
+            runner.ppo.model.num_parameters(),
+            cfg.ppo.num_envs,
+            cfg.ppo.steps_per_env,
+            cfg.batch_size(),
+            run_dir.display()
+        ),
+        runner.iteration,
+    );
+    let log_path = run_dir.join("metrics.jsonl");
+    keep_metrics_until(&log_path, runner.iteration)?;
+    let mut log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&log_path)?;
+    let weights = weights_path(run_dir);
+    let started = Instant::now();
+    // A resumed run starts on its checkpoint.
+    let mut last_checkpoint = job.resume.then_some(runner.iteration);
+    while runner.iteration < cfg.iterations {
+        let m = runner.iterate(Some(run_dir))?;
+        writeln!(log, "{}", serde_json::to_string(m)?)?;
+        on_iteration(m);
+        runner.weights().save(&weights)?;
+        if runner.iteration.is_multiple_of(cfg.checkpoint_every) {
+            last_checkpoint = Some(runner.iteration);
+        }
+        if job
+            .minutes
+            .is_some_and(|mins| started.elapsed().as_secs_f64() > mins * 60.0)
+        {
+            break;
+        }
+    }
+    // The loop checkpoints every `checkpoint_every`; only a stop in between needs one more.
+    if last_checkpoint != Some(runner.iteration) {
+        runner.save_checkpoint(&checkpoints)?;
+    }
+    if !weights.exists() {
+        runner.weights().save(&weights)?;
+    }
+    Ok(TrainOutcome {
+        iteration: runner.iteration,
+        finished: runner.iteration >= cfg.iterations,
+        weights,
+    })
+}
+
+/// Keeps the lines of `metrics.jsonl` up to `iteration` (a resumed run redoes what came after
+/// its checkpoint; a fresh run starts an empty log), written atomically.
+fn keep_metrics_until(path: &Path, iteration: usize) -> Result<()> {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return Ok(());
+    };
+    let mut kept = String::new();
+    for line in text.lines() {
+        let m: IterationMetrics = match serde_json::from_str(line) {
+            Ok(m) => m,
+            // A torn last line of a killed run.
+            Err(_) => continue,
+        };
+        if m.iteration <= iteration {
+            kept.push_str(line);
+            kept.push('\n');
+        }
+    }
+    keyest_policy::weights::write_atomic(path, kept.as_bytes())
+        .with_context(|| format!("rewriting {}", path.display()))
+}
