@@ -23,6 +23,9 @@ use serde::{Deserialize, Serialize};
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
+/// Iterations between progress lines of a training run.
+const PROGRESS_EVERY: usize = 10;
+
 /// Saliency settings of the comparison.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -218,10 +221,22 @@ impl CompareJob {
                         minutes: None,
                         cuda: self.cuda,
                     };
+                    let progress = std::cell::RefCell::new(&mut say);
                     let out = train::run(
                         &job,
-                        |line, it| say(&format!("{name}: {line} (from iteration {it})")),
-                        |_| {},
+                        |line, it| {
+                            (progress.borrow_mut())(&format!(
+                                "{name}: {line} (from iteration {it})"
+                            ))
+                        },
+                        |m| {
+                            if m.iteration.is_multiple_of(PROGRESS_EVERY) {
+                                (progress.borrow_mut())(&format!(
+                                    "{name}: iteration {} return {:.1} episode {:.2} s",
+                                    m.iteration, m.mean_return, m.mean_episode_length_s
+                                ));
+                            }
+                        },
                     )
                     .with_context(|| format!("training {name}"))?;
                     write_json(
@@ -236,11 +251,24 @@ impl CompareJob {
                 let weights_path = train::weights_path(&dir);
                 let sha = sha256_file(&weights_path)?;
                 let eval_path = dir.join("eval.json");
-                let cached = eval_path
+                let cached = match eval_path
                     .exists()
                     .then(|| read_json::<Evaluation>(&eval_path))
-                    .transpose()?
-                    .filter(|e| e.weights_sha256 == sha && e.config == self.eval);
+                {
+                    Some(Ok(e)) => Some(e),
+                    Some(Err(err)) => {
+                        say(&format!(
+                            "{name}: measuring again, the stored evaluation is unreadable: {err:#}"
+                        ));
+                        None
+                    }
+                    None => None,
+                }
+                .filter(|e| {
+                    e.weights_sha256 == sha
+                        && e.config == self.eval
+                        && e.protocol_version == protocol::PROTOCOL_VERSION
+                });
                 let weights = || {
                     PolicyWeights::load(
                         &weights_path,

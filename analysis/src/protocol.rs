@@ -110,6 +110,9 @@ impl EvalConfig {
     }
 }
 
+/// Version of what [`evaluate`] measures; bump when a metric changes.
+pub const PROTOCOL_VERSION: u32 = 1;
+
 /// Length of the template command trajectory, s.
 pub const TEMPLATE_DURATION_S: f32 = 60.0;
 
@@ -261,6 +264,8 @@ pub struct TrackingResult {
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct TemplateResult {
     pub rms_orientation: f64,
+    /// The same per trial (the box plot's samples).
+    pub rms_orientation_per_trial: Vec<f64>,
     /// Time each trial stayed up, s (the template's length when it never fell).
     pub upright_s: Vec<f32>,
     /// Sample times of the band, s.
@@ -300,6 +305,10 @@ pub struct TraversalResult {
 /// Everything the protocol measured for one weights file.
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct Evaluation {
+    /// [`PROTOCOL_VERSION`] of the code that measured it (a cached evaluation of another
+    /// version is measured again).
+    #[serde(default)]
+    pub protocol_version: u32,
     pub variant: String,
     pub weights_sha256: String,
     pub policy_version: u64,
@@ -494,9 +503,10 @@ pub fn template(
     let mut d = driver(weights, sim, n, cfg.seed ^ 0x7E3F)?;
     let mut up = vec![true; n];
     let mut upright_s = vec![TEMPLATE_DURATION_S; n];
-    let mut rms = Rms::default();
+    let mut rms = vec![Rms::default(); n];
     let mut out = TemplateResult {
         rms_orientation: 0.0,
+        rms_orientation_per_trial: Vec::new(),
         upright_s: Vec::new(),
         t_s: Vec::new(),
         command_m_s: Vec::new(),
@@ -522,7 +532,7 @@ pub fn template(
             }
             let env = &d.env.envs()[e];
             if up[e] {
-                rms.push(orientation_deviation(env.imu().0));
+                rms[e].push(orientation_deviation(env.imu().0));
             }
             if sample {
                 out.measured_x_m_s[e].push(up[e].then(|| base_velocity(env)[0]));
@@ -532,7 +542,12 @@ pub fn template(
             break;
         }
     }
-    out.rms_orientation = rms.value();
+    let mut pooled = Rms::default();
+    for r in &rms {
+        pooled.merge(r);
+    }
+    out.rms_orientation = pooled.value();
+    out.rms_orientation_per_trial = rms.iter().map(Rms::value).collect();
     out.upright_s = upright_s;
     Ok(out)
 }
@@ -644,6 +659,7 @@ pub fn evaluate(
     let template = template(weights, base, cfg)?;
     let traversal = traversal(weights, base, cfg)?;
     Ok(Evaluation {
+        protocol_version: PROTOCOL_VERSION,
         variant: weights.model.variant.name().to_string(),
         weights_sha256,
         policy_version: weights.policy_version,

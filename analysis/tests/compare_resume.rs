@@ -71,10 +71,17 @@ fn comparison_resumes_without_redoing_finished_work() {
     assert_eq!(mtime(&weights), w_time);
     assert_eq!(mtime(&eval0), e_time);
 
-    // One evaluation lost: only it is redone, with the same result.
+    // One evaluation torn (a killed write of an older build): only it is redone, with the
+    // same result, and the reason is said.
     let eval1 = runs.join(&names[1]).join("eval.json");
-    std::fs::remove_file(&eval1).unwrap();
-    let third = j.run(|_| {}).unwrap();
+    std::fs::write(&eval1, b"{\"protocol_version\": 1, \"variant\"").unwrap();
+    let mut said = Vec::new();
+    let third = j.run(|l| said.push(l.to_string())).unwrap();
+    assert!(
+        said.iter()
+            .any(|l| l.contains("unreadable") && l.contains(&names[1])),
+        "{said:?}"
+    );
     assert!(third.trained.is_empty());
     assert_eq!(third.evaluated, vec![names[1].clone()]);
     assert_eq!(third.table_markdown, first.table_markdown);

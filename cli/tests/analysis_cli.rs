@@ -1,0 +1,138 @@
+//! `keyest eval` and `keyest saliency` on a real weights file, and what bad input gets.
+
+use candle_core::Device;
+use keyest_policy::{ActorCritic, NetworkConfig, PolicyWeights, RunningNorm, Variant};
+use keyest_proto::{frame, privileged};
+use std::path::PathBuf;
+use std::process::Command;
+
+fn scratch(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("keyest-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn write_weights(dir: &std::path::Path) -> PathBuf {
+    let w = PolicyWeights {
+        model: ActorCritic::new(Variant::Key2, NetworkConfig::cpu(), 5, &Device::Cpu).unwrap(),
+        frame_norm: RunningNorm::new(frame::DIM),
+        privileged_norm: RunningNorm::new(privileged::DIM),
+        policy_version: 3,
+    };
+    let p = dir.join("policy.safetensors");
+    w.save(&p).unwrap();
+    p
+}
+
+fn keyest(args: &[&str]) -> std::process::Output {
+    Command::new(env!("CARGO_BIN_EXE_keyest"))
+        .args(args)
+        .env_remove("RUST_BACKTRACE")
+        .output()
+        .unwrap()
+}
+
+#[test]
+fn eval_and_saliency_run_on_a_weights_file() {
+    let dir = scratch("ok");
+    let w = write_weights(&dir);
+    let cfg = dir.join("eval.toml");
+    std::fs::write(
+        &cfg,
+        "num_envs = 4\ntracking_duration_s = 0.3\ntraversal_time_limit_s = 0.3\n",
+    )
+    .unwrap();
+    let out = dir.join("eval.json");
+    let o = keyest(&[
+        "eval",
+        "--weights",
+        w.to_str().unwrap(),
+        "--eval-config",
+        cfg.to_str().unwrap(),
+        "--tracking-commands",
+        "4",
+        "--traversal-trials",
+        "1",
+        "--template-trials",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("Key2 v3: tracking RMS"), "{stdout}");
+    let e: serde_json::Value = serde_json::from_slice(&std::fs::read(&out).unwrap()).unwrap();
+    assert_eq!(e["tracking"]["trials"].as_array().unwrap().len(), 4);
+    assert_eq!(e["traversal"].as_array().unwrap().len(), 4);
+
+    let s = dir.join("saliency.json");
+    let o = keyest(&[
+        "saliency",
+        "--weights",
+        w.to_str().unwrap(),
+        "--samples",
+        "32",
+        "--steps",
+        "5",
+        "--num-envs",
+        "4",
+        "--out",
+        s.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r: serde_json::Value = serde_json::from_slice(&std::fs::read(&s).unwrap()).unwrap();
+    let names: Vec<&str> = r["groups"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|g| g["name"].as_str().unwrap())
+        .collect();
+    for g in ["base_lin_vel", "foot_heightmap", "latent", "command"] {
+        assert!(names.contains(&g), "{names:?}");
+    }
+    let rel: f64 = r["importance"]["relative"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .sum();
+    assert!(
+        (rel - 1.0).abs() < 1e-6,
+        "relative importance sums to {rel}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn bad_input_gets_a_clear_error() {
+    let dir = scratch("bad");
+    let missing = dir.join("nothing.safetensors");
+    let o = keyest(&["eval", "--weights", missing.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("nothing.safetensors"), "{err}");
+
+    let w = write_weights(&dir);
+    let cfg = dir.join("broken.toml");
+    std::fs::write(&cfg, "tracking_comands = 5\n").unwrap();
+    let o = keyest(&[
+        "eval",
+        "--weights",
+        w.to_str().unwrap(),
+        "--eval-config",
+        cfg.to_str().unwrap(),
+    ]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("tracking_comands"), "{err}");
+
+    // A truncated weights file is refused, not evaluated.
+    let bytes = std::fs::read(&w).unwrap();
+    std::fs::write(&w, &bytes[..bytes.len() / 2]).unwrap();
+    let o = keyest(&["saliency", "--weights", w.to_str().unwrap()]);
+    assert!(!o.status.success());
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(err.contains("policy.safetensors"), "{err}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
