@@ -108,9 +108,9 @@ fn grouping_and_normalization_match_a_hand_computed_example() {
     // I_o: obs 2/3, velocity (0 + 1/3) / 2 = 1/6, latent 1.
     let io = [2.0 / 3.0, 1.0 / 6.0, 1.0];
     let total: f64 = io.iter().sum();
-    for k in 0..3 {
-        assert!((r.group[k] - io[k]).abs() < 1e-12);
-        assert!((r.relative[k] - io[k] / total).abs() < 1e-12);
+    for (k, expected) in io.iter().enumerate() {
+        assert!((r.group[k] - expected).abs() < 1e-12);
+        assert!((r.relative[k] - expected / total).abs() < 1e-12);
     }
     // Over the estimates only: velocity 1/6 / (7/6), latent 1 / (7/6); obs 0.
     assert!((r.relative_estimates[0]).abs() < 1e-12);
