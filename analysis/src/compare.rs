@@ -155,28 +155,18 @@ impl CompareJob {
         if path.exists() {
             let old: ComparePlan = read_json(&path)?;
             if old != plan {
-                let mut what = Vec::new();
-                if old.variants != plan.variants {
-                    what.push("variants");
-                }
-                if old.seeds != plan.seeds {
-                    what.push("seeds");
-                }
-                if old.iterations != plan.iterations {
-                    what.push("iterations");
-                }
-                if old.train_toml != plan.train_toml {
-                    what.push("training config");
-                }
-                if old.sim_toml != plan.sim_toml {
-                    what.push("sim config");
-                }
-                if old.eval != plan.eval {
-                    what.push("eval config");
-                }
-                if old.saliency != plan.saliency {
-                    what.push("saliency config");
-                }
+                let what: Vec<&str> = [
+                    ("variants", old.variants != plan.variants),
+                    ("seeds", old.seeds != plan.seeds),
+                    ("iterations", old.iterations != plan.iterations),
+                    ("training config", old.train_toml != plan.train_toml),
+                    ("sim config", old.sim_toml != plan.sim_toml),
+                    ("eval config", old.eval != plan.eval),
+                    ("saliency config", old.saliency != plan.saliency),
+                ]
+                .into_iter()
+                .filter_map(|(name, differs)| differs.then_some(name))
+                .collect();
                 bail!(
                     "{} holds a comparison planned with other settings ({}); resume it with the \
                      same ones or choose another --out",

@@ -72,6 +72,16 @@ fn run_sim_config(weights: &Path, explicit: Option<&Path>) -> Result<SimConfig> 
     }
 }
 
+/// Writes `value` as JSON to `path` when one was given.
+fn write_out<T: serde::Serialize>(path: Option<&Path>, value: &T) -> Result<()> {
+    if let Some(p) = path {
+        std::fs::write(p, serde_json::to_vec_pretty(value)?)
+            .with_context(|| format!("writing {}", p.display()))?;
+        println!("written {}", p.display());
+    }
+    Ok(())
+}
+
 fn load_weights(path: &Path) -> Result<PolicyWeights> {
     PolicyWeights::load(path, &candle_core::Device::Cpu, None)
         .with_context(|| format!("loading {}", path.display()))
@@ -132,12 +142,7 @@ pub fn eval(a: Eval) -> Result<()> {
         );
     }
     println!("  ({:.0} s)", e.wall_s);
-    if let Some(p) = a.out {
-        std::fs::write(&p, serde_json::to_vec_pretty(&e)?)
-            .with_context(|| format!("writing {}", p.display()))?;
-        println!("written {}", p.display());
-    }
-    Ok(())
+    write_out(a.out.as_deref(), &e)
 }
 
 #[derive(Parser, Debug)]
@@ -186,12 +191,7 @@ pub fn saliency(a: Saliency) -> Result<()> {
             }
         );
     }
-    if let Some(p) = a.out {
-        std::fs::write(&p, serde_json::to_vec_pretty(&r)?)
-            .with_context(|| format!("writing {}", p.display()))?;
-        println!("written {}", p.display());
-    }
-    Ok(())
+    write_out(a.out.as_deref(), &r)
 }
 
 #[derive(Parser, Debug)]

@@ -38,6 +38,10 @@ pub struct PpoConfig {
     pub clip_param: f64,
     /// Value loss coefficient (lab: 1.0, clipped).
     pub value_loss_coef: f64,
+    /// Clip the value update to ±`clip_param` around the behaviour values (lab and rsl_rl:
+    /// true). With the paper's unscaled rewards the values run to ~100, so the clip lets the
+    /// critic move only 0.2 per iteration (docs/learning.md measures both).
+    pub clip_value_loss: bool,
     /// Entropy bonus (lab: 0).
     pub entropy_coef: f64,
     /// Gradient-norm clip (lab: 0.5).
@@ -70,6 +74,7 @@ impl Default for PpoConfig {
             lambda: 0.95,
             clip_param: 0.2,
             value_loss_coef: 1.0,
+            clip_value_loss: true,
             entropy_coef: 0.0,
             max_grad_norm: 0.5,
             adam_betas: [0.9, 0.999],

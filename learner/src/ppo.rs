@@ -105,11 +105,15 @@ pub fn losses(model: &ActorCritic, cfg: &PpoConfig, mb: &MiniBatch) -> Result<Lo
     let surr_clipped = (ratio.clamp(1.0 - eps, 1.0 + eps)?.neg()? * &mb.advantages)?;
     let surrogate = surr.maximum(&surr_clipped)?.mean_all()?;
     let value = model.value(&current, &mb.privileged)?;
-    let v_clipped = (&mb.old_values + (&value - &mb.old_values)?.clamp(-eps, eps)?)?;
-    let value_loss = (&value - &mb.returns)?
-        .sqr()?
-        .maximum(&(v_clipped - &mb.returns)?.sqr()?)?
-        .mean_all()?;
+    let unclipped = (&value - &mb.returns)?.sqr()?;
+    let value_loss = if cfg.clip_value_loss {
+        let v_clipped = (&mb.old_values + (&value - &mb.old_values)?.clamp(-eps, eps)?)?;
+        unclipped
+            .maximum(&(v_clipped - &mb.returns)?.sqr()?)?
+            .mean_all()?
+    } else {
+        unclipped.mean_all()?
+    };
     let entropy = gaussian_entropy(log_std)?;
     let mut total =
         ((&surrogate + (&value_loss * cfg.value_loss_coef)?)? - (&entropy * cfg.entropy_coef)?)?;

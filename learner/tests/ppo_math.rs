@@ -178,6 +178,31 @@ fn clipped_surrogate_and_its_gradient_match_a_hand_computation() {
         .sum::<f64>()
         / 2.0;
     assert!((l.value.to_scalar::<f32>().unwrap() as f64 - want_v).abs() < 1e-5);
+    // Behaviour values 1 above the current ones: the clip binds, and without it the loss is
+    // the plain mean squared error.
+    let mut mb = mb;
+    mb.old_values = Tensor::new(&[v[0] + 1.0, v[1] + 1.0], &Device::Cpu).unwrap();
+    let clipped: f64 = (0..2)
+        .map(|i| {
+            let vi = v[i] as f64;
+            let vc = vi + 1.0 - 0.2;
+            ((vi - ret[i]).powi(2)).max((vc - ret[i]).powi(2))
+        })
+        .sum::<f64>()
+        / 2.0;
+    let plain: f64 = (0..2).map(|i| (v[i] as f64 - ret[i]).powi(2)).sum::<f64>() / 2.0;
+    assert!(
+        (clipped - plain).abs() > 0.1,
+        "the case must tell them apart"
+    );
+    let l = ppo::losses(&model, &cfg, &mb).unwrap();
+    assert!((l.value.to_scalar::<f32>().unwrap() as f64 - clipped).abs() < 1e-4);
+    let no_clip = PpoConfig {
+        clip_value_loss: false,
+        ..cfg
+    };
+    let l = ppo::losses(&model, &no_clip, &mb).unwrap();
+    assert!((l.value.to_scalar::<f32>().unwrap() as f64 - plain).abs() < 1e-4);
 }
 
 #[test]
