@@ -159,20 +159,32 @@ impl CompareJob {
                     ("variants", old.variants != plan.variants),
                     ("seeds", old.seeds != plan.seeds),
                     ("iterations", old.iterations != plan.iterations),
-                    ("training config", old.train_toml != plan.train_toml),
-                    ("sim config", old.sim_toml != plan.sim_toml),
+                    // Parsed, not as text: a field added since (with its default) is no change.
+                    (
+                        "training config",
+                        TrainConfig::from_toml_str(&old.train_toml, "plan.json")
+                            .map_or(true, |t| t != self.train),
+                    ),
+                    (
+                        "sim config",
+                        SimConfig::from_toml_str(&old.sim_toml, "plan.json")
+                            .map_or(true, |s| s != self.sim),
+                    ),
                     ("eval config", old.eval != plan.eval),
                     ("saliency config", old.saliency != plan.saliency),
                 ]
                 .into_iter()
                 .filter_map(|(name, differs)| differs.then_some(name))
                 .collect();
-                bail!(
-                    "{} holds a comparison planned with other settings ({}); resume it with the \
-                     same ones or choose another --out",
-                    self.out_dir.display(),
-                    what.join(", ")
-                );
+                // Empty: the same plan in other words (a config field added since).
+                if !what.is_empty() {
+                    bail!(
+                        "{} holds a comparison planned with other settings ({}); resume it with \
+                         the same ones or choose another --out",
+                        self.out_dir.display(),
+                        what.join(", ")
+                    );
+                }
             }
         } else {
             std::fs::create_dir_all(&self.out_dir)
@@ -288,8 +300,9 @@ impl CompareJob {
                 if v == Variant::FullEst {
                     let path = self.out_dir.join(format!("saliency-{name}.json"));
                     let fresh = path.exists()
-                        && read_json::<SaliencyStored>(&path)
-                            .is_ok_and(|s| s.weights_sha256 == sha);
+                        && read_json::<SaliencyStored>(&path).is_ok_and(|s| {
+                            s.weights_sha256 == sha && s.report.importance_nominal.is_some()
+                        });
                     if !fresh {
                         say(&format!("{name}: saliency"));
                         let c = &self.saliency;

@@ -10,7 +10,8 @@
 //! Per sample, the same with the sum over t reduced to one t gives the distribution the box
 //! plot shows (a sample whose S is zero everywhere carries no ranking and is left out).
 //! The relative importance is reported over all groups and over the estimation groups alone
-//! (the paper's pie ranks the estimates: velocity, foot heightmap, base height, latent).
+//! (the paper's pie ranks the estimates: velocity, foot heightmap, base height, latent), from
+//! the paper's zero baseline and from the nominal standing state ([`nominal_baseline`]).
 
 use crate::driver::Driver;
 use crate::AnalysisError;
@@ -226,7 +227,28 @@ pub struct SaliencyReport {
     pub samples: usize,
     pub steps_p: usize,
     pub groups: Vec<Group>,
+    /// From the paper's zero baseline.
     pub importance: Importance,
+    /// From the nominal standing state: zero everywhere except the base-height estimate, which
+    /// starts at the standing height (its zero is 0.7 m × scale 30 away from anything the
+    /// robot sees, so a zero baseline credits it with its offset).
+    #[serde(default)]
+    pub importance_nominal: Option<Importance>,
+}
+
+/// The nominal baseline of a variant's backbone input: zero, except the base-height estimate
+/// at `standing_height_m` (network units).
+pub fn nominal_baseline(weights: &PolicyWeights, standing_height_m: f32) -> Vec<f32> {
+    let groups = policy_groups(weights);
+    let dim = groups.last().map(|g| g.range.end).unwrap_or(frame::DIM);
+    let mut b = vec![0.0; dim];
+    let f = keyest_policy::Estimate::BaseHeight.field();
+    if let Some(g) = groups.iter().find(|g| g.name == f.name) {
+        for v in &mut b[g.range.clone()] {
+            *v = standing_height_m * f.scale;
+        }
+    }
+    b
 }
 
 /// Rolls the policy out on `sim` (its own randomization) for `samples` backbone inputs over
@@ -256,21 +278,31 @@ pub fn policy_saliency(
     }
     inputs.truncate(samples * n);
     let m = &weights.model;
-    const BATCH: usize = 64;
-    let mut g = Vec::with_capacity(samples * n);
-    for chunk in inputs.chunks(BATCH * n) {
-        let x = Tensor::from_vec(chunk.to_vec(), (chunk.len() / n, n), &m.device)?;
-        let base = x.zeros_like()?;
-        let a = integrated_gradients(|t| m.backbone.forward(t), &x, &base, steps)?;
-        g.extend(saliency_g(&a)?);
-    }
     let groups = policy_groups(weights);
-    let importance = importance(&g, n, &groups)?;
+    let nominal = nominal_baseline(weights, sim.episode.base_height_target_m);
+    let mut per_baseline = Vec::new();
+    for baseline in [vec![0.0; n], nominal] {
+        const BATCH: usize = 64;
+        let mut g = Vec::with_capacity(samples * n);
+        for chunk in inputs.chunks(BATCH * n) {
+            let rows = chunk.len() / n;
+            let x = Tensor::from_vec(chunk.to_vec(), (rows, n), &m.device)?;
+            let base = Tensor::from_vec(baseline.repeat(rows), (rows, n), &m.device)?;
+            let a = integrated_gradients(|t| m.backbone.forward(t), &x, &base, steps)?;
+            g.extend(saliency_g(&a)?);
+        }
+        per_baseline.push(importance(&g, n, &groups)?);
+    }
+    let importance_nominal = per_baseline.pop();
+    let importance = per_baseline
+        .pop()
+        .ok_or_else(|| AnalysisError::Invalid("saliency: no baseline ran".into()))?;
     Ok(SaliencyReport {
         variant: m.variant.name().to_string(),
         samples,
         steps_p: steps,
         groups,
         importance,
+        importance_nominal,
     })
 }

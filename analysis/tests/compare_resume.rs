@@ -97,6 +97,19 @@ fn comparison_resumes_without_redoing_finished_work() {
     let lines = std::fs::read_to_string(runs.join(&names[0]).join("metrics.jsonl")).unwrap();
     assert_eq!(lines.lines().count(), 1, "no iteration logged twice");
 
+    // The same plan written by an older build (a config field it did not know yet) is the
+    // same plan.
+    let plan_path = dir.join("plan.json");
+    let mut plan: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&plan_path).unwrap()).unwrap();
+    let text = plan["train_toml"].as_str().unwrap().to_string();
+    assert!(text.contains("clip_value_loss = true\n"), "{text}");
+    let toml = text.replace("clip_value_loss = true\n", "");
+    plan["train_toml"] = toml.into();
+    std::fs::write(&plan_path, serde_json::to_vec(&plan).unwrap()).unwrap();
+    let fifth = j.run(|_| {}).unwrap();
+    assert_eq!(fifth.skipped, names);
+
     // Other settings in the same directory are refused, naming what differs.
     let mut other = job(&dir);
     other.iterations = 2;

@@ -135,3 +135,34 @@ fn bad_shapes_and_groups_are_refused_by_name() {
     let e = importance(&g, 3, &[group("wide", 1..5, false)]).unwrap_err();
     assert!(e.to_string().contains("wide"), "{e}");
 }
+
+#[test]
+fn nominal_baseline_puts_the_standing_height_on_the_base_height_estimate_only() {
+    use keyest_analysis::saliency::{nominal_baseline, policy_groups};
+    use keyest_policy::{ActorCritic, NetworkConfig, PolicyWeights, RunningNorm, Variant};
+    use keyest_proto::{frame, privileged};
+    let weights = |v| PolicyWeights {
+        model: ActorCritic::new(v, NetworkConfig::cpu(), 1, &Device::Cpu).unwrap(),
+        frame_norm: RunningNorm::new(frame::DIM),
+        privileged_norm: RunningNorm::new(privileged::DIM),
+        policy_version: 0,
+    };
+    let full = weights(Variant::FullEst);
+    let groups = policy_groups(&full);
+    let b = nominal_baseline(&full, 0.71);
+    assert_eq!(b.len(), groups.last().unwrap().range.end);
+    let height = groups.iter().find(|g| g.name == "base_height").unwrap();
+    let scale = keyest_policy::Estimate::BaseHeight.field().scale;
+    for (i, v) in b.iter().enumerate() {
+        let want = if height.range.contains(&i) {
+            0.71 * scale
+        } else {
+            0.0
+        };
+        assert!((v - want).abs() < 1e-6, "element {i}: {v}");
+    }
+    // Key2 estimates no base height: its nominal baseline is the zero one.
+    assert!(nominal_baseline(&weights(Variant::Key2), 0.71)
+        .iter()
+        .all(|v| *v == 0.0));
+}

@@ -173,22 +173,27 @@ pub fn saliency(a: Saliency) -> Result<()> {
         "{}: {} samples, p = {}, ε = {:.4}",
         r.variant, r.samples, r.steps_p, r.importance.epsilon
     );
+    let nominal = r.importance_nominal.as_ref();
     println!(
-        "{:<22} {:>5} {:>10} {:>10} {:>12}",
-        "group", "dim", "I_o", "ι (all)", "ι (estimates)"
+        "{:<22} {:>5} {:>10} {:>10} {:>14} {:>22}",
+        "group", "dim", "I_o", "ι (all)", "ι (estimates)", "ι (estimates, nominal)"
     );
     for (k, g) in r.groups.iter().enumerate() {
+        let est = |i: &saliency::Importance| {
+            if g.estimate {
+                format!("{:.3}", i.relative_estimates[k])
+            } else {
+                String::new()
+            }
+        };
         println!(
-            "{:<22} {:>5} {:>10.3} {:>10.3} {:>12}",
+            "{:<22} {:>5} {:>10.3} {:>10.3} {:>14} {:>22}",
             g.name,
             g.range.len(),
             r.importance.group[k],
             r.importance.relative[k],
-            if g.estimate {
-                format!("{:.3}", r.importance.relative_estimates[k])
-            } else {
-                "".into()
-            }
+            est(&r.importance),
+            nominal.map(est).unwrap_or_default()
         );
     }
     write_out(a.out.as_deref(), &r)
