@@ -71,23 +71,28 @@ def saliency(root, out):
     groups = reports[0]["groups"]
     est = [k for k, g in enumerate(groups) if g["estimate"]]
     names = [groups[k]["name"] for k in est]
-    means = np.array([[r["importance"]["relative_estimates"][k] for k in est] for r in reports]).mean(0)
-    samples = [np.concatenate([r["importance"]["per_sample_estimates"][k] for r in reports]) for k in est]
-    fig, ax = plt.subplots(1, 3, figsize=(15, 4.8))
-    ax[0].pie(means, labels=[f"{n}\n{m:.3f}" for n, m in zip(names, means)], startangle=90)
-    ax[0].set_title(f"(A) mean relative importance of the estimates\n({len(reports)} FullEst policies)")
-    ax[1].boxplot(samples, whis=(2.5, 97.5), showfliers=False)
-    ax[1].set_xticks(range(1, len(names) + 1), names, rotation=20)
-    ax[1].set_ylabel("relative importance per sample")
-    ax[1].set_title("(B) per-sample relative importance\n(box 25-75 %, whiskers 2.5-97.5 %)")
     allg = [g["name"] for g in groups]
-    rel = np.array([r["importance"]["relative"] for r in reports]).mean(0)
-    ax[2].barh(allg, rel, color=["C1" if g["estimate"] else "C0" for g in groups])
-    ax[2].invert_yaxis()
-    ax[2].set_xlabel("relative importance over all inputs")
-    ax[2].set_title("(C) every input group (orange: estimates)")
+    rows = [("importance", "zero baseline (the paper's)"), ("importance_nominal", "nominal standing baseline")]
+    rows = [(key, label) for key, label in rows if all(r.get(key) for r in reports)]
+    fig, ax = plt.subplots(len(rows), 3, figsize=(16, 4.8 * len(rows)), squeeze=False)
+    for row, (key, label) in enumerate(rows):
+        imp = [r[key] for r in reports]
+        means = np.array([[i["relative_estimates"][k] for k in est] for i in imp]).mean(0)
+        samples = [np.concatenate([i["per_sample_estimates"][k] for i in imp]) for k in est]
+        a = ax[row]
+        a[0].pie(np.maximum(means, 1e-9), labels=[f"{n}\n{m:.3f}" for n, m in zip(names, means)], startangle=90)
+        a[0].set_title(f"(A) mean relative importance of the estimates\n{label}, {len(reports)} FullEst policies")
+        a[1].boxplot(samples, whis=(2.5, 97.5), showfliers=False)
+        a[1].set_xticks(range(1, len(names) + 1), names, rotation=20)
+        a[1].set_ylabel("relative importance per sample")
+        a[1].set_title(f"(B) per-sample relative importance, {label}\n(box 25-75 %, whiskers 2.5-97.5 %)")
+        rel = np.array([i["relative"] for i in imp]).mean(0)
+        a[2].barh(allg, rel, color=["C1" if g["estimate"] else "C0" for g in groups])
+        a[2].invert_yaxis()
+        a[2].set_xlabel("relative importance over all inputs")
+        a[2].set_title(f"(C) all input groups (orange: estimates)\\n{label}")
     fig.tight_layout()
-    fig.savefig(out, dpi=110)
+    fig.savefig(out, dpi=100)
     return True
 
 

@@ -494,6 +494,8 @@ impl Table {
                         (Some(a), Better::Lower) => a.min(m),
                     })
                 });
+            let means: Vec<f64> = stats.iter().filter(|x| x.2 > 0).map(|x| x.0).collect();
+            let all_equal = means.windows(2).all(|w| w[0] == w[1]);
             s.push_str(&format!("| {} |", r.label));
             for (m, sd, n) in stats {
                 if n == 0 {
@@ -505,7 +507,8 @@ impl Table {
                 } else {
                     fmt(m)
                 };
-                let bold = best == Some(m) && self.variants.len() > 1;
+                // Bold marks a winner: not when every variant has the same value.
+                let bold = best == Some(m) && !all_equal;
                 if bold {
                     s.push_str(&format!(" **{cell}** |"));
                 } else {
