@@ -221,6 +221,8 @@ pub fn run(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
             ck_dir.display()
         );
     }
+    // A resumed run starts on its checkpoint.
+    let mut checkpointed_at = cfg.resume.then_some(iteration);
     let session_id = new_session_id();
     let live = Arc::new(Mutex::new(Live {
         run: cfg.run.clone(),
@@ -533,6 +535,7 @@ pub fn run(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
             }
         };
         if let Some(metrics) = history_for_ck {
+            checkpointed_at = Some(iteration);
             save_checkpoint(
                 &ck_dir,
                 &ppo,
@@ -557,15 +560,18 @@ pub fn run(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
             bytes as f64 / samples as f64
         );
     }
-    save_checkpoint(
-        &ck_dir,
-        &ppo,
-        &frame_norm,
-        &privileged_norm,
-        iteration,
-        &train,
-        metrics,
-    )?;
+    // The loop checkpoints every `checkpoint_every`; only a stop in between needs one more.
+    if checkpointed_at != Some(iteration) {
+        save_checkpoint(
+            &ck_dir,
+            &ppo,
+            &frame_norm,
+            &privileged_norm,
+            iteration,
+            &train,
+            metrics,
+        )?;
+    }
     recorder.finish()?;
     Ok(ServiceSummary {
         iterations: iteration,

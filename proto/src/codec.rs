@@ -236,14 +236,7 @@ impl<'a> Reader<'a> {
     }
     /// Exactly `expected` finite floats.
     pub fn f32s(&mut self, field: &'static str, expected: usize) -> Result<Vec<f32>, DecodeError> {
-        let n = self.u32(field)? as usize;
-        if n != expected {
-            return Err(DecodeError::ShapeMismatch {
-                field,
-                expected,
-                actual: n,
-            });
-        }
+        let n = self.count(field, expected)?;
         let b = self.take(
             field,
             n.checked_mul(4).ok_or(DecodeError::Truncated {
@@ -265,12 +258,8 @@ impl<'a> Reader<'a> {
         }
         Ok(v)
     }
-    /// Exactly `expected` 0/1 flags.
-    pub fn flags(
-        &mut self,
-        field: &'static str,
-        expected: usize,
-    ) -> Result<Vec<bool>, DecodeError> {
+    /// A u32 element count that must equal `expected`.
+    fn count(&mut self, field: &'static str, expected: usize) -> Result<usize, DecodeError> {
         let n = self.u32(field)? as usize;
         if n != expected {
             return Err(DecodeError::ShapeMismatch {
@@ -279,6 +268,15 @@ impl<'a> Reader<'a> {
                 actual: n,
             });
         }
+        Ok(n)
+    }
+    /// Exactly `expected` 0/1 flags.
+    pub fn flags(
+        &mut self,
+        field: &'static str,
+        expected: usize,
+    ) -> Result<Vec<bool>, DecodeError> {
+        let n = self.count(field, expected)?;
         let b = self.take(field, n)?;
         b.iter()
             .map(|&x| match x {

@@ -1,0 +1,33 @@
+"""Overlay the learning curves of several keyest runs: mean return, episode length, velocity
+tracking error and velocity-estimate error over iterations.
+
+Usage: python tools/plot_runs.py out.png LABEL=runs/<name>/metrics.jsonl ...  (needs matplotlib)
+"""
+import json
+import sys
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt
+
+out, specs = sys.argv[1], sys.argv[2:]
+fig, ax = plt.subplots(2, 2, figsize=(11, 7))
+for spec in specs:
+    label, path = spec.split("=", 1)
+    rows = [json.loads(l) for l in open(path) if l.strip()]
+    it = [r["iteration"] for r in rows]
+    est = [dict(r["estimate_rms"]).get("base_lin_vel", float("nan")) for r in rows]
+    ax[0, 0].plot(it, [r["mean_return"] for r in rows], label=label)
+    ax[0, 1].plot(it, [r["mean_episode_length_s"] for r in rows], label=label)
+    ax[1, 0].plot(it, [r["rms_lin_vel_error_m_s"] for r in rows], label=label)
+    ax[1, 1].plot(it, est, label=label)
+for a, title in zip(
+    ax.flat,
+    ["mean episode return", "episode length, s", "RMS velocity tracking error, m/s", "velocity estimate RMS, m/s"],
+):
+    a.set_title(title)
+    a.set_xlabel("iteration")
+    a.legend(fontsize=8)
+fig.tight_layout()
+fig.savefig(out, dpi=100)
