@@ -92,7 +92,8 @@ pub fn run_name(v: Variant, seed: u64) -> String {
     format!("{}-seed{seed}", v.name())
 }
 
-fn sha256_file(path: &Path) -> Result<String> {
+/// SHA-256 of a file, lower-case hex (what an evaluation records of its weights).
+pub fn sha256_file(path: &Path) -> Result<String> {
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     Ok(Sha256::digest(&bytes)
         .iter()

@@ -106,11 +106,7 @@ pub fn eval(a: Eval) -> Result<()> {
     let weights = load_weights(&a.weights)?;
     let sim = run_sim_config(&a.weights, a.sim_config.as_deref())?;
     let cfg = a.eval.config()?;
-    let bytes = std::fs::read(&a.weights)?;
-    let sha = keyest_proto::wire::sha256(&bytes)
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect();
+    let sha = compare::sha256_file(&a.weights)?;
     let metrics = a
         .weights
         .parent()
