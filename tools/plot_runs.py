@@ -1,5 +1,6 @@
-"""Overlay the learning curves of several keyest runs: mean return, episode length, velocity
-tracking error and velocity-estimate error over iterations.
+"""Overlay the learning curves of several keyest runs over iterations: mean return, episode
+length, time-out fraction, velocity tracking error, velocity-estimate error and the
+randomization curriculum's scale (1 in runs without one).
 
 Usage: python tools/plot_runs.py out.png LABEL=runs/<name>/metrics.jsonl ...  (needs matplotlib)
 """
@@ -12,7 +13,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
 out, specs = sys.argv[1], sys.argv[2:]
-fig, ax = plt.subplots(2, 2, figsize=(11, 7))
+fig, ax = plt.subplots(2, 3, figsize=(15, 7))
 for spec in specs:
     label, path = spec.split("=", 1)
     rows = [json.loads(l) for l in open(path) if l.strip()]
@@ -20,11 +21,20 @@ for spec in specs:
     est = [dict(r["estimate_rms"]).get("base_lin_vel", float("nan")) for r in rows]
     ax[0, 0].plot(it, [r["mean_return"] for r in rows], label=label)
     ax[0, 1].plot(it, [r["mean_episode_length_s"] for r in rows], label=label)
+    ax[0, 2].plot(it, [r["timeout_fraction"] for r in rows], label=label)
     ax[1, 0].plot(it, [r["rms_lin_vel_error_m_s"] for r in rows], label=label)
     ax[1, 1].plot(it, est, label=label)
+    ax[1, 2].plot(it, [r.get("randomization_scale", 1.0) for r in rows], label=label)
 for a, title in zip(
     ax.flat,
-    ["mean episode return", "episode length, s", "RMS velocity tracking error, m/s", "velocity estimate RMS, m/s"],
+    [
+        "mean episode return",
+        "episode length, s",
+        "time-out fraction",
+        "RMS velocity tracking error, m/s",
+        "velocity estimate RMS, m/s",
+        "randomization scale",
+    ],
 ):
     a.set_title(title)
     a.set_xlabel("iteration")

@@ -2,10 +2,12 @@
 //!
 //! A checkpoint is a directory `iter-NNNNNN/` with `policy.safetensors` (the weights file:
 //! networks and normalizers), `optimizer.safetensors` (Adam's moments by parameter name) and
-//! `state.json` (iteration, learning rate, Adam step, curriculum levels, seed, metrics history).
+//! `state.json` (iteration, learning rate, Adam step, terrain levels, randomization curriculum,
+//! seed, metrics history).
 //! It is written under a temporary name and renamed into place, then `latest` (a one-line file)
 //! is replaced atomically; a reader sees a whole checkpoint or none.
 
+use crate::curriculum::RandomizationCurriculum;
 use crate::metrics::IterationMetrics;
 use candle_core::{Device, Tensor};
 use keyest_policy::weights::{write_atomic, WeightsError};
@@ -38,6 +40,9 @@ struct State {
     learning_rate: f64,
     adam_step: u64,
     terrain_levels: Vec<usize>,
+    /// Absent in checkpoints written before the curriculum existed: the full ranges.
+    #[serde(default)]
+    randomization: RandomizationCurriculum,
     seed: u64,
     metrics: Vec<IterationMetrics>,
 }
@@ -54,6 +59,7 @@ pub struct Checkpoint {
     pub learning_rate: f64,
     pub iteration: usize,
     pub terrain_levels: Vec<usize>,
+    pub randomization: RandomizationCurriculum,
     pub seed: u64,
     pub metrics: Vec<IterationMetrics>,
 }
@@ -110,6 +116,7 @@ pub fn save(dir: &Path, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> {
         learning_rate: ck.learning_rate,
         adam_step: ck.adam_step,
         terrain_levels: ck.terrain_levels.clone(),
+        randomization: ck.randomization,
         seed: ck.seed,
         metrics: ck.metrics.clone(),
     };
@@ -187,6 +194,7 @@ impl Checkpoint {
             learning_rate: state.learning_rate,
             iteration: state.iteration,
             terrain_levels: state.terrain_levels,
+            randomization: state.randomization,
             seed: state.seed,
             metrics: state.metrics,
         })

@@ -11,6 +11,8 @@ use std::path::Path;
 /// same messages).
 pub use keyest_sim::config::ConfigError as TrainConfigError;
 
+pub use crate::curriculum::RandomizationCurriculumConfig;
+
 /// PPO and the estimation losses.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -30,6 +32,14 @@ pub struct PpoConfig {
     pub learning_rate_max: f64,
     /// Target KL of the adaptive schedule (lab: 0.01).
     pub desired_kl: f64,
+    /// Adapt the learning rate on KL (paper, rsl_rl's "adaptive"); false keeps it at
+    /// `learning_rate` (rsl_rl's "fixed"), PPO's ratio clip alone bounding each update.
+    pub adaptive_learning_rate: bool,
+    /// The encoder's and decoder's learning rate as a fraction of the actor's (1: one rate, as
+    /// the paper). The encoder's 2,450-input first layer holds 80 % of the CPU preset's
+    /// parameters, and under Adam's per-parameter steps it moves the estimates, hence the
+    /// actions, faster than the backbone does (docs/learning.md).
+    pub encoder_learning_rate_scale: f64,
     /// Discount (paper: 0.996).
     pub gamma: f64,
     /// GAE λ (paper: 0.95).
@@ -42,6 +52,14 @@ pub struct PpoConfig {
     /// true). With the paper's unscaled rewards the values run to ~100, so the clip lets the
     /// critic move only 0.2 per iteration (docs/learning.md measures both).
     pub clip_value_loss: bool,
+    /// A fixed learning rate for the critic alone; `None` (rsl_rl, the paper) moves the critic
+    /// with the actor's KL-adaptive rate. The KL schedule measures the actor only, and on the
+    /// CPU preset it sits at its 1e-5 floor, where the critic barely learns (docs/learning.md).
+    pub critic_learning_rate: Option<f64>,
+    /// Stop the policy gradient at the encoder's outputs (ê, z): the encoder then learns from
+    /// the estimation, reconstruction and VAE losses only. The paper trains end to end
+    /// (false); docs/learning.md measures both.
+    pub detach_estimates_from_policy: bool,
     /// Entropy bonus (lab: 0).
     pub entropy_coef: f64,
     /// Gradient-norm clip (lab: 0.5).
@@ -70,11 +88,15 @@ impl Default for PpoConfig {
             learning_rate_min: 1e-5,
             learning_rate_max: 1e-2,
             desired_kl: 0.01,
+            adaptive_learning_rate: true,
+            encoder_learning_rate_scale: 1.0,
             gamma: 0.996,
             lambda: 0.95,
             clip_param: 0.2,
             value_loss_coef: 1.0,
             clip_value_loss: true,
+            critic_learning_rate: None,
+            detach_estimates_from_policy: false,
             entropy_coef: 0.0,
             max_grad_norm: 0.5,
             adam_betas: [0.9, 0.999],
@@ -112,6 +134,9 @@ pub struct TrainConfig {
     /// Checkpoint every this many iterations (episodes are cut there too, so a resumed run
     /// continues exactly as an uninterrupted one).
     pub checkpoint_every: usize,
+    /// Widen the domain randomization as episodes lengthen (off: the paper's full ranges).
+    #[serde(default)]
+    pub randomization_curriculum: RandomizationCurriculumConfig,
 }
 
 impl TrainConfig {
@@ -124,6 +149,7 @@ impl TrainConfig {
                 seed: 0,
                 iterations: 1500,
                 checkpoint_every: 50,
+                randomization_curriculum: RandomizationCurriculumConfig::default(),
             },
             Preset::Cpu => Self {
                 variant,
@@ -135,6 +161,7 @@ impl TrainConfig {
                 seed: 0,
                 iterations: 300,
                 checkpoint_every: 25,
+                randomization_curriculum: RandomizationCurriculumConfig::default(),
             },
         }
     }
@@ -227,6 +254,44 @@ impl TrainConfig {
                 "ppo.learning_rate_min",
                 p.learning_rate_min.to_string(),
                 "must be in (0, learning_rate_max]",
+            );
+        }
+        if !(p.encoder_learning_rate_scale.is_finite() && p.encoder_learning_rate_scale > 0.0) {
+            return bad(
+                "ppo.encoder_learning_rate_scale",
+                p.encoder_learning_rate_scale.to_string(),
+                "must be a finite number > 0",
+            );
+        }
+        if let Some(lr) = p.critic_learning_rate {
+            if !(lr.is_finite() && lr > 0.0) {
+                return bad(
+                    "ppo.critic_learning_rate",
+                    lr.to_string(),
+                    "must be a finite number > 0",
+                );
+            }
+        }
+        let rc = &self.randomization_curriculum;
+        if !(0.0..=1.0).contains(&rc.initial_scale) {
+            return bad(
+                "randomization_curriculum.initial_scale",
+                rc.initial_scale.to_string(),
+                "must be in [0, 1]",
+            );
+        }
+        if !(rc.step.is_finite() && rc.step > 0.0) {
+            return bad(
+                "randomization_curriculum.step",
+                rc.step.to_string(),
+                "must be a finite number > 0",
+            );
+        }
+        if !(rc.raise_at_episode_s.is_finite() && rc.raise_at_episode_s > 0.0) {
+            return bad(
+                "randomization_curriculum.raise_at_episode_s",
+                rc.raise_at_episode_s.to_string(),
+                "must be a finite number > 0",
             );
         }
         if self.checkpoint_every == 0 {

@@ -27,6 +27,8 @@ pub struct EpisodeEnd {
     pub return_sum: f32,
     pub length_steps: usize,
     pub timed_out: bool,
+    /// Why it ended (`keyest_sim::EndReason::name`; "failure" where only that is known).
+    pub end_reason: String,
     pub term_sums: Vec<(String, f32)>,
     pub rms_lin_vel_error_m_s: f32,
     pub terrain_level: usize,
@@ -49,6 +51,9 @@ pub trait TrainEnv {
     }
     /// Restores curriculum levels from a checkpoint.
     fn set_terrain_levels(&mut self, _levels: &[usize]) {}
+    /// Scales the domain randomization's ranges from the next reset on (0 nominal, 1 full);
+    /// an env without randomization ignores it.
+    fn set_randomization_scale(&mut self, _scale: f32) {}
 }
 
 impl TrainEnv for keyest_sim::VecEnv {
@@ -79,6 +84,7 @@ impl TrainEnv for keyest_sim::VecEnv {
                     return_sum: e.return_sum,
                     length_steps: e.length_steps,
                     timed_out: e.reason.is_truncation(),
+                    end_reason: e.reason.name().to_string(),
                     term_sums: keyest_sim::rewards::TERM_NAMES
                         .iter()
                         .zip(e.term_sums)
@@ -100,6 +106,9 @@ impl TrainEnv for keyest_sim::VecEnv {
     }
     fn terrain_levels(&self) -> Vec<usize> {
         self.envs().iter().map(|e| e.terrain_cell().0).collect()
+    }
+    fn set_randomization_scale(&mut self, scale: f32) {
+        keyest_sim::VecEnv::set_randomization_scale(self, scale);
     }
     fn set_terrain_levels(&mut self, levels: &[usize]) {
         for (e, &l) in self.envs_mut().iter_mut().zip(levels) {

@@ -116,6 +116,8 @@ pub fn episode_end(s: &EpisodeSummary) -> EpisodeEnd {
         return_sum: s.return_sum,
         length_steps: s.length_steps as usize,
         timed_out: s.timed_out,
+        // The wire carries time-out or not, not the kind of failure.
+        end_reason: if s.timed_out { "time_out" } else { "failure" }.to_string(),
         term_sums: keyest_sim::rewards::TERM_NAMES
             .iter()
             .zip(&s.term_sums)

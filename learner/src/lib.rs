@@ -3,7 +3,7 @@
 //! rsl_rl's split: [`ppo`] (the algorithm, one file), [`storage`] (rollouts and GAE),
 //! [`runner`] (the collect–update loop, metrics, checkpoint boundaries), [`env`] (the
 //! environment interface the runner drives), plus [`optimizer`] (Adam with checkpointable
-//! state), [`checkpoint`], [`metrics`], [`config`] (every hyperparameter, with sources) and [`train`]
+//! state), [`checkpoint`], [`metrics`], [`curriculum`] (the randomization curriculum), [`config`] (every hyperparameter, with sources) and [`train`]
 //! (one run written under its run directory).
 //!
 //! Does not own the networks (`keyest-policy`) or the simulator (`keyest-sim`). The Zenoh
@@ -11,6 +11,7 @@
 
 pub mod checkpoint;
 pub mod config;
+pub mod curriculum;
 pub mod env;
 pub mod ingest;
 pub mod metrics;

@@ -19,10 +19,17 @@ pub struct IterationMetrics {
     pub mean_episode_length_s: f64,
     /// Fraction of those episodes that timed out rather than failed.
     pub timeout_fraction: f64,
+    /// Fraction of those episodes by end reason (fall, forbidden_contact, time_out, ...).
+    #[serde(default)]
+    pub end_reasons: Vec<(String, f64)>,
     pub rms_lin_vel_error_m_s: f64,
     /// Per-term mean episode sums.
     pub reward_terms: Vec<(String, f64)>,
     pub mean_terrain_level: f64,
+    /// Fraction of the randomization ranges the iteration's resets sampled (1 without a
+    /// curriculum and in older logs).
+    #[serde(default = "full_randomization")]
+    pub randomization_scale: f64,
     /// RMS error of each estimate, physical units (m/s, m).
     pub estimate_rms: Vec<(String, f64)>,
     pub update: UpdateStats,
@@ -31,10 +38,29 @@ pub struct IterationMetrics {
     pub wall_time_s: f64,
 }
 
+fn full_randomization() -> f64 {
+    1.0
+}
+
 /// Episodes averaged in the running means.
 pub const EPISODE_WINDOW: usize = 100;
 /// Episodes averaged in the final reward level (paper section III-D: the last 10).
 pub const FINAL_EPISODES: usize = 10;
+
+/// Fractions of `recent` by end reason, most frequent first.
+pub fn end_reasons(recent: &[EpisodeEnd]) -> Vec<(String, f64)> {
+    let mut counts: Vec<(String, f64)> = Vec::new();
+    for e in recent {
+        match counts.iter_mut().find(|(r, _)| *r == e.end_reason) {
+            Some(c) => c.1 += 1.0,
+            None => counts.push((e.end_reason.clone(), 1.0)),
+        }
+    }
+    let n = recent.len().max(1) as f64;
+    counts.iter_mut().for_each(|c| c.1 /= n);
+    counts.sort_by(|a, b| b.1.total_cmp(&a.1));
+    counts
+}
 
 /// Running statistics over recent episodes.
 pub fn summarize(
@@ -69,12 +95,13 @@ pub fn summarize(
 impl IterationMetrics {
     pub fn header() -> String {
         format!(
-            "{:>5} {:>9} {:>8} {:>6} {:>7} {:>8} {:>8} {:>8} {:>7} {:>8} {:>9} {:>9}",
+            "{:>5} {:>9} {:>8} {:>6} {:>7} {:>5} {:>8} {:>8} {:>8} {:>7} {:>8} {:>9} {:>9}",
             "iter",
             "return",
             "len_s",
             "t/o",
             "vel_err",
+            "dr",
             "value",
             "surr",
             "kl",
@@ -87,16 +114,17 @@ impl IterationMetrics {
 
     pub fn row(&self) -> String {
         format!(
-            "{:>5} {:>9.2} {:>8.2} {:>6.2} {:>7.3} {:>8.4} {:>8.4} {:>8.5} {:>7.1e} {:>8.3} {:>9.0} {:>9.0}",
+            "{:>5} {:>9.2} {:>8.2} {:>6.2} {:>7.3} {:>5.2} {:>8.4} {:>8.4} {:>8.5} {:>7.1e} {:>8.3} {:>9.0} {:>9.0}",
             self.iteration,
             self.mean_return,
             self.mean_episode_length_s,
             self.timeout_fraction,
             self.rms_lin_vel_error_m_s,
+            self.randomization_scale,
             self.update.value,
             self.update.surrogate,
             self.update.approx_kl,
-            self.update.learning_rate,
+            self.update.mean_learning_rate,
             self.update.action_std,
             self.collection_samples_per_s,
             self.learning_samples_per_s
@@ -143,9 +171,11 @@ impl IterationMetrics {
             mean_return_last10,
             mean_episode_length_s: mean_len,
             timeout_fraction,
+            end_reasons: end_reasons(x.recent),
             rms_lin_vel_error_m_s: vel_err,
             reward_terms: terms,
             mean_terrain_level: levels.iter().sum::<usize>() as f64 / levels.len().max(1) as f64,
+            randomization_scale: 1.0,
             estimate_rms,
             update: x.stats,
             collection_samples_per_s: samples / x.collect_s.max(1e-9),
@@ -167,4 +197,32 @@ fn estimate_scale(name: &str) -> f64 {
     .find(|e| e.name() == name)
     .map(|e| e.field().scale as f64)
     .unwrap_or(1.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn end_reasons_are_fractions_of_the_window_most_frequent_first() {
+        let ep = |r: &str| EpisodeEnd {
+            end_reason: r.to_string(),
+            ..Default::default()
+        };
+        let recent = [
+            ep("fall"),
+            ep("time_out"),
+            ep("fall"),
+            ep("forbidden_contact"),
+        ];
+        assert_eq!(
+            end_reasons(&recent),
+            vec![
+                ("fall".to_string(), 0.5),
+                ("time_out".to_string(), 0.25),
+                ("forbidden_contact".to_string(), 0.25)
+            ]
+        );
+        assert!(end_reasons(&[]).is_empty());
+    }
 }

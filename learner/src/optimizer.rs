@@ -36,11 +36,21 @@ impl Adam {
 
     /// One step with gradients `grads` (in `params` order), already clipped.
     pub fn step(&mut self, grads: &[Tensor], lr: f64) -> Result<()> {
+        self.step_per_parameter(grads, |_| lr)
+    }
+
+    /// One step where each parameter's learning rate comes from its name.
+    pub fn step_per_parameter(
+        &mut self,
+        grads: &[Tensor],
+        lr_of: impl Fn(&str) -> f64,
+    ) -> Result<()> {
         self.step += 1;
         let [b1, b2] = self.betas;
         let c1 = 1.0 - b1.powi(self.step as i32);
         let c2 = 1.0 - b2.powi(self.step as i32);
-        for (k, ((_, p), g)) in self.params.iter().zip(grads).enumerate() {
+        for (k, ((name, p), g)) in self.params.iter().zip(grads).enumerate() {
+            let lr = lr_of(name);
             let m = ((&self.first_moment[k] * b1)? + (g * (1.0 - b1))?)?;
             let v = ((&self.second_moment[k] * b2)? + (g.sqr()? * (1.0 - b2))?)?;
             let update = ((&m / c1)? / ((&v / c2)?.sqrt()? + self.eps)?)?;

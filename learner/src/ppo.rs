@@ -8,13 +8,15 @@
 //! The policy acts on the latent mean (so the behaviour and the updated policy share one
 //! action distribution); the decoder sees a reparameterized sample. The learning rate adapts
 //! on the KL between the behaviour and the current policy (×/÷ 1.5 outside [½, 2]× the target),
-//! and gradients are clipped by their global norm.
+//! and gradients are clipped by their global norm. Three switches, all off by default (the
+//! paper), depart from that for the CPU budget (docs/learning.md): a fixed critic rate, an
+//! encoder rate scaled from the actor's, and a fixed actor rate.
 
 use crate::config::PpoConfig;
 use crate::optimizer::Adam;
 use crate::storage::Rollout;
 use candle_core::{DType, Device, Result, Tensor, D};
-use keyest_policy::networks::HISTORY_DIM;
+use keyest_policy::networks::{CRITIC_PREFIX, DECODER_PREFIX, ENCODER_PREFIX, HISTORY_DIM};
 use keyest_policy::{ActorCritic, Estimate};
 use keyest_proto::{frame, obs, privileged, NUM_JOINTS};
 use rand::seq::SliceRandom;
@@ -93,7 +95,10 @@ pub fn vae_kl(mean: &Tensor, log_var: &Tensor) -> Result<Tensor> {
 pub fn losses(model: &ActorCritic, cfg: &PpoConfig, mb: &MiniBatch) -> Result<Losses> {
     let eps = cfg.clip_param;
     let enc = model.encode(&mb.histories)?;
-    let policy_tail = model.latent_and_estimates(&enc, None)?;
+    let mut policy_tail = model.latent_and_estimates(&enc, None)?;
+    if cfg.detach_estimates_from_policy {
+        policy_tail = policy_tail.map(|t| t.detach());
+    }
     let current = mb
         .histories
         .narrow(1, HISTORY_DIM - frame::DIM, frame::DIM)?;
@@ -184,7 +189,12 @@ pub struct UpdateStats {
     pub reconstruction: f64,
     pub vae_kl: f64,
     pub approx_kl: f64,
+    /// The actor's rate after the update's last mini-batch.
     pub learning_rate: f64,
+    /// The actor's rate averaged over the update's mini-batches: the KL schedule moves it
+    /// ×/÷ 1.5 per mini-batch, so within one update it can climb from the floor by 1.5¹⁵.
+    #[serde(default)]
+    pub mean_learning_rate: f64,
     pub grad_norm: f64,
     pub action_std: f64,
 }
@@ -284,6 +294,7 @@ impl Ppo {
             .map(|e| (e.name().to_string(), 0.0))
             .collect();
         let mut count = 0.0;
+        let mut lr_sum = 0.0;
         let params = self.model.named_parameters();
         for _ in 0..self.cfg.learning_epochs {
             let mut order: Vec<usize> = (0..n).collect();
@@ -292,12 +303,8 @@ impl Ppo {
                 let mb = self.minibatch(r, chunk, &adv, rng)?;
                 let l = losses(&self.model, &self.cfg, &mb)?;
                 let kl = l.approx_kl.to_scalar::<f32>()? as f64;
-                let c = &self.cfg;
-                if kl > 2.0 * c.desired_kl {
-                    self.learning_rate = (self.learning_rate / 1.5).max(c.learning_rate_min);
-                } else if kl < 0.5 * c.desired_kl && kl > 0.0 {
-                    self.learning_rate = (self.learning_rate * 1.5).min(c.learning_rate_max);
-                }
+                self.learning_rate = adapt_learning_rate(self.learning_rate, kl, &self.cfg);
+                lr_sum += self.learning_rate;
                 let grads = l.total.backward()?;
                 let mut g: Vec<Tensor> = params
                     .iter()
@@ -318,7 +325,9 @@ impl Ppo {
                     let s = self.cfg.max_grad_norm / (norm + 1e-6);
                     g = g.iter().map(|t| t * s).collect::<Result<_>>()?;
                 }
-                self.optimizer.step(&g, self.learning_rate)?;
+                let (cfg, actor_lr) = (&self.cfg, self.learning_rate);
+                self.optimizer
+                    .step_per_parameter(&g, |name| learning_rate_of(name, actor_lr, cfg))?;
                 let f = |t: &Tensor| -> Result<f64> { Ok(t.to_scalar::<f32>()? as f64) };
                 stats.surrogate += f(&l.surrogate)?;
                 stats.value += f(&l.value)?;
@@ -350,6 +359,7 @@ impl Ppo {
         }
         stats.estimation_mse = est_sums.into_iter().map(|(n, s)| (n, s / count)).collect();
         stats.learning_rate = self.learning_rate;
+        stats.mean_learning_rate = lr_sum / count;
         stats.action_std = self
             .model
             .log_std
@@ -358,6 +368,31 @@ impl Ppo {
             .mean_all()?
             .to_scalar::<f32>()? as f64;
         Ok(stats)
+    }
+}
+
+/// The KL schedule (rsl_rl's "adaptive"): ÷ 1.5 above twice the target KL, × 1.5 below half
+/// of it, within the configured bounds; unchanged when the schedule is off.
+pub fn adapt_learning_rate(lr: f64, kl: f64, cfg: &PpoConfig) -> f64 {
+    if !cfg.adaptive_learning_rate {
+        lr
+    } else if kl > 2.0 * cfg.desired_kl {
+        (lr / 1.5).max(cfg.learning_rate_min)
+    } else if kl < 0.5 * cfg.desired_kl && kl > 0.0 {
+        (lr * 1.5).min(cfg.learning_rate_max)
+    } else {
+        lr
+    }
+}
+
+/// The learning rate of parameter `name` when the actor's is `actor_lr`.
+pub fn learning_rate_of(name: &str, actor_lr: f64, cfg: &PpoConfig) -> f64 {
+    if name.starts_with(CRITIC_PREFIX) {
+        cfg.critic_learning_rate.unwrap_or(actor_lr)
+    } else if name.starts_with(ENCODER_PREFIX) || name.starts_with(DECODER_PREFIX) {
+        actor_lr * cfg.encoder_learning_rate_scale
+    } else {
+        actor_lr
     }
 }
 

@@ -12,6 +12,7 @@
 
 use crate::checkpoint::{self, Checkpoint, CheckpointError};
 use crate::config::TrainConfig;
+use crate::curriculum::RandomizationCurriculum;
 use crate::env::{EpisodeEnd, TrainEnv};
 use crate::metrics::{IterationInputs, IterationMetrics, EPISODE_WINDOW};
 use crate::ppo::{self, Ppo};
@@ -56,6 +57,10 @@ pub struct Runner<E: TrainEnv> {
     privileged_now: Vec<f32>,
     recent: VecDeque<EpisodeEnd>,
     policy_dt_s: f64,
+    randomization: RandomizationCurriculum,
+    /// Lengths (policy steps) of the episodes that ended in the current iteration's rollout
+    /// (`recent` is a capped window, so it cannot count them).
+    ended_steps: Vec<usize>,
 }
 
 impl<E: TrainEnv> Runner<E> {
@@ -69,6 +74,7 @@ impl<E: TrainEnv> Runner<E> {
         cfg.validate()?;
         let model = ActorCritic::new(cfg.variant, cfg.network.clone(), cfg.seed, device)?;
         let ppo = Ppo::new(model, cfg.ppo.clone())?;
+        let cfg_curriculum = cfg.randomization_curriculum.clone();
         let mut r = Self {
             rng: Pcg64::seed_from_u64(iteration_seed(cfg.seed, 0)),
             cfg,
@@ -82,7 +88,10 @@ impl<E: TrainEnv> Runner<E> {
             privileged_now: Vec::new(),
             recent: VecDeque::new(),
             policy_dt_s,
+            randomization: RandomizationCurriculum::start(&cfg_curriculum),
+            ended_steps: Vec::new(),
         };
+        r.env.set_randomization_scale(r.randomization.scale);
         r.env.reset_all(iteration_seed(r.cfg.seed, 0))?;
         r.refill_histories();
         Ok(r)
@@ -109,6 +118,8 @@ impl<E: TrainEnv> Runner<E> {
         self.iteration = ck.iteration;
         self.metrics = ck.metrics;
         self.env.set_terrain_levels(&ck.terrain_levels);
+        self.randomization = ck.randomization;
+        self.env.set_randomization_scale(self.randomization.scale);
         self.cut_episodes()?;
         Ok(())
     }
@@ -219,6 +230,7 @@ impl<E: TrainEnv> Runner<E> {
             self.privileged_norm.update(&t.privileged);
             self.privileged_now = t.privileged;
             for ep in t.episodes {
+                self.ended_steps.push(ep.length_steps);
                 self.recent.push_back(ep);
                 while self.recent.len() > EPISODE_WINDOW {
                     self.recent.pop_front();
@@ -243,17 +255,26 @@ impl<E: TrainEnv> Runner<E> {
     /// One iteration: collect, update, metrics; checkpoint into `run_dir` when due.
     pub fn iterate(&mut self, run_dir: Option<&Path>) -> anyhow::Result<&IterationMetrics> {
         let t0 = Instant::now();
-        let episodes_before = self.recent.len();
+        self.ended_steps.clear();
         let rollout = self.collect()?;
         let t_collect = t0.elapsed().as_secs_f64();
+        let dt = self.policy_dt_s;
+        let lengths: Vec<f64> = self.ended_steps.iter().map(|&l| l as f64 * dt).collect();
+        let scale_before = self.randomization.scale;
+        if let Some(scale) = self
+            .randomization
+            .observe(&self.cfg.randomization_curriculum, lengths)
+        {
+            self.env.set_randomization_scale(scale);
+        }
         let t1 = Instant::now();
         let stats = self.ppo.update(&rollout, &mut self.rng)?;
         let t_learn = t1.elapsed().as_secs_f64();
         self.iteration += 1;
         let levels = self.env.terrain_levels();
-        let m = IterationMetrics::new(IterationInputs {
+        let mut m = IterationMetrics::new(IterationInputs {
             iteration: self.iteration,
-            episodes: self.recent.len().saturating_sub(episodes_before),
+            episodes: self.ended_steps.len(),
             recent: self.recent.make_contiguous(),
             policy_dt_s: self.policy_dt_s,
             terrain_levels: &levels,
@@ -263,6 +284,7 @@ impl<E: TrainEnv> Runner<E> {
             collect_s: t_collect,
             learn_s: t_learn,
         });
+        m.randomization_scale = scale_before as f64;
         self.metrics.push(m);
         if self.iteration.is_multiple_of(self.cfg.checkpoint_every) {
             self.cut_episodes()?;
@@ -283,6 +305,7 @@ impl<E: TrainEnv> Runner<E> {
             learning_rate: self.ppo.learning_rate,
             iteration: self.iteration,
             terrain_levels: self.env.terrain_levels(),
+            randomization: self.randomization,
             seed: self.cfg.seed,
             metrics: self.metrics.clone(),
         };

@@ -192,6 +192,12 @@ pub struct ServiceSummary {
 pub fn run(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
     keyest_proto::keys::check_chunk("run name", &cfg.run).map_err(anyhow::Error::msg)?;
     cfg.train.validate()?;
+    if cfg.train.randomization_curriculum.enabled {
+        anyhow::bail!(
+            "randomization_curriculum.enabled: the cluster's actor workers sample the full \
+             randomization ranges; the curriculum runs in keyest-train only"
+        );
+    }
     let train = cfg.train.clone();
     let run_dir = cfg.runs_dir.join(&cfg.run);
     let ck_dir = run_dir.join("checkpoints");
@@ -603,6 +609,7 @@ fn save_checkpoint(
         iteration,
         // The curriculum lives in the workers' envs.
         terrain_levels: Vec::new(),
+        randomization: Default::default(),
         seed: train.seed,
         metrics,
     };

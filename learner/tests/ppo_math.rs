@@ -259,3 +259,145 @@ fn estimation_losses_have_the_papers_weights() {
     );
     let _ = Var::new(&[0f32], &Device::Cpu);
 }
+
+#[test]
+fn the_kl_schedule_moves_by_half_again_outside_its_band_and_stays_when_off() {
+    let cfg = PpoConfig::default();
+    let lr = 1e-3;
+    assert!((ppo::adapt_learning_rate(lr, 0.03, &cfg) - lr / 1.5).abs() < 1e-15);
+    assert!((ppo::adapt_learning_rate(lr, 0.001, &cfg) - lr * 1.5).abs() < 1e-15);
+    assert_eq!(ppo::adapt_learning_rate(lr, 0.01, &cfg), lr);
+    // Bounded by the configured floor and ceiling.
+    assert_eq!(ppo::adapt_learning_rate(1e-5, 1.0, &cfg), 1e-5);
+    assert_eq!(ppo::adapt_learning_rate(1e-2, 1e-6, &cfg), 1e-2);
+    let fixed = PpoConfig {
+        adaptive_learning_rate: false,
+        ..PpoConfig::default()
+    };
+    assert_eq!(ppo::adapt_learning_rate(lr, 1.0, &fixed), lr);
+    assert_eq!(ppo::adapt_learning_rate(lr, 1e-6, &fixed), lr);
+}
+
+#[test]
+fn each_network_steps_at_its_own_learning_rate() {
+    // Adam's first step moves every parameter with a nonzero gradient by its rate (|m̂/√v̂| = 1),
+    // so the largest change per network reads the rate it was given.
+    let model = ActorCritic::new(Variant::Key2, NetworkConfig::cpu(), 3, &Device::Cpu).unwrap();
+    let cfg = PpoConfig {
+        critic_learning_rate: Some(1e-2),
+        encoder_learning_rate_scale: 0.1,
+        ..PpoConfig::default()
+    };
+    let actor_lr = 1e-4;
+    let mut mb = tiny_batch(&model, [1.0, -1.0], 0.0);
+    mb.latent_noise = Some(Tensor::zeros((2, 16), candle_core::DType::F32, &Device::Cpu).unwrap());
+    let l = ppo::losses(&model, &cfg, &mb).unwrap();
+    let grads = l.total.backward().unwrap();
+    let params = model.named_parameters();
+    let g: Vec<Tensor> = params
+        .iter()
+        .map(|(_, v)| match grads.get(v.as_tensor()) {
+            Some(t) => t.clone(),
+            None => v.as_tensor().zeros_like().unwrap(),
+        })
+        .collect();
+    let before: Vec<Tensor> = params
+        .iter()
+        .map(|(_, v)| v.as_tensor().copy().unwrap())
+        .collect();
+    let mut adam =
+        keyest_learner::optimizer::Adam::new(params.clone(), [0.9, 0.999], 1e-8).unwrap();
+    adam.step_per_parameter(&g, |n| ppo::learning_rate_of(n, actor_lr, &cfg))
+        .unwrap();
+    let max_change = |prefix: &str| {
+        params
+            .iter()
+            .zip(&before)
+            .filter(|((n, _), _)| n.starts_with(prefix))
+            .map(|((_, v), b)| {
+                (v.as_tensor() - b)
+                    .unwrap()
+                    .abs()
+                    .unwrap()
+                    .flatten_all()
+                    .unwrap()
+                    .max(0)
+                    .unwrap()
+                    .to_scalar::<f32>()
+                    .unwrap() as f64
+            })
+            .fold(0.0, f64::max)
+    };
+    for (prefix, lr) in [
+        ("critic", 1e-2),
+        ("encoder", actor_lr * 0.1),
+        ("decoder", actor_lr * 0.1),
+        ("backbone", actor_lr),
+    ] {
+        let m = max_change(prefix);
+        assert!(
+            m > 0.9 * lr && m < 1.01 * lr,
+            "{prefix}: moved {m}, rate {lr}"
+        );
+    }
+    // Without the options every network takes the actor's rate.
+    let plain = PpoConfig::default();
+    for n in [
+        "critic.0.weight",
+        "encoder.1.bias",
+        "decoder.0.weight",
+        "log_std",
+    ] {
+        assert_eq!(ppo::learning_rate_of(n, actor_lr, &plain), actor_lr, "{n}");
+    }
+}
+
+#[test]
+fn detaching_the_estimates_stops_the_policy_gradient_at_the_encoder() {
+    let model = ActorCritic::new(Variant::Key2, NetworkConfig::cpu(), 4, &Device::Cpu).unwrap();
+    let mut mb = tiny_batch(&model, [1.0, -1.0], 0.0);
+    mb.latent_noise = Some(Tensor::zeros((2, 16), candle_core::DType::F32, &Device::Cpu).unwrap());
+    // The surrogate alone: every other loss off.
+    let surrogate_only = PpoConfig {
+        value_loss_coef: 0.0,
+        base_lin_vel_coef: 0.0,
+        foot_heightmap_coef: 0.0,
+        base_height_coef: 0.0,
+        reconstruction_coef: 0.0,
+        vae_beta: 0.0,
+        ..PpoConfig::default()
+    };
+    let grad_norm = |cfg: &PpoConfig, name: &str| {
+        let l = ppo::losses(&model, cfg, &mb).unwrap();
+        let grads = l.total.backward().unwrap();
+        let (_, v) = model
+            .named_parameters()
+            .into_iter()
+            .find(|(n, _)| n == name)
+            .unwrap();
+        grads
+            .get(v.as_tensor())
+            .map(|g| {
+                g.sqr()
+                    .unwrap()
+                    .sum_all()
+                    .unwrap()
+                    .to_scalar::<f32>()
+                    .unwrap()
+            })
+            .unwrap_or(0.0)
+    };
+    assert!(grad_norm(&surrogate_only, "encoder.0.weight") > 0.0);
+    let detached = PpoConfig {
+        detach_estimates_from_policy: true,
+        ..surrogate_only.clone()
+    };
+    assert_eq!(grad_norm(&detached, "encoder.0.weight"), 0.0);
+    assert!(grad_norm(&detached, "backbone.0.weight") > 0.0);
+    // The estimation loss still reaches the encoder when detached.
+    let with_estimation = PpoConfig {
+        base_lin_vel_coef: 1.0,
+        ..detached
+    };
+    assert!(grad_norm(&with_estimation, "encoder.0.weight") > 0.0);
+}

@@ -37,6 +37,7 @@ fn ppo_solves_the_point_task() {
         seed: 1,
         iterations: 60,
         checkpoint_every: 1000,
+        randomization_curriculum: Default::default(),
     };
     let mut runner = Runner::new(cfg, PointTask::new(32, 3), &Device::Cpu, 0.01).unwrap();
     let first = runner.iterate(None).unwrap().mean_return;
@@ -74,6 +75,7 @@ fn tiny_cfg(variant: Variant) -> TrainConfig {
         seed: 9,
         iterations: 3,
         checkpoint_every: 2,
+        randomization_curriculum: Default::default(),
     }
 }
 
@@ -224,4 +226,58 @@ fn the_behaviour_policy_recorded_in_a_rollout_is_the_policy_the_update_sees() {
         (surr + 1.0).abs() < 1e-4,
         "with A = 1 and ratio 1 the surrogate is -1: {surr}"
     );
+}
+
+#[test]
+fn the_randomization_curriculum_widens_on_long_episodes_and_resumes_exactly() {
+    // 5-step episodes time out inside every 8-step rollout, so each iteration ends ≥ 4.
+    let env_of = || {
+        let mut sim = SimConfig::default();
+        sim.terrain.kind = TerrainKind::Flat;
+        sim.episode.length_s = 0.05;
+        let dt = sim.policy_dt_s() as f64;
+        let shared = EnvShared::wukong4(sim).unwrap();
+        (VecEnv::new(shared, 4, 1).unwrap(), dt)
+    };
+    let mut cfg = tiny_cfg(Variant::EstNet);
+    cfg.randomization_curriculum = keyest_learner::config::RandomizationCurriculumConfig {
+        enabled: true,
+        initial_scale: 0.0,
+        step: 0.5,
+        raise_at_episode_s: 0.04,
+        min_episodes: 4,
+    };
+    let dir = std::env::temp_dir().join(format!("keyest-dr-curriculum-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let (env, dt) = env_of();
+    let mut a = Runner::new(cfg.clone(), env, &Device::Cpu, dt).unwrap();
+    // The first episodes run on the nominal robot.
+    assert!(a
+        .env
+        .envs()
+        .iter()
+        .all(|e| e.params().robot == keyest_sim::robot::RobotParams::default()));
+    for _ in 0..3 {
+        a.iterate(Some(&dir)).unwrap();
+    }
+    let scales: Vec<f64> = a.metrics.iter().map(|m| m.randomization_scale).collect();
+    assert_eq!(
+        scales,
+        vec![0.0, 0.5, 1.0],
+        "raised once per iteration, capped at 1"
+    );
+    assert_eq!(a.env.randomization_scale(), 1.0);
+    assert!(a
+        .env
+        .envs()
+        .iter()
+        .any(|e| e.params().robot != keyest_sim::robot::RobotParams::default()));
+    // Resumed from the checkpoint after iteration 2: the same scale, the same iteration 3.
+    let (env, dt) = env_of();
+    let mut b =
+        Runner::resume(cfg.clone(), env, &Device::Cpu, dt, &dir.join("checkpoints")).unwrap();
+    assert_eq!(b.env.randomization_scale(), 1.0);
+    b.iterate(None).unwrap();
+    assert_eq!(params(&a), params(&b));
+    let _ = std::fs::remove_dir_all(&dir);
 }

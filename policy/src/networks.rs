@@ -60,6 +60,12 @@ impl NetworkConfig {
     }
 }
 
+/// Name prefixes of the parameters by network (the learner may give each its own rate).
+pub const ENCODER_PREFIX: &str = "encoder";
+pub const DECODER_PREFIX: &str = "decoder";
+pub const BACKBONE_PREFIX: &str = "backbone";
+pub const CRITIC_PREFIX: &str = "critic";
+
 /// Encoder input: the flattened history.
 pub const HISTORY_DIM: usize = frame::HISTORY_LEN * frame::DIM;
 /// Backbone and critic share the current observation and command.
@@ -284,12 +290,12 @@ impl ActorCritic {
                 out.push((format!("{prefix}.{i}.bias"), l.bias.clone()));
             }
         };
-        push("encoder", &self.encoder);
+        push(ENCODER_PREFIX, &self.encoder);
         if let Some(d) = &self.decoder {
-            push("decoder", d);
+            push(DECODER_PREFIX, d);
         }
-        push("backbone", &self.backbone);
-        push("critic", &self.critic);
+        push(BACKBONE_PREFIX, &self.backbone);
+        push(CRITIC_PREFIX, &self.critic);
         out.push(("log_std".to_string(), self.log_std.clone()));
         out
     }

@@ -92,6 +92,17 @@ impl EndReason {
     pub fn is_truncation(self) -> bool {
         matches!(self, EndReason::TimeOut | EndReason::OutOfBounds)
     }
+
+    /// Short name for metrics and logs.
+    pub fn name(self) -> &'static str {
+        match self {
+            EndReason::ForbiddenContact => "forbidden_contact",
+            EndReason::Fall => "fall",
+            EndReason::NonFinite => "non_finite",
+            EndReason::TimeOut => "time_out",
+            EndReason::OutOfBounds => "out_of_bounds",
+        }
+    }
 }
 
 /// Statistics of a finished episode.
@@ -177,6 +188,8 @@ pub struct Env {
     pub last_terms: RewardTerms,
     term_sums: RewardTerms,
     return_sum: f32,
+    /// Fraction of the configured randomization ranges sampled at reset (0 nominal, 1 full).
+    randomization_scale: f32,
 }
 
 impl Env {
@@ -229,6 +242,7 @@ impl Env {
             last_terms: [0.0; NUM_TERMS],
             term_sums: [0.0; NUM_TERMS],
             return_sum: 0.0,
+            randomization_scale: 1.0,
         };
         env.reset()?;
         Ok(env)
@@ -283,6 +297,21 @@ impl Env {
         }
     }
 
+    /// Fraction of the randomization ranges sampled at the next reset.
+    pub fn randomization_scale(&self) -> f32 {
+        self.randomization_scale
+    }
+
+    /// Shrinks every randomization range about the nominal robot to `scale` of its configured
+    /// width from the next reset on (a randomization curriculum; clamped to [0, 1]).
+    pub fn set_randomization_scale(&mut self, scale: f32) {
+        self.randomization_scale = if scale.is_finite() {
+            scale.clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+    }
+
     fn sample_params(&mut self) -> EpisodeParams {
         let r = self.shared.cfg.randomization.clone();
         if !r.enabled {
@@ -291,22 +320,35 @@ impl Env {
                 latency_steps: 0,
             };
         }
-        let c = r.base_com_offset_m;
+        let nominal = RobotParams::default();
+        let s = self.randomization_scale;
+        // Each range shrinks toward the nominal value, so scale 0 is the unrandomized robot.
+        let about = |range: [f32; 2], nominal: f32| {
+            [
+                nominal + s * (range[0] - nominal),
+                nominal + s * (range[1] - nominal),
+            ]
+        };
+        let c = s * r.base_com_offset_m;
         let com = Vector::new(
             self.sample([-c, c]),
             self.sample([-c, c]),
             self.sample([-c, c]),
         );
+        let latency = [
+            (s * r.latency_steps[0] as f32).round() as usize,
+            (s * r.latency_steps[1] as f32).round() as usize,
+        ];
         EpisodeParams {
             robot: RobotParams {
                 base_com_offset_m: com,
-                payload_kg: self.sample(r.payload_kg),
-                friction: self.sample(r.friction),
-                motor_strength: self.sample(r.motor_strength),
-                kp_factor: self.sample(r.kp_factor),
-                kd_factor: self.sample(r.kd_factor),
+                payload_kg: self.sample(about(r.payload_kg, nominal.payload_kg)),
+                friction: self.sample(about(r.friction, nominal.friction)),
+                motor_strength: self.sample(about(r.motor_strength, nominal.motor_strength)),
+                kp_factor: self.sample(about(r.kp_factor, nominal.kp_factor)),
+                kd_factor: self.sample(about(r.kd_factor, nominal.kd_factor)),
             },
-            latency_steps: self.rng.gen_range(r.latency_steps[0]..=r.latency_steps[1]),
+            latency_steps: self.rng.gen_range(latency[0]..=latency[1]),
         }
     }
 

@@ -60,6 +60,18 @@ impl VecEnv {
         &mut self.envs
     }
 
+    /// Sets every env's randomization scale (see [`Env::set_randomization_scale`]).
+    pub fn set_randomization_scale(&mut self, scale: f32) {
+        for e in &mut self.envs {
+            e.set_randomization_scale(scale);
+        }
+    }
+
+    /// The randomization scale of the envs (the first env's; they are set together).
+    pub fn randomization_scale(&self) -> f32 {
+        self.envs.first().map_or(1.0, Env::randomization_scale)
+    }
+
     /// Current frames, `n × 49`.
     pub fn frames(&self) -> Vec<f32> {
         self.envs.iter().flat_map(|e| *e.frame()).collect()

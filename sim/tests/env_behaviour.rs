@@ -127,6 +127,68 @@ fn randomized_parameters_stay_in_range_and_reach_the_physics() {
     );
 }
 
+#[test]
+fn randomization_scale_shrinks_every_range_about_the_nominal_robot() {
+    let cfg = SimConfig {
+        terrain: keyest_sim::config::TerrainConfig {
+            kind: TerrainKind::Flat,
+            ..Default::default()
+        },
+        ..Default::default()
+    };
+    let r = cfg.randomization.clone();
+    let shared = EnvShared::wukong4(cfg).expect("shared");
+    let mut env = Env::new(shared, 3).expect("env");
+    // Scale 0: the nominal robot, whatever the configured ranges.
+    env.set_randomization_scale(0.0);
+    for _ in 0..5 {
+        env.reset().expect("reset");
+        assert_eq!(
+            env.params().robot,
+            keyest_sim::robot::RobotParams::default()
+        );
+        assert_eq!(env.params().latency_steps, 0);
+    }
+    // Scale 0.5: half of each range on each side of nominal, and the half ranges are used.
+    env.set_randomization_scale(0.5);
+    let half = |range: [f32; 2], nominal: f32| {
+        [
+            nominal + 0.5 * (range[0] - nominal),
+            nominal + 0.5 * (range[1] - nominal),
+        ]
+    };
+    let pay = half(r.payload_kg, 0.0);
+    let fr = half(r.friction, 1.0);
+    let (mut lo_pay, mut hi_pay, mut max_com) = (f32::MAX, f32::MIN, 0.0f32);
+    let mut max_latency = 0;
+    for _ in 0..200 {
+        env.reset().expect("reset");
+        let p = *env.params();
+        let inside = |v: f32, r: [f32; 2]| v >= r[0] - 1e-6 && v <= r[1] + 1e-6;
+        assert!(inside(p.robot.payload_kg, pay), "{}", p.robot.payload_kg);
+        assert!(inside(p.robot.friction, fr), "{}", p.robot.friction);
+        assert!(inside(p.robot.kp_factor, half(r.kp_factor, 1.0)));
+        assert!(p.latency_steps <= 1);
+        for a in 0..3 {
+            max_com = max_com.max(p.robot.base_com_offset_m[a].abs());
+        }
+        lo_pay = lo_pay.min(p.robot.payload_kg);
+        hi_pay = hi_pay.max(p.robot.payload_kg);
+        max_latency = max_latency.max(p.latency_steps);
+    }
+    assert!(
+        max_com <= 0.5 * r.base_com_offset_m + 1e-6 && max_com > 0.06,
+        "{max_com}"
+    );
+    assert!(lo_pay < -0.5 && hi_pay > 5.0, "payload {lo_pay}..{hi_pay}");
+    assert_eq!(max_latency, 1);
+    // A NaN scale is refused in favour of the full ranges, and the scale clamps to [0, 1].
+    env.set_randomization_scale(f32::NAN);
+    assert_eq!(env.randomization_scale(), 1.0);
+    env.set_randomization_scale(7.0);
+    assert_eq!(env.randomization_scale(), 1.0);
+}
+
 fn rollout(seed: u64, steps: usize) -> Vec<f32> {
     let mut cfg = SimConfig::default();
     cfg.terrain.levels = 3;

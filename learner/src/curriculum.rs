@@ -1,0 +1,142 @@
+//! Randomization curriculum: the domain randomization's ranges start narrow and widen as the
+//! policy learns to stay up.
+//!
+//! On the CPU budget the paper's full randomization (±0.15 m base CoM, −2…12.5 kg payload,
+//! 0–2 steps latency) holds episodes at ~1 s, while the nominal robot lets PPO double them in
+//! the same samples (docs/learning.md). So the ranges are scaled about the nominal robot
+//! (`keyest_sim::Env::set_randomization_scale`): a run starts at `initial_scale` and raises the
+//! scale by `step` whenever the episodes that ended at the current scale last
+//! `raise_at_episode_s` on average. The scale never falls: a level once earned is kept, as the
+//! terrain curriculum keeps a level until the robot fails on it.
+
+use serde::{Deserialize, Serialize};
+
+/// How the randomization curriculum moves (off by default: the paper trains under the full
+/// ranges from the first iteration).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RandomizationCurriculumConfig {
+    pub enabled: bool,
+    /// Scale of the first iteration (0: the nominal robot).
+    pub initial_scale: f32,
+    /// Increment of a raise.
+    pub step: f32,
+    /// Mean episode length at the current scale that earns a raise, s (half the 20 s episode).
+    pub raise_at_episode_s: f64,
+    /// Episodes that must end at the current scale before it can be raised (one per env of the
+    /// CPU preset, so one lucky env cannot raise it).
+    pub min_episodes: usize,
+}
+
+impl Default for RandomizationCurriculumConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            initial_scale: 0.0,
+            step: 0.1,
+            raise_at_episode_s: 10.0,
+            min_episodes: 64,
+        }
+    }
+}
+
+/// Where the curriculum stands (checkpointed, so a resumed run continues it exactly).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct RandomizationCurriculum {
+    /// Fraction of the configured ranges sampled at reset.
+    pub scale: f32,
+    /// Episodes ended since the scale last changed, and their summed length in s.
+    pub episodes: usize,
+    pub length_s_sum: f64,
+}
+
+impl Default for RandomizationCurriculum {
+    /// The full randomization (what runs without a curriculum, and older checkpoints, use).
+    fn default() -> Self {
+        Self {
+            scale: 1.0,
+            episodes: 0,
+            length_s_sum: 0.0,
+        }
+    }
+}
+
+impl RandomizationCurriculum {
+    /// The state of a run's first iteration.
+    pub fn start(cfg: &RandomizationCurriculumConfig) -> Self {
+        Self {
+            scale: if cfg.enabled { cfg.initial_scale } else { 1.0 },
+            ..Self::default()
+        }
+    }
+
+    /// Counts finished episodes (lengths in s); returns the new scale when it was raised.
+    pub fn observe(
+        &mut self,
+        cfg: &RandomizationCurriculumConfig,
+        episode_lengths_s: impl IntoIterator<Item = f64>,
+    ) -> Option<f32> {
+        if !cfg.enabled || self.scale >= 1.0 {
+            return None;
+        }
+        for l in episode_lengths_s {
+            self.episodes += 1;
+            self.length_s_sum += l;
+        }
+        let mean = self.length_s_sum / self.episodes.max(1) as f64;
+        if self.episodes >= cfg.min_episodes && mean >= cfg.raise_at_episode_s {
+            self.scale = (self.scale + cfg.step).min(1.0);
+            self.episodes = 0;
+            self.length_s_sum = 0.0;
+            return Some(self.scale);
+        }
+        None
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn cfg() -> RandomizationCurriculumConfig {
+        RandomizationCurriculumConfig {
+            enabled: true,
+            initial_scale: 0.0,
+            step: 0.25,
+            raise_at_episode_s: 5.0,
+            min_episodes: 4,
+        }
+    }
+
+    #[test]
+    fn raises_only_on_enough_long_episodes_at_the_current_scale() {
+        let c = cfg();
+        let mut s = RandomizationCurriculum::start(&c);
+        assert_eq!(s.scale, 0.0);
+        // Three long episodes are not enough episodes.
+        assert_eq!(s.observe(&c, [9.0, 9.0, 9.0]), None);
+        // The fourth brings the mean to 7 s ≥ 5 s: raised, and the count starts again.
+        assert_eq!(s.observe(&c, [1.0]), Some(0.25));
+        assert_eq!((s.episodes, s.length_s_sum), (0, 0.0));
+        // Short episodes at the new scale do not raise it, and it never falls.
+        assert_eq!(s.observe(&c, [1.0; 10]), None);
+        assert_eq!(s.scale, 0.25);
+        // Long ones later bring the mean of this scale's episodes up.
+        assert_eq!(s.observe(&c, [20.0; 10]), Some(0.5));
+    }
+
+    #[test]
+    fn stops_at_the_full_ranges_and_does_nothing_when_off() {
+        let c = cfg();
+        let mut s = RandomizationCurriculum::start(&c);
+        for _ in 0..10 {
+            s.observe(&c, [20.0; 4]);
+        }
+        assert_eq!(s.scale, 1.0);
+        assert_eq!(s.observe(&c, [20.0; 4]), None);
+        let off = RandomizationCurriculumConfig::default();
+        let mut s = RandomizationCurriculum::start(&off);
+        assert_eq!(s.scale, 1.0);
+        assert_eq!(s.observe(&off, [20.0; 100]), None);
+    }
+}
