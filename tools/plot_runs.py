@@ -17,6 +17,8 @@ fig, ax = plt.subplots(2, 3, figsize=(15, 7))
 for spec in specs:
     label, path = spec.split("=", 1)
     rows = [json.loads(l) for l in open(path) if l.strip()]
+    # Right after a start or a resume no episode has ended yet: the window's means are empty.
+    rows = [r for r in rows if r["mean_episode_length_s"] > 0]
     it = [r["iteration"] for r in rows]
     est = [dict(r["estimate_rms"]).get("base_lin_vel", float("nan")) for r in rows]
     ax[0, 0].plot(it, [r["mean_return"] for r in rows], label=label)
