@@ -78,15 +78,20 @@ fn standing_feet_carry_the_robot_weight() {
     );
 }
 
-#[test]
-fn randomized_parameters_stay_in_range_and_reach_the_physics() {
-    let cfg = SimConfig {
+/// Flat ground with the paper's randomization (every other setting the default).
+fn flat_randomized() -> SimConfig {
+    SimConfig {
         terrain: keyest_sim::config::TerrainConfig {
             kind: TerrainKind::Flat,
             ..Default::default()
         },
         ..Default::default()
-    };
+    }
+}
+
+#[test]
+fn randomized_parameters_stay_in_range_and_reach_the_physics() {
+    let cfg = flat_randomized();
     let r = cfg.randomization.clone();
     let shared = EnvShared::wukong4(cfg).expect("shared");
     let nominal_mass = shared.model.total_mass_kg();
@@ -129,13 +134,7 @@ fn randomized_parameters_stay_in_range_and_reach_the_physics() {
 
 #[test]
 fn randomization_scale_shrinks_every_range_about_the_nominal_robot() {
-    let cfg = SimConfig {
-        terrain: keyest_sim::config::TerrainConfig {
-            kind: TerrainKind::Flat,
-            ..Default::default()
-        },
-        ..Default::default()
-    };
+    let cfg = flat_randomized();
     let r = cfg.randomization.clone();
     let shared = EnvShared::wukong4(cfg).expect("shared");
     let mut env = Env::new(shared, 3).expect("env");
