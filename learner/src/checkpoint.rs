@@ -116,7 +116,7 @@ pub fn save(dir: &Path, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> {
         learning_rate: ck.learning_rate,
         adam_step: ck.adam_step,
         terrain_levels: ck.terrain_levels.clone(),
-        randomization: ck.randomization,
+        randomization: ck.randomization.clone(),
         seed: ck.seed,
         metrics: ck.metrics.clone(),
     };

@@ -5,11 +5,13 @@
 //! 0–2 steps latency) holds episodes at ~1 s, while the nominal robot lets PPO double them in
 //! the same samples (docs/learning.md). So the ranges are scaled about the nominal robot
 //! (`keyest_sim::Env::set_randomization_scale`): a run starts at `initial_scale` and raises the
-//! scale by `step` whenever the episodes that ended at the current scale last
-//! `raise_at_episode_s` on average. The scale never falls: a level once earned is kept, as the
+//! scale by `step` whenever the last `min_episodes` episodes that ended at the current scale
+//! last `raise_at_episode_s` on average (a window, not the mean since the scale changed, which
+//! the first hundreds of short episodes would hold down for a whole run). The scale never falls: a level once earned is kept, as the
 //! terrain curriculum keeps a level until the robot fails on it.
 
 use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
 
 /// How the randomization curriculum moves (off by default: the paper trains under the full
 /// ranges from the first iteration).
@@ -23,8 +25,8 @@ pub struct RandomizationCurriculumConfig {
     pub step: f32,
     /// Mean episode length at the current scale that earns a raise, s (half the 20 s episode).
     pub raise_at_episode_s: f64,
-    /// Episodes that must end at the current scale before it can be raised (one per env of the
-    /// CPU preset, so one lucky env cannot raise it).
+    /// Episodes averaged: the window that must fill at the current scale before it can be
+    /// raised (one per env of the CPU preset, so one lucky env cannot raise it).
     pub min_episodes: usize,
 }
 
@@ -41,13 +43,14 @@ impl Default for RandomizationCurriculumConfig {
 }
 
 /// Where the curriculum stands (checkpointed, so a resumed run continues it exactly).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RandomizationCurriculum {
     /// Fraction of the configured ranges sampled at reset.
     pub scale: f32,
-    /// Episodes ended since the scale last changed, and their summed length in s.
-    pub episodes: usize,
-    pub length_s_sum: f64,
+    /// Lengths in s of the latest episodes ended at this scale, oldest first (at most
+    /// `min_episodes`).
+    #[serde(default)]
+    pub recent_lengths_s: VecDeque<f64>,
 }
 
 impl Default for RandomizationCurriculum {
@@ -55,8 +58,7 @@ impl Default for RandomizationCurriculum {
     fn default() -> Self {
         Self {
             scale: 1.0,
-            episodes: 0,
-            length_s_sum: 0.0,
+            recent_lengths_s: VecDeque::new(),
         }
     }
 }
@@ -79,15 +81,18 @@ impl RandomizationCurriculum {
         if !cfg.enabled || self.scale >= 1.0 {
             return None;
         }
+        let window = cfg.min_episodes.max(1);
         for l in episode_lengths_s {
-            self.episodes += 1;
-            self.length_s_sum += l;
+            self.recent_lengths_s.push_back(l);
+            if self.recent_lengths_s.len() > window {
+                self.recent_lengths_s.pop_front();
+            }
         }
-        let mean = self.length_s_sum / self.episodes.max(1) as f64;
-        if self.episodes >= cfg.min_episodes && mean >= cfg.raise_at_episode_s {
+        let n = self.recent_lengths_s.len();
+        let mean = self.recent_lengths_s.iter().sum::<f64>() / n.max(1) as f64;
+        if n >= window && mean >= cfg.raise_at_episode_s {
             self.scale = (self.scale + cfg.step).min(1.0);
-            self.episodes = 0;
-            self.length_s_sum = 0.0;
+            self.recent_lengths_s.clear();
             return Some(self.scale);
         }
         None
@@ -115,14 +120,16 @@ mod tests {
         assert_eq!(s.scale, 0.0);
         // Three long episodes are not enough episodes.
         assert_eq!(s.observe(&c, [9.0, 9.0, 9.0]), None);
-        // The fourth brings the mean to 7 s ≥ 5 s: raised, and the count starts again.
+        // The fourth brings the mean to 7 s ≥ 5 s: raised, and the window starts again.
         assert_eq!(s.observe(&c, [1.0]), Some(0.25));
-        assert_eq!((s.episodes, s.length_s_sum), (0, 0.0));
+        assert!(s.recent_lengths_s.is_empty());
         // Short episodes at the new scale do not raise it, and it never falls.
         assert_eq!(s.observe(&c, [1.0; 10]), None);
         assert_eq!(s.scale, 0.25);
-        // Long ones later bring the mean of this scale's episodes up.
-        assert_eq!(s.observe(&c, [20.0; 10]), Some(0.5));
+        // Only the last 4 count: after ten short ones, one long one is not enough (mean 3 s),
+        // two are (mean 5 s).
+        assert_eq!(s.observe(&c, [9.0]), None);
+        assert_eq!(s.observe(&c, [9.0]), Some(0.5));
     }
 
     #[test]

@@ -118,7 +118,7 @@ impl<E: TrainEnv> Runner<E> {
         self.iteration = ck.iteration;
         self.metrics = ck.metrics;
         self.env.set_terrain_levels(&ck.terrain_levels);
-        self.randomization = ck.randomization;
+        self.randomization = ck.randomization.clone();
         self.env.set_randomization_scale(self.randomization.scale);
         self.cut_episodes()?;
         Ok(())
@@ -305,7 +305,7 @@ impl<E: TrainEnv> Runner<E> {
             learning_rate: self.ppo.learning_rate,
             iteration: self.iteration,
             terrain_levels: self.env.terrain_levels(),
-            randomization: self.randomization,
+            randomization: self.randomization.clone(),
             seed: self.cfg.seed,
             metrics: self.metrics.clone(),
         };
