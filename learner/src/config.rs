@@ -225,13 +225,27 @@ impl TrainConfig {
                 return bad(name, v.to_string(), "must be in [0, 1]");
             }
         }
-        for (v, name) in [
+        let rc = &self.randomization_curriculum;
+        let positive = [
             (p.learning_rate, "ppo.learning_rate"),
             (p.clip_param, "ppo.clip_param"),
             (p.desired_kl, "ppo.desired_kl"),
             (p.max_grad_norm, "ppo.max_grad_norm"),
             (p.adam_eps, "ppo.adam_eps"),
-        ] {
+            (
+                p.encoder_learning_rate_scale,
+                "ppo.encoder_learning_rate_scale",
+            ),
+            (f64::from(rc.step), "randomization_curriculum.step"),
+            (
+                rc.raise_at_episode_s,
+                "randomization_curriculum.raise_at_episode_s",
+            ),
+        ];
+        let critic = p
+            .critic_learning_rate
+            .map(|lr| (lr, "ppo.critic_learning_rate"));
+        for (v, name) in positive.into_iter().chain(critic) {
             if !(v.is_finite() && v > 0.0) {
                 return bad(name, v.to_string(), "must be a finite number > 0");
             }
@@ -256,42 +270,11 @@ impl TrainConfig {
                 "must be in (0, learning_rate_max]",
             );
         }
-        if !(p.encoder_learning_rate_scale.is_finite() && p.encoder_learning_rate_scale > 0.0) {
-            return bad(
-                "ppo.encoder_learning_rate_scale",
-                p.encoder_learning_rate_scale.to_string(),
-                "must be a finite number > 0",
-            );
-        }
-        if let Some(lr) = p.critic_learning_rate {
-            if !(lr.is_finite() && lr > 0.0) {
-                return bad(
-                    "ppo.critic_learning_rate",
-                    lr.to_string(),
-                    "must be a finite number > 0",
-                );
-            }
-        }
-        let rc = &self.randomization_curriculum;
         if !(0.0..=1.0).contains(&rc.initial_scale) {
             return bad(
                 "randomization_curriculum.initial_scale",
                 rc.initial_scale.to_string(),
                 "must be in [0, 1]",
-            );
-        }
-        if !(rc.step.is_finite() && rc.step > 0.0) {
-            return bad(
-                "randomization_curriculum.step",
-                rc.step.to_string(),
-                "must be a finite number > 0",
-            );
-        }
-        if !(rc.raise_at_episode_s.is_finite() && rc.raise_at_episode_s > 0.0) {
-            return bad(
-                "randomization_curriculum.raise_at_episode_s",
-                rc.raise_at_episode_s.to_string(),
-                "must be a finite number > 0",
             );
         }
         if self.checkpoint_every == 0 {

@@ -74,7 +74,7 @@ impl<E: TrainEnv> Runner<E> {
         cfg.validate()?;
         let model = ActorCritic::new(cfg.variant, cfg.network.clone(), cfg.seed, device)?;
         let ppo = Ppo::new(model, cfg.ppo.clone())?;
-        let cfg_curriculum = cfg.randomization_curriculum.clone();
+        let randomization = RandomizationCurriculum::start(&cfg.randomization_curriculum);
         let mut r = Self {
             rng: Pcg64::seed_from_u64(iteration_seed(cfg.seed, 0)),
             cfg,
@@ -88,7 +88,7 @@ impl<E: TrainEnv> Runner<E> {
             privileged_now: Vec::new(),
             recent: VecDeque::new(),
             policy_dt_s,
-            randomization: RandomizationCurriculum::start(&cfg_curriculum),
+            randomization,
             ended_steps: Vec::new(),
         };
         r.env.set_randomization_scale(r.randomization.scale);
