@@ -1,6 +1,6 @@
 """Overlay the learning curves of several keyest runs over iterations: mean return, episode
 length, time-out fraction, velocity tracking error, velocity-estimate error and the
-randomization curriculum's scale (1 in runs without one).
+curricula's scales (randomization solid, commands dashed; 1 in runs without them).
 
 Usage: python tools/plot_runs.py out.png LABEL=runs/<name>/metrics.jsonl ...  (needs matplotlib)
 """
@@ -26,7 +26,14 @@ for spec in specs:
     ax[0, 2].plot(it, [r["timeout_fraction"] for r in rows], label=label)
     ax[1, 0].plot(it, [r["rms_lin_vel_error_m_s"] for r in rows], label=label)
     ax[1, 1].plot(it, est, label=label)
-    ax[1, 2].plot(it, [r.get("randomization_scale", 1.0) for r in rows], label=label)
+    line = ax[1, 2].plot(it, [r.get("randomization_scale", 1.0) for r in rows], label=label + " DR")
+    ax[1, 2].plot(
+        it,
+        [r.get("command_scale", 1.0) for r in rows],
+        "--",
+        color=line[0].get_color(),
+        label=label + " cmd",
+    )
 for a, title in zip(
     ax.flat,
     [
@@ -35,7 +42,7 @@ for a, title in zip(
         "time-out fraction",
         "RMS velocity tracking error, m/s",
         "velocity estimate RMS, m/s",
-        "randomization scale",
+        "curriculum scales (DR solid, commands dashed)",
     ],
 ):
     a.set_title(title)

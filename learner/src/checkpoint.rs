@@ -2,12 +2,13 @@
 //!
 //! A checkpoint is a directory `iter-NNNNNN/` with `policy.safetensors` (the weights file:
 //! networks and normalizers), `optimizer.safetensors` (Adam's moments by parameter name) and
-//! `state.json` (iteration, learning rate, Adam step, terrain levels, randomization curriculum,
+//! `state.json` (iteration, learning rate, Adam step, terrain levels, randomization and command
+//! curricula,
 //! seed, metrics history).
 //! It is written under a temporary name and renamed into place, then `latest` (a one-line file)
 //! is replaced atomically; a reader sees a whole checkpoint or none.
 
-use crate::curriculum::RandomizationCurriculum;
+use crate::curriculum::{CommandCurriculum, RandomizationCurriculum};
 use crate::metrics::IterationMetrics;
 use candle_core::{Device, Tensor};
 use keyest_policy::weights::{write_atomic, WeightsError};
@@ -43,6 +44,9 @@ struct State {
     /// Absent in checkpoints written before the curriculum existed: the full ranges.
     #[serde(default)]
     randomization: RandomizationCurriculum,
+    /// Absent before the command curriculum existed: the full command ranges.
+    #[serde(default)]
+    commands: CommandCurriculum,
     seed: u64,
     metrics: Vec<IterationMetrics>,
 }
@@ -60,6 +64,7 @@ pub struct Checkpoint {
     pub iteration: usize,
     pub terrain_levels: Vec<usize>,
     pub randomization: RandomizationCurriculum,
+    pub commands: CommandCurriculum,
     pub seed: u64,
     pub metrics: Vec<IterationMetrics>,
 }
@@ -117,6 +122,7 @@ pub fn save(dir: &Path, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> {
         adam_step: ck.adam_step,
         terrain_levels: ck.terrain_levels.clone(),
         randomization: ck.randomization.clone(),
+        commands: ck.commands.clone(),
         seed: ck.seed,
         metrics: ck.metrics.clone(),
     };
@@ -195,6 +201,7 @@ impl Checkpoint {
             iteration: state.iteration,
             terrain_levels: state.terrain_levels,
             randomization: state.randomization,
+            commands: state.commands,
             seed: state.seed,
             metrics: state.metrics,
         })

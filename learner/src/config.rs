@@ -11,7 +11,7 @@ use std::path::Path;
 /// same messages).
 pub use keyest_sim::config::ConfigError as TrainConfigError;
 
-pub use crate::curriculum::RandomizationCurriculumConfig;
+pub use crate::curriculum::{CommandCurriculumConfig, RandomizationCurriculumConfig};
 
 /// PPO and the estimation losses.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -137,6 +137,9 @@ pub struct TrainConfig {
     /// Widen the domain randomization as episodes lengthen (off: the paper's full ranges).
     #[serde(default)]
     pub randomization_curriculum: RandomizationCurriculumConfig,
+    /// Widen the velocity commands as the policy tracks them (off: the paper's full ranges).
+    #[serde(default)]
+    pub command_curriculum: CommandCurriculumConfig,
 }
 
 impl TrainConfig {
@@ -150,6 +153,7 @@ impl TrainConfig {
                 iterations: 1500,
                 checkpoint_every: 50,
                 randomization_curriculum: RandomizationCurriculumConfig::default(),
+                command_curriculum: CommandCurriculumConfig::default(),
             },
             Preset::Cpu => Self {
                 variant,
@@ -162,6 +166,7 @@ impl TrainConfig {
                 iterations: 300,
                 checkpoint_every: 25,
                 randomization_curriculum: RandomizationCurriculumConfig::default(),
+                command_curriculum: CommandCurriculumConfig::default(),
             },
         }
     }
@@ -226,6 +231,7 @@ impl TrainConfig {
             }
         }
         let rc = &self.randomization_curriculum;
+        let cc = &self.command_curriculum;
         let positive = [
             (p.learning_rate, "ppo.learning_rate"),
             (p.clip_param, "ppo.clip_param"),
@@ -240,6 +246,15 @@ impl TrainConfig {
             (
                 rc.raise_at_episode_s,
                 "randomization_curriculum.raise_at_episode_s",
+            ),
+            (f64::from(cc.step), "command_curriculum.step"),
+            (
+                cc.raise_at_episode_s,
+                "command_curriculum.raise_at_episode_s",
+            ),
+            (
+                cc.raise_below_rms_error_m_s,
+                "command_curriculum.raise_below_rms_error_m_s",
             ),
         ];
         let critic = p
@@ -270,12 +285,13 @@ impl TrainConfig {
                 "must be in (0, learning_rate_max]",
             );
         }
-        if !(0.0..=1.0).contains(&rc.initial_scale) {
-            return bad(
-                "randomization_curriculum.initial_scale",
-                rc.initial_scale.to_string(),
-                "must be in [0, 1]",
-            );
+        for (v, name) in [
+            (rc.initial_scale, "randomization_curriculum.initial_scale"),
+            (cc.initial_scale, "command_curriculum.initial_scale"),
+        ] {
+            if !(0.0..=1.0).contains(&v) {
+                return bad(name, v.to_string(), "must be in [0, 1]");
+            }
         }
         if self.checkpoint_every == 0 {
             return bad("checkpoint_every", "0".into(), "must be ≥ 1");

@@ -1,5 +1,5 @@
-//! Randomization curriculum: the domain randomization's ranges start narrow and widen as the
-//! policy learns to stay up.
+//! Curricula that widen what the policy faces as it learns: the domain randomization's ranges
+//! (as the policy learns to stay up) and the velocity command ranges (as it learns to track).
 //!
 //! On the CPU budget the paper's full randomization (±0.15 m base CoM, −2…12.5 kg payload,
 //! 0–2 steps latency) holds episodes at ~1 s, while the nominal robot lets PPO double them in
@@ -10,8 +10,30 @@
 //! the first hundreds of short episodes would hold down for a whole run). The scale never falls: a level once earned is kept, as the
 //! terrain curriculum keeps a level until the robot fails on it.
 
+//!
+//! The command curriculum (legged_gym's idea, our criterion): a policy that stands gets almost
+//! nothing from the tracking kernel when the commands span −1…1.5 m/s, so it learns to stand
+//! and lean (docs/learning.md, session 4). The command ranges start at `initial_scale` of the
+//! configured ranges (0: every command is "stand", the gait signal still asks for steps) and
+//! widen by `step` once the last `min_episodes` episodes at the current scale both last
+//! `raise_at_episode_s` and track with an RMS velocity error under `raise_below_rms_error_m_s`.
+
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
+
+/// Appends `items` to a window of at most `window` entries, oldest dropped first.
+fn push_window<T>(deque: &mut VecDeque<T>, items: impl IntoIterator<Item = T>, window: usize) {
+    for item in items {
+        deque.push_back(item);
+        if deque.len() > window {
+            deque.pop_front();
+        }
+    }
+}
+
+fn mean(values: &VecDeque<f64>) -> f64 {
+    values.iter().sum::<f64>() / values.len().max(1) as f64
+}
 
 /// How the randomization curriculum moves (off by default: the paper trains under the full
 /// ranges from the first iteration).
@@ -82,17 +104,104 @@ impl RandomizationCurriculum {
             return None;
         }
         let window = cfg.min_episodes.max(1);
-        for l in episode_lengths_s {
-            self.recent_lengths_s.push_back(l);
-            if self.recent_lengths_s.len() > window {
-                self.recent_lengths_s.pop_front();
-            }
-        }
-        let n = self.recent_lengths_s.len();
-        let mean = self.recent_lengths_s.iter().sum::<f64>() / n.max(1) as f64;
-        if n >= window && mean >= cfg.raise_at_episode_s {
+        push_window(&mut self.recent_lengths_s, episode_lengths_s, window);
+        if self.recent_lengths_s.len() >= window
+            && mean(&self.recent_lengths_s) >= cfg.raise_at_episode_s
+        {
             self.scale = (self.scale + cfg.step).min(1.0);
             self.recent_lengths_s.clear();
+            return Some(self.scale);
+        }
+        None
+    }
+}
+
+/// How the command curriculum moves (off by default: the paper samples the full command ranges
+/// from the first iteration).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CommandCurriculumConfig {
+    pub enabled: bool,
+    /// Scale of the first iteration (0: stand in place).
+    pub initial_scale: f32,
+    /// Increment of a raise.
+    pub step: f32,
+    /// Mean episode length at the current scale that a raise needs, s.
+    pub raise_at_episode_s: f64,
+    /// Mean RMS velocity error at the current scale that a raise needs, m/s (under the
+    /// learning bar's 0.35 m/s, so full ranges are reached only by a policy near the bar).
+    pub raise_below_rms_error_m_s: f64,
+    /// Episodes averaged (the window that must fill at the current scale).
+    pub min_episodes: usize,
+}
+
+impl Default for CommandCurriculumConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            initial_scale: 0.0,
+            step: 0.1,
+            raise_at_episode_s: 10.0,
+            raise_below_rms_error_m_s: 0.3,
+            min_episodes: 64,
+        }
+    }
+}
+
+/// Where the command curriculum stands (checkpointed).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CommandCurriculum {
+    /// Fraction of the configured command ranges sampled.
+    pub scale: f32,
+    /// Lengths in s of the latest episodes ended at this scale, oldest first.
+    #[serde(default)]
+    pub recent_lengths_s: VecDeque<f64>,
+    /// Their RMS velocity errors, m/s, same order.
+    #[serde(default)]
+    pub recent_rms_error_m_s: VecDeque<f64>,
+}
+
+impl Default for CommandCurriculum {
+    /// The full command ranges (runs without the curriculum, and older checkpoints).
+    fn default() -> Self {
+        Self {
+            scale: 1.0,
+            recent_lengths_s: VecDeque::new(),
+            recent_rms_error_m_s: VecDeque::new(),
+        }
+    }
+}
+
+impl CommandCurriculum {
+    /// The state of a run's first iteration.
+    pub fn start(cfg: &CommandCurriculumConfig) -> Self {
+        Self {
+            scale: if cfg.enabled { cfg.initial_scale } else { 1.0 },
+            ..Self::default()
+        }
+    }
+
+    /// Counts finished episodes as (length s, RMS velocity error m/s); returns the new scale
+    /// when it was raised.
+    pub fn observe(
+        &mut self,
+        cfg: &CommandCurriculumConfig,
+        episodes: impl IntoIterator<Item = (f64, f64)>,
+    ) -> Option<f32> {
+        if !cfg.enabled || self.scale >= 1.0 {
+            return None;
+        }
+        let window = cfg.min_episodes.max(1);
+        let (lengths, errors): (Vec<f64>, Vec<f64>) = episodes.into_iter().unzip();
+        push_window(&mut self.recent_lengths_s, lengths, window);
+        push_window(&mut self.recent_rms_error_m_s, errors, window);
+        if self.recent_lengths_s.len() >= window
+            && mean(&self.recent_lengths_s) >= cfg.raise_at_episode_s
+            && mean(&self.recent_rms_error_m_s) <= cfg.raise_below_rms_error_m_s
+        {
+            self.scale = (self.scale + cfg.step).min(1.0);
+            self.recent_lengths_s.clear();
+            self.recent_rms_error_m_s.clear();
             return Some(self.scale);
         }
         None
@@ -145,5 +254,41 @@ mod tests {
         let mut s = RandomizationCurriculum::start(&off);
         assert_eq!(s.scale, 1.0);
         assert_eq!(s.observe(&off, [20.0; 100]), None);
+    }
+
+    fn command_cfg() -> CommandCurriculumConfig {
+        CommandCurriculumConfig {
+            enabled: true,
+            initial_scale: 0.0,
+            step: 0.5,
+            raise_at_episode_s: 5.0,
+            raise_below_rms_error_m_s: 0.3,
+            min_episodes: 3,
+        }
+    }
+
+    #[test]
+    fn commands_widen_only_on_long_and_tracking_episodes() {
+        let c = command_cfg();
+        let mut s = CommandCurriculum::start(&c);
+        assert_eq!(s.scale, 0.0);
+        // Long episodes that do not track hold the scale.
+        assert_eq!(s.observe(&c, [(20.0, 0.5); 5]), None);
+        // Tracking episodes that fall early hold it too.
+        assert_eq!(s.observe(&c, [(2.0, 0.1); 3]), None);
+        // Long and tracking: raised, window cleared.
+        assert_eq!(s.observe(&c, [(20.0, 0.1); 3]), Some(0.5));
+        assert!(s.recent_lengths_s.is_empty() && s.recent_rms_error_m_s.is_empty());
+        // Only the three-episode window counts: after four bad episodes one good one leaves a
+        // mean error of 0.37 m/s (held), a second one 0.23 m/s over 14 s (raised).
+        assert_eq!(s.observe(&c, [(2.0, 0.5); 4]), None);
+        assert_eq!(s.observe(&c, [(20.0, 0.1)]), None);
+        assert_eq!(s.observe(&c, [(20.0, 0.1)]), Some(1.0));
+        // Full ranges: nothing more happens, and the curriculum off is the full ranges.
+        assert_eq!(s.observe(&c, [(20.0, 0.0); 10]), None);
+        let off = CommandCurriculumConfig::default();
+        let mut s = CommandCurriculum::start(&off);
+        assert_eq!(s.scale, 1.0);
+        assert_eq!(s.observe(&off, [(20.0, 0.0); 100]), None);
     }
 }

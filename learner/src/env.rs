@@ -54,6 +54,9 @@ pub trait TrainEnv {
     /// Scales the domain randomization's ranges from the next reset on (0 nominal, 1 full);
     /// an env without randomization ignores it.
     fn set_randomization_scale(&mut self, _scale: f32) {}
+    /// Scales the velocity command ranges from the next resample on (0 stand, 1 full); an env
+    /// without commands ignores it.
+    fn set_command_scale(&mut self, _scale: f32) {}
 }
 
 impl TrainEnv for keyest_sim::VecEnv {
@@ -109,6 +112,9 @@ impl TrainEnv for keyest_sim::VecEnv {
     }
     fn set_randomization_scale(&mut self, scale: f32) {
         keyest_sim::VecEnv::set_randomization_scale(self, scale);
+    }
+    fn set_command_scale(&mut self, scale: f32) {
+        keyest_sim::VecEnv::set_command_scale(self, scale);
     }
     fn set_terrain_levels(&mut self, levels: &[usize]) {
         for (e, &l) in self.envs_mut().iter_mut().zip(levels) {

@@ -28,8 +28,11 @@ pub struct IterationMetrics {
     pub mean_terrain_level: f64,
     /// Fraction of the randomization ranges the iteration's resets sampled (1 without a
     /// curriculum and in older logs).
-    #[serde(default = "full_randomization")]
+    #[serde(default = "full_scale")]
     pub randomization_scale: f64,
+    /// Fraction of the command ranges sampled (1 without a curriculum and in older logs).
+    #[serde(default = "full_scale")]
+    pub command_scale: f64,
     /// RMS error of each estimate, physical units (m/s, m).
     pub estimate_rms: Vec<(String, f64)>,
     pub update: UpdateStats,
@@ -38,7 +41,7 @@ pub struct IterationMetrics {
     pub wall_time_s: f64,
 }
 
-fn full_randomization() -> f64 {
+fn full_scale() -> f64 {
     1.0
 }
 
@@ -95,13 +98,14 @@ pub fn summarize(
 impl IterationMetrics {
     pub fn header() -> String {
         format!(
-            "{:>5} {:>9} {:>8} {:>6} {:>7} {:>5} {:>8} {:>8} {:>8} {:>7} {:>8} {:>9} {:>9}",
+            "{:>5} {:>9} {:>8} {:>6} {:>7} {:>5} {:>5} {:>8} {:>8} {:>8} {:>7} {:>8} {:>9} {:>9}",
             "iter",
             "return",
             "len_s",
             "t/o",
             "vel_err",
             "dr",
+            "cmd",
             "value",
             "surr",
             "kl",
@@ -114,13 +118,14 @@ impl IterationMetrics {
 
     pub fn row(&self) -> String {
         format!(
-            "{:>5} {:>9.2} {:>8.2} {:>6.2} {:>7.3} {:>5.2} {:>8.4} {:>8.4} {:>8.5} {:>7.1e} {:>8.3} {:>9.0} {:>9.0}",
+            "{:>5} {:>9.2} {:>8.2} {:>6.2} {:>7.3} {:>5.2} {:>5.2} {:>8.4} {:>8.4} {:>8.5} {:>7.1e} {:>8.3} {:>9.0} {:>9.0}",
             self.iteration,
             self.mean_return,
             self.mean_episode_length_s,
             self.timeout_fraction,
             self.rms_lin_vel_error_m_s,
             self.randomization_scale,
+            self.command_scale,
             self.update.value,
             self.update.surrogate,
             self.update.approx_kl,
@@ -176,6 +181,7 @@ impl IterationMetrics {
             reward_terms: terms,
             mean_terrain_level: levels.iter().sum::<usize>() as f64 / levels.len().max(1) as f64,
             randomization_scale: 1.0,
+            command_scale: 1.0,
             estimate_rms,
             update: x.stats,
             collection_samples_per_s: samples / x.collect_s.max(1e-9),

@@ -12,7 +12,7 @@
 
 use crate::checkpoint::{self, Checkpoint, CheckpointError};
 use crate::config::TrainConfig;
-use crate::curriculum::RandomizationCurriculum;
+use crate::curriculum::{CommandCurriculum, RandomizationCurriculum};
 use crate::env::{EpisodeEnd, TrainEnv};
 use crate::metrics::{IterationInputs, IterationMetrics, EPISODE_WINDOW};
 use crate::ppo::{self, Ppo};
@@ -58,9 +58,12 @@ pub struct Runner<E: TrainEnv> {
     recent: VecDeque<EpisodeEnd>,
     policy_dt_s: f64,
     randomization: RandomizationCurriculum,
+    commands: CommandCurriculum,
     /// Lengths (policy steps) of the episodes that ended in the current iteration's rollout
     /// (`recent` is a capped window, so it cannot count them).
     ended_steps: Vec<usize>,
+    /// Their RMS velocity errors, m/s (the command curriculum's criterion).
+    ended_rms_error_m_s: Vec<f64>,
 }
 
 impl<E: TrainEnv> Runner<E> {
@@ -75,6 +78,7 @@ impl<E: TrainEnv> Runner<E> {
         let model = ActorCritic::new(cfg.variant, cfg.network.clone(), cfg.seed, device)?;
         let ppo = Ppo::new(model, cfg.ppo.clone())?;
         let randomization = RandomizationCurriculum::start(&cfg.randomization_curriculum);
+        let commands = CommandCurriculum::start(&cfg.command_curriculum);
         let mut r = Self {
             rng: Pcg64::seed_from_u64(iteration_seed(cfg.seed, 0)),
             cfg,
@@ -89,9 +93,12 @@ impl<E: TrainEnv> Runner<E> {
             recent: VecDeque::new(),
             policy_dt_s,
             randomization,
+            commands,
             ended_steps: Vec::new(),
+            ended_rms_error_m_s: Vec::new(),
         };
         r.env.set_randomization_scale(r.randomization.scale);
+        r.env.set_command_scale(r.commands.scale);
         r.env.reset_all(iteration_seed(r.cfg.seed, 0))?;
         r.refill_histories();
         Ok(r)
@@ -120,6 +127,8 @@ impl<E: TrainEnv> Runner<E> {
         self.env.set_terrain_levels(&ck.terrain_levels);
         self.randomization = ck.randomization.clone();
         self.env.set_randomization_scale(self.randomization.scale);
+        self.commands = ck.commands.clone();
+        self.env.set_command_scale(self.commands.scale);
         self.cut_episodes()?;
         Ok(())
     }
@@ -231,6 +240,8 @@ impl<E: TrainEnv> Runner<E> {
             self.privileged_now = t.privileged;
             for ep in t.episodes {
                 self.ended_steps.push(ep.length_steps);
+                self.ended_rms_error_m_s
+                    .push(f64::from(ep.rms_lin_vel_error_m_s));
                 self.recent.push_back(ep);
                 while self.recent.len() > EPISODE_WINDOW {
                     self.recent.pop_front();
@@ -256,16 +267,29 @@ impl<E: TrainEnv> Runner<E> {
     pub fn iterate(&mut self, run_dir: Option<&Path>) -> anyhow::Result<&IterationMetrics> {
         let t0 = Instant::now();
         self.ended_steps.clear();
+        self.ended_rms_error_m_s.clear();
         let rollout = self.collect()?;
         let t_collect = t0.elapsed().as_secs_f64();
         let dt = self.policy_dt_s;
         let lengths: Vec<f64> = self.ended_steps.iter().map(|&l| l as f64 * dt).collect();
         let scale_before = self.randomization.scale;
+        let command_scale_before = self.commands.scale;
+        let tracking: Vec<(f64, f64)> = lengths
+            .iter()
+            .copied()
+            .zip(self.ended_rms_error_m_s.iter().copied())
+            .collect();
         if let Some(scale) = self
             .randomization
             .observe(&self.cfg.randomization_curriculum, lengths)
         {
             self.env.set_randomization_scale(scale);
+        }
+        if let Some(scale) = self
+            .commands
+            .observe(&self.cfg.command_curriculum, tracking)
+        {
+            self.env.set_command_scale(scale);
         }
         let t1 = Instant::now();
         let stats = self.ppo.update(&rollout, &mut self.rng)?;
@@ -285,6 +309,7 @@ impl<E: TrainEnv> Runner<E> {
             learn_s: t_learn,
         });
         m.randomization_scale = scale_before as f64;
+        m.command_scale = command_scale_before as f64;
         self.metrics.push(m);
         if self.iteration.is_multiple_of(self.cfg.checkpoint_every) {
             self.cut_episodes()?;
@@ -306,6 +331,7 @@ impl<E: TrainEnv> Runner<E> {
             iteration: self.iteration,
             terrain_levels: self.env.terrain_levels(),
             randomization: self.randomization.clone(),
+            commands: self.commands.clone(),
             seed: self.cfg.seed,
             metrics: self.metrics.clone(),
         };

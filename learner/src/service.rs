@@ -192,10 +192,11 @@ pub struct ServiceSummary {
 pub fn run(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
     keyest_proto::keys::check_chunk("run name", &cfg.run).map_err(anyhow::Error::msg)?;
     cfg.train.validate()?;
-    if cfg.train.randomization_curriculum.enabled {
+    if cfg.train.randomization_curriculum.enabled || cfg.train.command_curriculum.enabled {
         anyhow::bail!(
-            "randomization_curriculum.enabled: the cluster's actor workers sample the full \
-             randomization ranges; the curriculum runs in keyest-train only"
+            "randomization_curriculum.enabled / command_curriculum.enabled: the cluster's actor \
+             workers sample the full randomization and command ranges; the curricula run in \
+             keyest-train only"
         );
     }
     let train = cfg.train.clone();
@@ -610,6 +611,7 @@ fn save_checkpoint(
         // The curriculum lives in the workers' envs.
         terrain_levels: Vec::new(),
         randomization: Default::default(),
+        commands: Default::default(),
         seed: train.seed,
         metrics,
     };

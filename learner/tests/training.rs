@@ -38,6 +38,7 @@ fn ppo_solves_the_point_task() {
         iterations: 60,
         checkpoint_every: 1000,
         randomization_curriculum: Default::default(),
+        command_curriculum: Default::default(),
     };
     let mut runner = Runner::new(cfg, PointTask::new(32, 3), &Device::Cpu, 0.01).unwrap();
     let first = runner.iterate(None).unwrap().mean_return;
@@ -76,6 +77,7 @@ fn tiny_cfg(variant: Variant) -> TrainConfig {
         iterations: 3,
         checkpoint_every: 2,
         randomization_curriculum: Default::default(),
+        command_curriculum: Default::default(),
     }
 }
 
@@ -277,6 +279,56 @@ fn the_randomization_curriculum_widens_on_long_episodes_and_resumes_exactly() {
     let mut b =
         Runner::resume(cfg.clone(), env, &Device::Cpu, dt, &dir.join("checkpoints")).unwrap();
     assert_eq!(b.env.randomization_scale(), 1.0);
+    b.iterate(None).unwrap();
+    assert_eq!(params(&a), params(&b));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn the_command_curriculum_widens_only_while_the_robot_tracks_and_resumes_exactly() {
+    // 5-step episodes: a standing robot tracks the zero command, not a 0.5-scale one.
+    let env_of = || {
+        let mut sim = SimConfig::default();
+        sim.terrain.kind = TerrainKind::Flat;
+        sim.episode.length_s = 0.05;
+        let dt = sim.policy_dt_s() as f64;
+        let shared = EnvShared::wukong4(sim).unwrap();
+        (VecEnv::new(shared, 4, 1).unwrap(), dt)
+    };
+    let full = SimConfig::default().commands;
+    let mut cfg = tiny_cfg(Variant::EstNet);
+    cfg.command_curriculum = keyest_learner::config::CommandCurriculumConfig {
+        enabled: true,
+        initial_scale: 0.0,
+        step: 0.5,
+        raise_at_episode_s: 0.04,
+        raise_below_rms_error_m_s: 0.15,
+        min_episodes: 4,
+    };
+    let dir = std::env::temp_dir().join(format!("keyest-cmd-curriculum-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let (env, dt) = env_of();
+    let mut a = Runner::new(cfg.clone(), env, &Device::Cpu, dt).unwrap();
+    assert!(a.env.envs().iter().all(|e| e.command.lin_vel_x_m_s == 0.0));
+    for _ in 0..3 {
+        a.iterate(Some(&dir)).unwrap();
+    }
+    let scales: Vec<f64> = a.metrics.iter().map(|m| m.command_scale).collect();
+    assert_eq!(
+        scales,
+        vec![0.0, 0.5, 0.5],
+        "raised on standing at the zero command, held once the commands ask for motion"
+    );
+    for e in a.env.envs() {
+        let x = e.command.lin_vel_x_m_s;
+        assert!(x >= 0.5 * full.lin_vel_x_m_s[0] && x <= 0.5 * full.lin_vel_x_m_s[1]);
+    }
+    assert!(a.env.envs().iter().any(|e| e.command.lin_vel_x_m_s != 0.0));
+    // Resumed from the checkpoint after iteration 2: the same scale, the same iteration 3.
+    let (env, dt) = env_of();
+    let mut b =
+        Runner::resume(cfg.clone(), env, &Device::Cpu, dt, &dir.join("checkpoints")).unwrap();
+    assert_eq!(b.env.command_scale(), 0.5);
     b.iterate(None).unwrap();
     assert_eq!(params(&a), params(&b));
     let _ = std::fs::remove_dir_all(&dir);

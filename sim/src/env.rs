@@ -190,6 +190,8 @@ pub struct Env {
     return_sum: f32,
     /// Fraction of the configured randomization ranges sampled at reset (0 nominal, 1 full).
     randomization_scale: f32,
+    /// Fraction of the configured command ranges sampled (0 standing, 1 full).
+    command_scale: f32,
 }
 
 impl Env {
@@ -243,6 +245,7 @@ impl Env {
             term_sums: [0.0; NUM_TERMS],
             return_sum: 0.0,
             randomization_scale: 1.0,
+            command_scale: 1.0,
         };
         env.reset()?;
         Ok(env)
@@ -312,6 +315,22 @@ impl Env {
         };
     }
 
+    /// Fraction of the command ranges sampled at the next resample.
+    pub fn command_scale(&self) -> f32 {
+        self.command_scale
+    }
+
+    /// Shrinks the velocity command ranges about zero (standing) to `scale` of their configured
+    /// extent from the next resample on (a command curriculum; clamped to [0, 1], NaN = full).
+    /// The gait signal keeps its full ranges: the robot steps in place at scale 0.
+    pub fn set_command_scale(&mut self, scale: f32) {
+        self.command_scale = if scale.is_finite() {
+            scale.clamp(0.0, 1.0)
+        } else {
+            1.0
+        };
+    }
+
     fn sample_params(&mut self) -> EpisodeParams {
         let r = self.shared.cfg.randomization.clone();
         if !r.enabled {
@@ -355,10 +374,12 @@ impl Env {
     fn resample_command(&mut self) {
         let c = self.shared.cfg.commands.clone();
         let g = self.shared.cfg.gait.clone();
+        let s = self.command_scale;
+        let scaled = |r: [f32; 2]| [s * r[0], s * r[1]];
         self.command = Command {
-            lin_vel_x_m_s: self.sample(c.lin_vel_x_m_s),
-            lin_vel_y_m_s: self.sample(c.lin_vel_y_m_s),
-            yaw_rate_rad_s: self.sample(c.yaw_rate_rad_s),
+            lin_vel_x_m_s: self.sample(scaled(c.lin_vel_x_m_s)),
+            lin_vel_y_m_s: self.sample(scaled(c.lin_vel_y_m_s)),
+            yaw_rate_rad_s: self.sample(scaled(c.yaw_rate_rad_s)),
             gait_frequency_hz: self.sample(g.frequency_hz),
             swing_ratio: self.sample(g.swing_ratio),
         };

@@ -72,6 +72,18 @@ impl VecEnv {
         self.envs.first().map_or(1.0, Env::randomization_scale)
     }
 
+    /// Sets every env's command scale (see [`Env::set_command_scale`]).
+    pub fn set_command_scale(&mut self, scale: f32) {
+        for e in &mut self.envs {
+            e.set_command_scale(scale);
+        }
+    }
+
+    /// The command scale of the envs (the first env's; they are set together).
+    pub fn command_scale(&self) -> f32 {
+        self.envs.first().map_or(1.0, Env::command_scale)
+    }
+
     /// Current frames, `n × 49`.
     pub fn frames(&self) -> Vec<f32> {
         self.envs.iter().flat_map(|e| *e.frame()).collect()

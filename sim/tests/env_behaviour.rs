@@ -188,6 +188,51 @@ fn randomization_scale_shrinks_every_range_about_the_nominal_robot() {
     assert_eq!(env.randomization_scale(), 1.0);
 }
 
+#[test]
+fn command_scale_shrinks_the_velocity_commands_about_standing() {
+    let cfg = flat_nominal();
+    let c = cfg.commands.clone();
+    let g = cfg.gait.clone();
+    let shared = EnvShared::wukong4(cfg).expect("shared");
+    let mut env = Env::new(shared, 5).expect("env");
+    // Scale 0: every command is "stand", the gait signal keeps its range.
+    env.set_command_scale(0.0);
+    for _ in 0..5 {
+        env.reset().expect("reset");
+        let cmd = env.command;
+        assert_eq!(
+            [cmd.lin_vel_x_m_s, cmd.lin_vel_y_m_s, cmd.yaw_rate_rad_s],
+            [0.0; 3]
+        );
+        assert!(
+            cmd.gait_frequency_hz >= g.frequency_hz[0]
+                && cmd.gait_frequency_hz <= g.frequency_hz[1]
+        );
+    }
+    // Scale 0.5: half of each range, and the half ranges are reached.
+    env.set_command_scale(0.5);
+    let (mut lo_x, mut hi_x) = (f32::MAX, f32::MIN);
+    for _ in 0..200 {
+        env.reset().expect("reset");
+        let cmd = env.command;
+        let inside = |v: f32, r: [f32; 2]| v >= 0.5 * r[0] - 1e-6 && v <= 0.5 * r[1] + 1e-6;
+        assert!(inside(cmd.lin_vel_x_m_s, c.lin_vel_x_m_s), "{cmd:?}");
+        assert!(inside(cmd.lin_vel_y_m_s, c.lin_vel_y_m_s), "{cmd:?}");
+        assert!(inside(cmd.yaw_rate_rad_s, c.yaw_rate_rad_s), "{cmd:?}");
+        lo_x = lo_x.min(cmd.lin_vel_x_m_s);
+        hi_x = hi_x.max(cmd.lin_vel_x_m_s);
+    }
+    assert!(
+        lo_x < 0.4 * c.lin_vel_x_m_s[0] && hi_x > 0.4 * c.lin_vel_x_m_s[1],
+        "forward commands span the half range: {lo_x}..{hi_x}"
+    );
+    // NaN means the full ranges; the scale clamps to [0, 1].
+    env.set_command_scale(f32::NAN);
+    assert_eq!(env.command_scale(), 1.0);
+    env.set_command_scale(-2.0);
+    assert_eq!(env.command_scale(), 0.0);
+}
+
 fn rollout(seed: u64, steps: usize) -> Vec<f32> {
     let mut cfg = SimConfig::default();
     cfg.terrain.levels = 3;
