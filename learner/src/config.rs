@@ -132,7 +132,9 @@ pub struct TrainConfig {
     /// Iterations to train.
     pub iterations: usize,
     /// Checkpoint every this many iterations (episodes are cut there too, so a resumed run
-    /// continues exactly as an uninterrupted one).
+    /// continues exactly as an uninterrupted one). Presets: 100, i.e. 48 s of simulated time
+    /// at 48 steps, over twice the 20 s episode (see `episode_cut_warning`; session 1-4's 25
+    /// cut every episode at 12 s, before any could time out).
     pub checkpoint_every: usize,
     /// Widen the domain randomization as episodes lengthen (off: the paper's full ranges).
     #[serde(default)]
@@ -151,7 +153,7 @@ impl TrainConfig {
                 ppo: PpoConfig::default(),
                 seed: 0,
                 iterations: 1500,
-                checkpoint_every: 50,
+                checkpoint_every: 100,
                 randomization_curriculum: RandomizationCurriculumConfig::default(),
                 command_curriculum: CommandCurriculumConfig::default(),
             },
@@ -164,7 +166,7 @@ impl TrainConfig {
                 },
                 seed: 0,
                 iterations: 300,
-                checkpoint_every: 25,
+                checkpoint_every: 100,
                 randomization_curriculum: RandomizationCurriculumConfig::default(),
                 command_curriculum: CommandCurriculumConfig::default(),
             },
@@ -190,6 +192,29 @@ impl TrainConfig {
     /// Samples per iteration.
     pub fn batch_size(&self) -> usize {
         self.ppo.num_envs * self.ppo.steps_per_env
+    }
+
+    /// Simulated time between checkpoints, s: every episode is cut there (runner.rs), so no
+    /// episode lasts longer, and one that started late in the interval is cut short of its
+    /// time-out. Keep it well above the episode length.
+    pub fn episode_cut_interval_s(&self, policy_dt_s: f64) -> f64 {
+        (self.checkpoint_every * self.ppo.steps_per_env) as f64 * policy_dt_s
+    }
+
+    /// A warning when checkpoints cut episodes before they can time out (`episode_length_s`
+    /// above twice the cut interval is the bar: then at most half the time is cut short).
+    pub fn episode_cut_warning(&self, policy_dt_s: f64, episode_length_s: f64) -> Option<String> {
+        let cut_s = self.episode_cut_interval_s(policy_dt_s);
+        (cut_s < 2.0 * episode_length_s).then(|| {
+            format!(
+                "checkpoint_every = {} cuts every episode each {cut_s:.1} s of simulated time, \
+                 under twice the {episode_length_s:.1} s episode: episodes rarely reach the \
+                 time-out and the survivors cut at a checkpoint are not counted in the episode \
+                 metrics; raise checkpoint_every to at least {}",
+                self.checkpoint_every,
+                (2.0 * episode_length_s / (self.ppo.steps_per_env as f64 * policy_dt_s)).ceil()
+            )
+        })
     }
 
     pub fn validate(&self) -> Result<(), TrainConfigError> {

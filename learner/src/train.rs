@@ -70,18 +70,20 @@ pub fn run(
     } else {
         Runner::new(cfg.clone(), env, &device, policy_dt)?
     };
-    on_start(
-        &format!(
-            "{} {} parameters, {} envs × {} steps = {} samples per iteration; run dir {}",
-            cfg.variant,
-            runner.ppo.model.num_parameters(),
-            cfg.ppo.num_envs,
-            cfg.ppo.steps_per_env,
-            cfg.batch_size(),
-            run_dir.display()
-        ),
-        runner.iteration,
+    let mut description = format!(
+        "{} {} parameters, {} envs × {} steps = {} samples per iteration; run dir {}",
+        cfg.variant,
+        runner.ppo.model.num_parameters(),
+        cfg.ppo.num_envs,
+        cfg.ppo.steps_per_env,
+        cfg.batch_size(),
+        run_dir.display()
     );
+    if let Some(w) = cfg.episode_cut_warning(policy_dt, f64::from(job.sim.episode.length_s)) {
+        description.push_str("\nwarning: ");
+        description.push_str(&w);
+    }
+    on_start(&description, runner.iteration);
     let log_path = run_dir.join("metrics.jsonl");
     keep_metrics_until(&log_path, runner.iteration)?;
     let mut log = std::fs::OpenOptions::new()
