@@ -62,6 +62,17 @@ fn sim_env(n: usize, seed: u64) -> (VecEnv, f64) {
     (VecEnv::new(shared, n, seed).unwrap(), dt)
 }
 
+/// Four envs on flat ground whose episodes time out after 5 steps (curriculum tests: every
+/// 8-step iteration ends at least 4 episodes).
+fn five_step_env() -> (VecEnv, f64) {
+    let mut sim = SimConfig::default();
+    sim.terrain.kind = TerrainKind::Flat;
+    sim.episode.length_s = 0.05;
+    let dt = sim.policy_dt_s() as f64;
+    let shared = EnvShared::wukong4(sim).unwrap();
+    (VecEnv::new(shared, 4, 1).unwrap(), dt)
+}
+
 fn tiny_cfg(variant: Variant) -> TrainConfig {
     TrainConfig {
         variant,
@@ -233,14 +244,6 @@ fn the_behaviour_policy_recorded_in_a_rollout_is_the_policy_the_update_sees() {
 #[test]
 fn the_randomization_curriculum_widens_on_long_episodes_and_resumes_exactly() {
     // 5-step episodes time out inside every 8-step rollout, so each iteration ends ≥ 4.
-    let env_of = || {
-        let mut sim = SimConfig::default();
-        sim.terrain.kind = TerrainKind::Flat;
-        sim.episode.length_s = 0.05;
-        let dt = sim.policy_dt_s() as f64;
-        let shared = EnvShared::wukong4(sim).unwrap();
-        (VecEnv::new(shared, 4, 1).unwrap(), dt)
-    };
     let mut cfg = tiny_cfg(Variant::EstNet);
     cfg.randomization_curriculum = keyest_learner::config::RandomizationCurriculumConfig {
         enabled: true,
@@ -251,7 +254,7 @@ fn the_randomization_curriculum_widens_on_long_episodes_and_resumes_exactly() {
     };
     let dir = std::env::temp_dir().join(format!("keyest-dr-curriculum-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let (env, dt) = env_of();
+    let (env, dt) = five_step_env();
     let mut a = Runner::new(cfg.clone(), env, &Device::Cpu, dt).unwrap();
     // The first episodes run on the nominal robot.
     assert!(a
@@ -275,7 +278,7 @@ fn the_randomization_curriculum_widens_on_long_episodes_and_resumes_exactly() {
         .iter()
         .any(|e| e.params().robot != keyest_sim::robot::RobotParams::default()));
     // Resumed from the checkpoint after iteration 2: the same scale, the same iteration 3.
-    let (env, dt) = env_of();
+    let (env, dt) = five_step_env();
     let mut b =
         Runner::resume(cfg.clone(), env, &Device::Cpu, dt, &dir.join("checkpoints")).unwrap();
     assert_eq!(b.env.randomization_scale(), 1.0);
@@ -287,14 +290,6 @@ fn the_randomization_curriculum_widens_on_long_episodes_and_resumes_exactly() {
 #[test]
 fn the_command_curriculum_widens_only_while_the_robot_tracks_and_resumes_exactly() {
     // 5-step episodes: a standing robot tracks the zero command, not a 0.5-scale one.
-    let env_of = || {
-        let mut sim = SimConfig::default();
-        sim.terrain.kind = TerrainKind::Flat;
-        sim.episode.length_s = 0.05;
-        let dt = sim.policy_dt_s() as f64;
-        let shared = EnvShared::wukong4(sim).unwrap();
-        (VecEnv::new(shared, 4, 1).unwrap(), dt)
-    };
     let full = SimConfig::default().commands;
     let mut cfg = tiny_cfg(Variant::EstNet);
     cfg.command_curriculum = keyest_learner::config::CommandCurriculumConfig {
@@ -307,7 +302,7 @@ fn the_command_curriculum_widens_only_while_the_robot_tracks_and_resumes_exactly
     };
     let dir = std::env::temp_dir().join(format!("keyest-cmd-curriculum-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let (env, dt) = env_of();
+    let (env, dt) = five_step_env();
     let mut a = Runner::new(cfg.clone(), env, &Device::Cpu, dt).unwrap();
     assert!(a.env.envs().iter().all(|e| e.command.lin_vel_x_m_s == 0.0));
     for _ in 0..3 {
@@ -325,7 +320,7 @@ fn the_command_curriculum_widens_only_while_the_robot_tracks_and_resumes_exactly
     }
     assert!(a.env.envs().iter().any(|e| e.command.lin_vel_x_m_s != 0.0));
     // Resumed from the checkpoint after iteration 2: the same scale, the same iteration 3.
-    let (env, dt) = env_of();
+    let (env, dt) = five_step_env();
     let mut b =
         Runner::resume(cfg.clone(), env, &Device::Cpu, dt, &dir.join("checkpoints")).unwrap();
     assert_eq!(b.env.command_scale(), 0.5);
