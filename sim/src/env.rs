@@ -194,6 +194,16 @@ pub struct Env {
     command_scale: f32,
 }
 
+/// A curriculum scale as the env keeps it: clamped to [0, 1], and a non-finite one read as the
+/// full ranges (1) rather than poisoning every sample.
+fn curriculum_scale(scale: f32) -> f32 {
+    if scale.is_finite() {
+        scale.clamp(0.0, 1.0)
+    } else {
+        1.0
+    }
+}
+
 impl Env {
     /// A new env whose randomness (reset sampling, noise, commands) comes from `seed`.
     pub fn new(shared: Arc<EnvShared>, seed: u64) -> Result<Self, EnvError> {
@@ -308,11 +318,7 @@ impl Env {
     /// Shrinks every randomization range about the nominal robot to `scale` of its configured
     /// width from the next reset on (a randomization curriculum; clamped to [0, 1]).
     pub fn set_randomization_scale(&mut self, scale: f32) {
-        self.randomization_scale = if scale.is_finite() {
-            scale.clamp(0.0, 1.0)
-        } else {
-            1.0
-        };
+        self.randomization_scale = curriculum_scale(scale);
     }
 
     /// Fraction of the command ranges sampled at the next resample.
@@ -324,11 +330,7 @@ impl Env {
     /// extent from the next resample on (a command curriculum; clamped to [0, 1], NaN = full).
     /// The gait signal keeps its full ranges: the robot steps in place at scale 0.
     pub fn set_command_scale(&mut self, scale: f32) {
-        self.command_scale = if scale.is_finite() {
-            scale.clamp(0.0, 1.0)
-        } else {
-            1.0
-        };
+        self.command_scale = curriculum_scale(scale);
     }
 
     fn sample_params(&mut self) -> EpisodeParams {
