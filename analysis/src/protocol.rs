@@ -57,6 +57,10 @@ pub struct EvalConfig {
     pub traversal_speed_m_s: f32,
     /// Time allowed to pass the goal line, s (the 10 m from start to goal take 20 s at 0.5 m/s).
     pub traversal_time_limit_s: f32,
+    /// Fraction of the sim config's randomization ranges the evaluated robots are drawn from
+    /// (`keyest_sim::Env::set_randomization_scale`): 1 is the paper's protocol; a policy
+    /// trained with the randomization curriculum is also judged at the scale it reached.
+    pub randomization_scale: f32,
 }
 
 impl Default for EvalConfig {
@@ -73,6 +77,7 @@ impl Default for EvalConfig {
             traversal_trials: 20,
             traversal_speed_m_s: 0.5,
             traversal_time_limit_s: 30.0,
+            randomization_scale: 1.0,
         }
     }
 }
@@ -97,6 +102,12 @@ impl EvalConfig {
             if !(v.is_finite() && v > 0.0) {
                 return bad(&format!("{name} must be a positive number, got {v}"));
             }
+        }
+        if !(0.0..=1.0).contains(&self.randomization_scale) {
+            return bad(&format!(
+                "randomization_scale must be in [0, 1], got {}",
+                self.randomization_scale
+            ));
         }
         for (r, name) in [
             (self.tracking_lin_vel_x_m_s, "tracking_lin_vel_x_m_s"),
@@ -346,11 +357,20 @@ fn eval_sim(base: &SimConfig, cfg: &EvalConfig, kind: TerrainKind) -> SimConfig 
 fn driver(
     weights: &PolicyWeights,
     sim: SimConfig,
+    cfg: &EvalConfig,
     n: usize,
     seed: u64,
 ) -> Result<Driver, AnalysisError> {
     let shared = EnvShared::wukong4(sim)?;
-    Ok(Driver::new(weights.clone(), VecEnv::new(shared, n, seed)?))
+    let mut env = VecEnv::new(shared, n, seed)?;
+    if cfg.randomization_scale < 1.0 {
+        // The robots of construction were drawn from the full ranges: draw them again.
+        env.set_randomization_scale(cfg.randomization_scale);
+        for e in env.envs_mut() {
+            e.reset()?;
+        }
+    }
+    Ok(Driver::new(weights.clone(), env))
 }
 
 fn command(env: &keyest_sim::Env, v: [f32; 2]) -> Command {
@@ -395,7 +415,7 @@ pub fn tracking(
         })
         .collect();
     let n = cfg.num_envs.min(commands.len());
-    let mut d = driver(weights, sim, n, cfg.seed)?;
+    let mut d = driver(weights, sim, cfg, n, cfg.seed)?;
     let estimates = weights.model.variant.estimates();
     let mut est_rms = vec![Rms::default(); estimates.len()];
     // Per env: (trial index, steps, sagittal, coronal).
@@ -500,7 +520,7 @@ pub fn template(
     let steps = (TEMPLATE_DURATION_S / dt).round() as usize;
     let every = ((1.0 / cfg.band_rate_hz) / dt).round().max(1.0) as usize;
     let n = cfg.template_trials;
-    let mut d = driver(weights, sim, n, cfg.seed ^ 0x7E3F)?;
+    let mut d = driver(weights, sim, cfg, n, cfg.seed ^ 0x7E3F)?;
     let mut up = vec![true; n];
     let mut upright_s = vec![TEMPLATE_DURATION_S; n];
     let mut rms = vec![Rms::default(); n];
@@ -564,7 +584,7 @@ pub fn traversal(
         let dt = sim.policy_dt_s();
         let border = sim.terrain.border_m;
         let n = cfg.traversal_trials;
-        let mut d = driver(weights, sim, n, cfg.seed ^ 0x5_7A1E)?;
+        let mut d = driver(weights, sim, cfg, n, cfg.seed ^ 0x5_7A1E)?;
         for e in 0..n {
             let c = command(&d.env.envs()[e], [cfg.traversal_speed_m_s, 0.0]);
             d.set_command(e, c);

@@ -231,8 +231,41 @@ fn broken_eval_configs_are_refused_by_field() {
         .unwrap_err()
         .to_string()
         .contains("tracking_lin_vel_x_m_s"));
+    for bad in [f32::NAN, -0.1, 1.5] {
+        let c = EvalConfig {
+            randomization_scale: bad,
+            ..Default::default()
+        };
+        let e = c.validate().unwrap_err().to_string();
+        assert!(e.contains("randomization_scale"), "{e}");
+    }
     let e = toml::from_str::<EvalConfig>("tracking_comands = 3")
         .unwrap_err()
         .to_string();
     assert!(e.contains("tracking_comands"), "{e}");
+}
+
+#[test]
+fn the_randomization_scale_changes_the_evaluated_robots() {
+    let w = untrained(Variant::Key2);
+    let mut sim = SimConfig::default();
+    sim.terrain.kind = TerrainKind::Flat;
+    let full = EvalConfig {
+        num_envs: 2,
+        tracking_commands: 2,
+        tracking_duration_s: 0.3,
+        ..Default::default()
+    };
+    let nominal = EvalConfig {
+        randomization_scale: 0.0,
+        ..full.clone()
+    };
+    let a = protocol::tracking(&w, &sim, &full).unwrap();
+    let b = protocol::tracking(&w, &sim, &nominal).unwrap();
+    let again = protocol::tracking(&w, &sim, &nominal).unwrap();
+    // The same commands (one seed), other robots: other trajectories; the same scale twice
+    // gives the same ones.
+    assert_eq!(a.trials[0].command_m_s, b.trials[0].command_m_s);
+    assert_ne!(a.rms_planar_m_s, b.rms_planar_m_s);
+    assert_eq!(b.rms_planar_m_s, again.rms_planar_m_s);
 }

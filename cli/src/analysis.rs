@@ -26,6 +26,10 @@ pub struct EvalArgs {
     /// Overrides: trials of the template trajectory.
     #[arg(long)]
     template_trials: Option<usize>,
+    /// Overrides: fraction of the randomization ranges (1: the paper's protocol; the scale a
+    /// randomization curriculum reached, to judge a policy where it was trained).
+    #[arg(long)]
+    randomization_scale: Option<f32>,
 }
 
 impl EvalArgs {
@@ -46,6 +50,9 @@ impl EvalArgs {
         }
         if let Some(n) = self.template_trials {
             c.template_trials = n;
+        }
+        if let Some(s) = self.randomization_scale {
+            c.randomization_scale = s;
         }
         c.validate()?;
         Ok(c)

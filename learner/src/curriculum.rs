@@ -7,9 +7,9 @@
 //! (`keyest_sim::Env::set_randomization_scale`): a run starts at `initial_scale` and raises the
 //! scale by `step` whenever the last `min_episodes` episodes that ended at the current scale
 //! last `raise_at_episode_s` on average (a window, not the mean since the scale changed, which
-//! the first hundreds of short episodes would hold down for a whole run). The scale never falls: a level once earned is kept, as the
-//! terrain curriculum keeps a level until the robot fails on it.
-
+//! the first hundreds of short episodes would hold down for a whole run). The scale never
+//! falls: a level once earned is kept, as the terrain curriculum keeps a level until the robot
+//! fails on it.
 //!
 //! The command curriculum (legged_gym's idea, our criterion): a policy that stands gets almost
 //! nothing from the tracking kernel when the commands span −1…1.5 m/s, so it learns to stand
@@ -17,6 +17,11 @@
 //! configured ranges (0: every command is "stand", the gait signal still asks for steps) and
 //! widen by `step` once the last `min_episodes` episodes at the current scale both last
 //! `raise_at_episode_s` and track with an RMS velocity error under `raise_below_rms_error_m_s`.
+//! With `wait_for_full_commands` the randomization holds until the commands are full, so the
+//! two cannot race (the learning bar is about tracking the full commands).
+//!
+//! A resumed run takes both scales from its checkpoint; a curriculum turned off in the resumed
+//! config holds its checkpointed scale rather than jumping to the full ranges.
 
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
@@ -50,6 +55,11 @@ pub struct RandomizationCurriculumConfig {
     /// Episodes averaged: the window that must fill at the current scale before it can be
     /// raised (one per env of the CPU preset, so one lucky env cannot raise it).
     pub min_episodes: usize,
+    /// Hold the scale until the command curriculum has reached the full command ranges, and
+    /// count only episodes under them (session 5: raised on episode length alone, the
+    /// randomization outran the commands, which stalled at 0.4 while each randomization step
+    /// cost episode length).
+    pub wait_for_full_commands: bool,
 }
 
 impl Default for RandomizationCurriculumConfig {
@@ -60,6 +70,7 @@ impl Default for RandomizationCurriculumConfig {
             step: 0.1,
             raise_at_episode_s: 10.0,
             min_episodes: 64,
+            wait_for_full_commands: false,
         }
     }
 }
@@ -94,13 +105,19 @@ impl RandomizationCurriculum {
         }
     }
 
-    /// Counts finished episodes (lengths in s); returns the new scale when it was raised.
+    /// Counts finished episodes (lengths in s) run at `command_scale` of the command ranges;
+    /// returns the new scale when it was raised.
     pub fn observe(
         &mut self,
         cfg: &RandomizationCurriculumConfig,
         episode_lengths_s: impl IntoIterator<Item = f64>,
+        command_scale: f32,
     ) -> Option<f32> {
         if !cfg.enabled || self.scale >= 1.0 {
+            return None;
+        }
+        if cfg.wait_for_full_commands && command_scale < 1.0 {
+            self.recent_lengths_s.clear();
             return None;
         }
         let window = cfg.min_episodes.max(1);
@@ -219,6 +236,7 @@ mod tests {
             step: 0.25,
             raise_at_episode_s: 5.0,
             min_episodes: 4,
+            wait_for_full_commands: false,
         }
     }
 
@@ -228,17 +246,17 @@ mod tests {
         let mut s = RandomizationCurriculum::start(&c);
         assert_eq!(s.scale, 0.0);
         // Three long episodes are not enough episodes.
-        assert_eq!(s.observe(&c, [9.0, 9.0, 9.0]), None);
+        assert_eq!(s.observe(&c, [9.0, 9.0, 9.0], 1.0), None);
         // The fourth brings the mean to 7 s ≥ 5 s: raised, and the window starts again.
-        assert_eq!(s.observe(&c, [1.0]), Some(0.25));
+        assert_eq!(s.observe(&c, [1.0], 1.0), Some(0.25));
         assert!(s.recent_lengths_s.is_empty());
         // Short episodes at the new scale do not raise it, and it never falls.
-        assert_eq!(s.observe(&c, [1.0; 10]), None);
+        assert_eq!(s.observe(&c, [1.0; 10], 1.0), None);
         assert_eq!(s.scale, 0.25);
         // Only the last 4 count: after ten short ones, one long one is not enough (mean 3 s),
         // two are (mean 5 s).
-        assert_eq!(s.observe(&c, [9.0]), None);
-        assert_eq!(s.observe(&c, [9.0]), Some(0.5));
+        assert_eq!(s.observe(&c, [9.0], 1.0), None);
+        assert_eq!(s.observe(&c, [9.0], 1.0), Some(0.5));
     }
 
     #[test]
@@ -246,14 +264,30 @@ mod tests {
         let c = cfg();
         let mut s = RandomizationCurriculum::start(&c);
         for _ in 0..10 {
-            s.observe(&c, [20.0; 4]);
+            s.observe(&c, [20.0; 4], 1.0);
         }
         assert_eq!(s.scale, 1.0);
-        assert_eq!(s.observe(&c, [20.0; 4]), None);
+        assert_eq!(s.observe(&c, [20.0; 4], 1.0), None);
         let off = RandomizationCurriculumConfig::default();
         let mut s = RandomizationCurriculum::start(&off);
         assert_eq!(s.scale, 1.0);
-        assert_eq!(s.observe(&off, [20.0; 100]), None);
+        assert_eq!(s.observe(&off, [20.0; 100], 1.0), None);
+    }
+
+    #[test]
+    fn waits_for_the_full_commands_and_counts_only_episodes_under_them() {
+        let c = RandomizationCurriculumConfig {
+            wait_for_full_commands: true,
+            ..cfg()
+        };
+        let mut s = RandomizationCurriculum::start(&c);
+        // Long episodes at reduced commands neither raise it nor count later.
+        assert_eq!(s.observe(&c, [20.0; 3], 0.9), None);
+        assert_eq!(s.observe(&c, [20.0; 10], 0.9), None);
+        assert!(s.recent_lengths_s.is_empty());
+        // Under the full commands three long ones are not yet a window; the fourth is.
+        assert_eq!(s.observe(&c, [20.0; 3], 1.0), None);
+        assert_eq!(s.observe(&c, [20.0], 1.0), Some(0.25));
     }
 
     fn command_cfg() -> CommandCurriculumConfig {

@@ -279,10 +279,11 @@ impl<E: TrainEnv> Runner<E> {
             .copied()
             .zip(self.ended_rms_error_m_s.iter().copied())
             .collect();
-        if let Some(scale) = self
-            .randomization
-            .observe(&self.cfg.randomization_curriculum, lengths)
-        {
+        if let Some(scale) = self.randomization.observe(
+            &self.cfg.randomization_curriculum,
+            lengths,
+            command_scale_before,
+        ) {
             self.env.set_randomization_scale(scale);
         }
         if let Some(scale) = self

@@ -251,6 +251,7 @@ fn the_randomization_curriculum_widens_on_long_episodes_and_resumes_exactly() {
         step: 0.5,
         raise_at_episode_s: 0.04,
         min_episodes: 4,
+        wait_for_full_commands: false,
     };
     let dir = std::env::temp_dir().join(format!("keyest-dr-curriculum-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
