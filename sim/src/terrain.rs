@@ -16,6 +16,7 @@ use crate::robot::{ROBOT_GROUP, TERRAIN_GROUP};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use rapier3d::math::{Pose, Real, Rotation, Vector};
+use rapier3d::parry::shape::HeightFieldFlags;
 use rapier3d::parry::utils::Array2;
 use rapier3d::prelude::*;
 use std::sync::Arc;
@@ -170,7 +171,13 @@ impl Terrain {
         let (sx, sy) = ((nx - 1) as Real * res, (ny - 1) as Real * res);
         // Row i of the heightfield runs along local z = world −y: i = ny − 1 − iy.
         let grid = Array2::from_fn(ny, nx, |i, j| heights[(ny - 1 - i) * nx + j]);
-        let shape = SharedShape::heightfield(grid, Vector::new(sx, 1.0, sy));
+        // Without FIX_INTERNAL_EDGES parry takes each triangle's own edge normals, and a foot
+        // sliding across the shared edges of a flat grid meets bumps that a plane never has.
+        let shape = SharedShape::heightfield_with_flags(
+            grid,
+            Vector::new(sx, 1.0, sy),
+            HeightFieldFlags::FIX_INTERNAL_EDGES,
+        );
         let collider_pose = Pose::from_parts(
             Vector::new(origin_m[0] + sx * 0.5, origin_m[1] + sy * 0.5, 0.0),
             Rotation::from_rotation_x(std::f32::consts::FRAC_PI_2),

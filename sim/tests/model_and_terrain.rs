@@ -266,3 +266,55 @@ fn curriculum_terrain_gets_harder_with_level() {
         h(9)
     );
 }
+
+#[test]
+fn a_foot_sliding_over_flat_heightfield_ground_meets_no_edge_bumps() {
+    // A flat grid must behave as a plane: without parry's internal-edge fix a box sliding across
+    // the triangles' shared edges is kicked up and tilted (session 7: every flat-trained policy
+    // fell on the flat run-up of the evaluation strips and walked them once the fix was in).
+    let cfg = TerrainConfig {
+        kind: TerrainKind::EvalBars,
+        resolution_m: 0.05,
+        ..Default::default()
+    };
+    let (nx, ny) = (121, 61);
+    let t = Terrain::from_grid(&cfg, [-1.0, -1.5], nx, ny, vec![0.0; nx * ny], None);
+    let mut world = PhysicsWorld::new();
+    world.integration_parameters.dt = 0.001;
+    t.insert_into(&mut world);
+    // A foot-sized box, sliding diagonally (across both edge directions and the diagonals).
+    let half = rapier3d::math::Vector::new(0.11, 0.05, 0.02);
+    let body = world.bodies.insert(
+        RigidBodyBuilder::dynamic()
+            .translation(rapier3d::math::Vector::new(0.0, 0.0, half.z))
+            .linvel(rapier3d::math::Vector::new(1.5, 0.6, 0.0))
+            .build(),
+    );
+    let collider = ColliderBuilder::cuboid(half.x, half.y, half.z)
+        .density(500.0)
+        .friction(0.05)
+        .collision_groups(InteractionGroups::new(
+            keyest_sim::robot::ROBOT_GROUP,
+            keyest_sim::robot::TERRAIN_GROUP,
+            InteractionTestMode::And,
+        ))
+        .build();
+    let PhysicsWorld {
+        colliders, bodies, ..
+    } = &mut world;
+    colliders.insert_with_parent(collider, body, bodies);
+    let (mut max_vz, mut max_tilt_rate, mut travelled) = (0.0f32, 0.0f32, 0.0f32);
+    for _ in 0..1000 {
+        world.step();
+        let b = &world.bodies[body];
+        max_vz = max_vz.max(b.linvel().z.abs());
+        max_tilt_rate = max_tilt_rate.max(b.angvel().x.hypot(b.angvel().y));
+        travelled = b.translation().x.hypot(b.translation().y);
+    }
+    assert!(travelled > 0.5, "the box slid {travelled} m");
+    assert!(max_vz < 0.05, "vertical kick {max_vz} m/s on flat ground");
+    assert!(
+        max_tilt_rate < 0.5,
+        "tilt rate {max_tilt_rate} rad/s on flat ground"
+    );
+}
