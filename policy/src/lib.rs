@@ -15,7 +15,7 @@ pub mod variant;
 pub mod weights;
 
 pub use history::Histories;
-pub use inference::Policy;
+pub use inference::{Policy, SingleStepActor};
 pub use networks::{ActorCritic, NetworkConfig};
 pub use normalizer::RunningNorm;
 pub use variant::{Estimate, Variant};

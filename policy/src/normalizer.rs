@@ -68,14 +68,18 @@ impl RunningNorm {
         self.count = total;
     }
 
+    /// `1 / sqrt(var + ε)` per feature, as normalization multiplies by it.
+    pub fn inv_std(&self) -> Vec<f32> {
+        self.var
+            .iter()
+            .map(|v| (1.0 / (v + VAR_EPS).sqrt()) as f32)
+            .collect()
+    }
+
     /// Normalizes `rows` (flat, `n × dim`) in place.
     pub fn normalize_in_place(&self, rows: &mut [f32]) {
         let d = self.dim();
-        let inv: Vec<f32> = self
-            .var
-            .iter()
-            .map(|v| (1.0 / (v + VAR_EPS).sqrt()) as f32)
-            .collect();
+        let inv = self.inv_std();
         let mean: Vec<f32> = self.mean.iter().map(|&m| m as f32).collect();
         for r in rows.chunks_exact_mut(d) {
             for k in 0..d {

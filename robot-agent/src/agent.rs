@@ -5,7 +5,7 @@ use crate::stats::{percentiles, Percentiles};
 use anyhow::Result;
 use keyest_net::zenoh::{self, Wait};
 use keyest_net::NetConfig;
-use keyest_policy::{Histories, Policy, PolicyWeights, Variant};
+use keyest_policy::{Histories, PolicyWeights, SingleStepActor, Variant};
 use keyest_proto::observe::{
     actor_frame, command_block, observation, CommandSignal, Proprioception,
 };
@@ -163,10 +163,17 @@ impl Shared {
     }
 }
 
-/// A validated policy waiting to be swapped in.
+/// A validated policy waiting to be swapped in, already in the loop's single-step form.
 struct Ready {
-    policy: Policy,
+    actor: SingleStepActor,
     published_unix_ns: u64,
+}
+
+fn ready(w: &PolicyWeights, published_unix_ns: u64) -> Result<Ready, String> {
+    Ok(Ready {
+        actor: SingleStepActor::new(w).map_err(|e| e.to_string())?,
+        published_unix_ns,
+    })
 }
 
 fn validate(bytes: &[u8], want: Option<Variant>) -> Result<Ready, String> {
@@ -196,10 +203,7 @@ fn validate(bytes: &[u8], want: Option<Variant>) -> Result<Ready, String> {
             ));
         }
     }
-    Ok(Ready {
-        policy: Policy::new(w),
-        published_unix_ns: msg.published_unix_ns,
-    })
+    ready(&w, msg.published_unix_ns)
 }
 
 /// SCHED_FIFO for the calling thread (Linux); `Err` with the OS's reason otherwise.
@@ -296,7 +300,7 @@ pub fn run_with(
         .map_err(z)?;
     let validator_done = Arc::new(AtomicBool::new(false));
     // Replaced policies are freed here too, not on the loop's thread (megabytes to unmap).
-    let (retire, retired) = mpsc::channel::<Policy>();
+    let (retire, retired) = mpsc::channel::<SingleStepActor>();
     let validator = {
         let (ready, shared, done) = (ready.clone(), shared.clone(), validator_done.clone());
         let want = cfg.variant;
@@ -318,10 +322,8 @@ pub fn run_with(
     };
     if let Some(p) = &cfg.weights_file {
         let w = PolicyWeights::load(p, &candle_core::Device::Cpu, None)?;
-        *ready.lock().unwrap_or_else(|p| p.into_inner()) = Some(Ready {
-            policy: Policy::new(w),
-            published_unix_ns: unix_ns(),
-        });
+        let r = self::ready(&w, unix_ns()).map_err(anyhow::Error::msg)?;
+        *ready.lock().unwrap_or_else(|p| p.into_inner()) = Some(r);
     } else if let Ok(replies) = session
         .get(keys::weights_latest(&cfg.run))
         .timeout(Duration::from_secs(2))
@@ -402,7 +404,7 @@ pub fn run_with(
             ),
         }
     }
-    let mut policy: Option<Policy> = None;
+    let mut policy: Option<SingleStepActor> = None;
     let mut nan_latched = false;
     let mut prev_action = [0.0f32; NUM_JOINTS];
     let mut history: Option<Histories> = None;
@@ -424,8 +426,8 @@ pub fn run_with(
         if let Ok(mut slot) = ready.try_lock() {
             if let Some(r) = slot.take() {
                 swap_us = Some(unix_ns().saturating_sub(r.published_unix_ns) as f64 / 1e3);
-                let v = r.policy.weights.policy_version;
-                if let Some(old) = policy.replace(r.policy) {
+                let v = r.actor.policy_version;
+                if let Some(old) = policy.replace(r.actor) {
                     let _ = retire.send(old);
                 }
                 nan_latched = false;
@@ -440,7 +442,7 @@ pub fn run_with(
         let state = robot.read_state();
         let command = *cmd.lock().unwrap_or_else(|p| p.into_inner());
         let mut infer_us = None;
-        let (targets, damping, reason) = match (&state, &policy) {
+        let (targets, damping, reason) = match (&state, &mut policy) {
             (Err(e), _) => (None, true, format!("state: {e}")),
             (Ok(_), None) => (None, true, "no weights yet".to_string()),
             (Ok(_), Some(_)) if nan_latched => (None, true, "non-finite action".to_string()),
@@ -469,7 +471,7 @@ pub fn run_with(
                 }
                 let t0 = Instant::now();
                 let hist = history.as_ref().map(|h| h.as_slice()).unwrap_or(&[]);
-                let action = p.act_one(hist);
+                let action = p.act(hist);
                 infer_us = Some(t0.elapsed().as_secs_f64() * 1e6);
                 match action {
                     Ok(a) if a.iter().all(|x| x.is_finite()) => {
@@ -502,10 +504,7 @@ pub fn run_with(
             stamp_s: woke.duration_since(start).as_secs_f64(),
             joint_pos_target_rad: targets_rad,
             damping,
-            policy_version: policy
-                .as_ref()
-                .map(|p| p.weights.policy_version)
-                .unwrap_or(0),
+            policy_version: policy.as_ref().map(|p| p.policy_version).unwrap_or(0),
         };
         if let Err(e) = robot.send(&msg) {
             eprintln!("robot agent: send failed: {e}");

@@ -34,12 +34,6 @@ struct Args {
 }
 
 fn main() -> Result<()> {
-    // Inference on the loop's own (real-time) thread: candle's matrix products would otherwise
-    // fan out to rayon's pool at normal priority, where any load delays the tick. Set before
-    // any thread exists; an explicit setting wins.
-    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
-        std::env::set_var("RAYON_NUM_THREADS", "1");
-    }
     let a = Args::parse();
     let mut cfg = match &a.config {
         Some(p) => keyest_sim::config::read_toml::<AgentConfig>(p)?,
