@@ -30,6 +30,9 @@ pub struct WorkerConfig {
     pub sim_config: Option<PathBuf>,
     /// Overrides the simulator config's ground: flat or curriculum.
     pub terrain: Option<String>,
+    /// Threads of the worker's own pool (env steps and rollout inference; 0: one per core).
+    /// Roles sharing a machine each get their own pool, so none queues behind another's work.
+    pub threads: usize,
 }
 
 impl Default for WorkerConfig {
@@ -48,6 +51,7 @@ impl Default for WorkerConfig {
             seed: 1,
             sim_config: None,
             terrain: None,
+            threads: 0,
         }
     }
 }

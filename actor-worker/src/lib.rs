@@ -66,8 +66,17 @@ fn accept_weights(bytes: &[u8]) -> Result<(WeightsMessage, PolicyWeights), Strin
     Ok((msg, w))
 }
 
-/// Runs a worker until `stop`.
+/// Runs a worker until `stop`, on a thread pool of `cfg.threads`.
 pub fn run(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> {
+    let name = format!("{}-", cfg.worker_id);
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(cfg.threads)
+        .thread_name(move |i| format!("{name}{i}"))
+        .build()?
+        .install(|| work(cfg, stop))
+}
+
+fn work(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> {
     cfg.validate().map_err(anyhow::Error::msg)?;
     let sim = cfg.sim_config()?;
     let shared = EnvShared::wukong4(sim)?;

@@ -80,6 +80,12 @@ struct Up {
     /// Leave out the simulated robot agent (it follows the weights at 100 Hz).
     #[arg(long)]
     no_robot: bool,
+    /// Cores to train on (0: all this machine has). The learner's pool gets them all and each
+    /// worker an equal share: workers collect while the learner waits for their chunks, and
+    /// the learner trains while they wait for its weights. The robot agent runs on its own
+    /// loop thread, outside every pool.
+    #[arg(long, default_value_t = 0)]
+    threads: usize,
 }
 
 #[derive(Parser, Debug)]
@@ -99,6 +105,11 @@ struct Metrics {
 
 fn up(a: Up) -> Result<()> {
     let endpoint = format!("tcp/127.0.0.1:{}", a.port);
+    let cores = match a.threads {
+        0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        n => n,
+    };
+    let worker_threads = (cores / a.workers.max(1)).max(1);
     let mut train = match &a.train_config {
         Some(p) => TrainConfig::from_file(p)?,
         None => TrainConfig::preset(Preset::Cpu, a.variant),
@@ -116,6 +127,7 @@ fn up(a: Up) -> Result<()> {
         runs_dir: a.runs_dir.clone(),
         resume: a.resume,
         minutes: a.minutes,
+        threads: cores,
         ..Default::default()
     };
     let stop = AtomicBool::new(false);
@@ -134,6 +146,7 @@ fn up(a: Up) -> Result<()> {
                 seed: 1 + i as u64,
                 sim_config: a.sim_config.clone(),
                 terrain: Some(a.terrain.clone()),
+                threads: worker_threads,
                 ..Default::default()
             };
             let stop = &stop;

@@ -35,6 +35,9 @@ use std::time::{Duration, Instant};
 use zenoh::qos::CongestionControl;
 use zenoh::Wait;
 
+/// Metrics rows printed between two headers.
+const HEADER_EVERY: usize = 25;
+
 /// The service's settings (a TOML file, flags and `KEYEST_*` environment variables).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -56,6 +59,9 @@ pub struct ServiceConfig {
     pub queue_chunks: usize,
     /// Stop after this many minutes (0: no limit).
     pub minutes: f64,
+    /// Threads of the learner's own pool (PPO's matrix products; 0: one per core). Roles
+    /// sharing a machine each get their own pool, so none queues behind another's work.
+    pub threads: usize,
 }
 
 impl Default for ServiceConfig {
@@ -73,6 +79,7 @@ impl Default for ServiceConfig {
             policy_dt_s: 0.01,
             queue_chunks: 64,
             minutes: 0.0,
+            threads: 0,
         }
     }
 }
@@ -188,8 +195,17 @@ pub struct ServiceSummary {
     pub run_dir: PathBuf,
 }
 
-/// Runs the learner until `train.iterations`, the time budget, or `stop`.
+/// Runs the learner until `train.iterations`, the time budget, or `stop`, on a thread pool of
+/// `cfg.threads`.
 pub fn run(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(cfg.threads)
+        .thread_name(|i| format!("learner-{i}"))
+        .build()?
+        .install(|| serve(cfg, stop))
+}
+
+fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
     keyest_proto::keys::check_chunk("run name", &cfg.run).map_err(anyhow::Error::msg)?;
     cfg.train.validate()?;
     if cfg.train.randomization_curriculum.enabled || cfg.train.command_curriculum.enabled {
@@ -228,6 +244,7 @@ pub fn run(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
             ck_dir.display()
         );
     }
+    let first_iteration = iteration;
     // A resumed run starts on its checkpoint.
     let mut checkpointed_at = cfg.resume.then_some(iteration);
     let session_id = new_session_id();
@@ -529,6 +546,9 @@ pub fn run(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
         let t_ns = started.elapsed().as_nanos() as u64;
         recorder.write("/metrics", t_ns, &json)?;
         recorder.flush()?;
+        if (iteration - first_iteration - 1).is_multiple_of(HEADER_EVERY) {
+            println!("{}", IterationMetrics::header());
+        }
         println!("{}", m.row());
         let history_for_ck = {
             let mut l = live.lock().unwrap_or_else(|p| p.into_inner());
