@@ -12,7 +12,7 @@
 //! run is reproducible from its seed.
 
 use crate::variant::Variant;
-use candle_core::{DType, Device, Result, Tensor, Var};
+use candle_core::{CpuStorage, CustomOp1, DType, Device, Layout, Result, Shape, Tensor, Var};
 use keyest_proto::{command, frame, obs, privileged, NUM_JOINTS};
 use serde::{Deserialize, Serialize};
 
@@ -108,6 +108,45 @@ impl Linear {
         x.matmul(&self.weight.as_tensor().t()?)?
             .broadcast_add(self.bias.as_tensor())
     }
+
+    /// The same values for an input that takes no gradient (a network's own input), with a
+    /// backward pass that computes only the weight's gradient. candle's matrix-product
+    /// backward always computes both operands' gradients; for the encoder's first layer the
+    /// input's (mini-batch × 2450) costs as much as the weight's and is thrown away.
+    pub fn forward_input(&self, x: &Tensor) -> Result<Tensor> {
+        let w = self.weight.as_tensor();
+        if !x.device().is_cpu() || w.dtype() != DType::F32 {
+            return self.forward(x);
+        }
+        let value = x.matmul(&w.detach().t()?)?;
+        let weight_grad = w.apply_op1(WeightGradOnly {
+            input: x.detach(),
+            shape: value.shape().clone(),
+        })?;
+        (value + weight_grad)?.broadcast_add(self.bias.as_tensor())
+    }
+}
+
+/// Zero in the forward pass; carries `dW = dyᵀ · x` back to the weight it is applied to.
+/// Added to the detached product `x · Wᵀ`, it gives a layer whose backward skips `dx`.
+struct WeightGradOnly {
+    input: Tensor,
+    shape: Shape,
+}
+
+impl CustomOp1 for WeightGradOnly {
+    fn name(&self) -> &'static str {
+        "weight-grad-only"
+    }
+
+    fn cpu_fwd(&self, _: &CpuStorage, _: &Layout) -> Result<(CpuStorage, Shape)> {
+        let zeros = vec![0.0f32; self.shape.elem_count()];
+        Ok((CpuStorage::F32(zeros), self.shape.clone()))
+    }
+
+    fn bwd(&self, _weight: &Tensor, _res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
+        grad.t()?.matmul(&self.input).map(Some)
+    }
 }
 
 /// A multilayer perceptron with ELU between layers and a linear output.
@@ -139,9 +178,27 @@ impl Mlp {
     }
 
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.forward_with(x, Linear::forward)
+    }
+
+    /// [`Mlp::forward`] for an input that takes no gradient (observations, histories,
+    /// privileged state): the first layer's backward skips the input's gradient.
+    pub fn forward_input(&self, x: &Tensor) -> Result<Tensor> {
+        self.forward_with(x, Linear::forward_input)
+    }
+
+    fn forward_with(
+        &self,
+        x: &Tensor,
+        first: impl Fn(&Linear, &Tensor) -> Result<Tensor>,
+    ) -> Result<Tensor> {
         let mut h = x.clone();
         for (i, l) in self.layers.iter().enumerate() {
-            h = l.forward(&h)?;
+            h = if i == 0 {
+                first(l, &h)?
+            } else {
+                l.forward(&h)?
+            };
             if i + 1 < self.layers.len() {
                 h = h.elu(1.0)?;
             }
@@ -310,7 +367,7 @@ impl ActorCritic {
 
     /// Encoder over normalized histories `[B, 2450]`.
     pub fn encode(&self, history: &Tensor) -> Result<Encoding> {
-        let out = self.encoder.forward(history)?;
+        let out = self.encoder.forward_input(history)?;
         let est = self.variant.estimate_dim();
         let lat = self.latent_dim();
         Ok(Encoding {
@@ -362,7 +419,7 @@ impl ActorCritic {
     /// Values from the current frame `[B, 49]` and normalized privileged state `[B, 103]`.
     pub fn value(&self, current: &Tensor, privileged: &Tensor) -> Result<Tensor> {
         self.critic
-            .forward(&Tensor::cat(&[current, privileged], 1)?)?
+            .forward_input(&Tensor::cat(&[current, privileged], 1)?)?
             .squeeze(1)
     }
 

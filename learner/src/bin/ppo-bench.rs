@@ -14,11 +14,19 @@ use std::time::Instant;
 
 fn main() -> Result<()> {
     let cuda = std::env::args().any(|a| a == "--cuda");
+    // `ppo-bench cpu` or `ppo-bench paper` runs one preset; both by default.
+    let only: Vec<String> = std::env::args()
+        .skip(1)
+        .filter(|a| !a.starts_with("--"))
+        .collect();
     let device = keyest_learner::ppo::device(cuda)?;
     for (name, preset, batch) in [
         ("cpu", Preset::Cpu, 768usize),
         ("paper", Preset::Paper, 4096),
     ] {
+        if !only.is_empty() && !only.iter().any(|o| o == name) {
+            continue;
+        }
         let cfg = TrainConfig::preset(preset, Variant::Key2);
         let mut ppo_cfg = cfg.ppo.clone();
         ppo_cfg.learning_epochs = 1;
@@ -44,11 +52,15 @@ fn main() -> Result<()> {
         let model = ActorCritic::new(Variant::Key2, cfg.network.clone(), 0, &device)?;
         let params = model.num_parameters();
         let mut ppo = Ppo::new(model, ppo_cfg)?;
-        // Warm-up pass, then the timed one.
+        // Warm-up pass, then the timed ones (best of `repeats`).
         ppo.update(&rollout, &mut rng.clone())?;
-        let t0 = Instant::now();
-        ppo.update(&rollout, &mut rng.clone())?;
-        let secs = t0.elapsed().as_secs_f64();
+        let repeats = if name == "cpu" { 5 } else { 1 };
+        let mut secs = f64::INFINITY;
+        for _ in 0..repeats {
+            let t0 = Instant::now();
+            ppo.update(&rollout, &mut rng.clone())?;
+            secs = secs.min(t0.elapsed().as_secs_f64());
+        }
         println!(
             "{{\"engine\":\"keyest-candle\",\"preset\":\"{name}\",\"device\":\"{}\",\"parameters\":{params},\"batch\":{batch},\"steps\":3,\"seconds_per_step\":{:.4},\"samples_per_s\":{:.0}}}",
             if cuda { "cuda" } else { "cpu" },
