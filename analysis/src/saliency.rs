@@ -230,8 +230,8 @@ pub struct SaliencyReport {
     /// From the paper's zero baseline.
     pub importance: Importance,
     /// From the nominal standing state: zero everywhere except the base-height estimate, which
-    /// starts at the standing height (its zero is 0.7 m × scale 30 away from anything the
-    /// robot sees, so a zero baseline credits it with its offset).
+    /// starts at the standing height (the field is centred on the target height, so for a
+    /// robot standing at its target this baseline is the zero baseline).
     #[serde(default)]
     pub importance_nominal: Option<Importance>,
 }
@@ -245,7 +245,7 @@ pub fn nominal_baseline(weights: &PolicyWeights, standing_height_m: f32) -> Vec<
     let f = keyest_policy::Estimate::BaseHeight.field();
     if let Some(g) = groups.iter().find(|g| g.name == f.name) {
         for v in &mut b[g.range.clone()] {
-            *v = standing_height_m * f.scale;
+            *v = (standing_height_m - keyest_proto::privileged::BASE_HEIGHT_REFERENCE_M) * f.scale;
         }
     }
     b

@@ -149,20 +149,21 @@ fn nominal_baseline_puts_the_standing_height_on_the_base_height_estimate_only() 
     };
     let full = weights(Variant::FullEst);
     let groups = policy_groups(&full);
-    let b = nominal_baseline(&full, 0.71);
+    // A robot standing 6 cm under the reference height the field is centred on.
+    let b = nominal_baseline(&full, 0.65);
     assert_eq!(b.len(), groups.last().unwrap().range.end);
     let height = groups.iter().find(|g| g.name == "base_height").unwrap();
     let scale = keyest_policy::Estimate::BaseHeight.field().scale;
     for (i, v) in b.iter().enumerate() {
         let want = if height.range.contains(&i) {
-            0.71 * scale
+            (0.65 - privileged::BASE_HEIGHT_REFERENCE_M) * scale
         } else {
             0.0
         };
         assert!((v - want).abs() < 1e-6, "element {i}: {v}");
     }
     // Key2 estimates no base height: its nominal baseline is the zero one.
-    assert!(nominal_baseline(&weights(Variant::Key2), 0.71)
+    assert!(nominal_baseline(&weights(Variant::Key2), 0.65)
         .iter()
         .all(|v| *v == 0.0));
 }

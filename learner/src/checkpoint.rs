@@ -3,8 +3,8 @@
 //! A checkpoint is a directory `iter-NNNNNN/` with `policy.safetensors` (the weights file:
 //! networks and normalizers), `optimizer.safetensors` (Adam's moments by parameter name) and
 //! `state.json` (iteration, learning rate, Adam step, terrain levels, randomization and command
-//! curricula,
-//! seed, metrics history).
+//! curricula, seed, and the metrics of the last [`STATE_METRICS`] iterations: the whole history
+//! is the run's `metrics.jsonl`, and a checkpoint stays a few hundred kB at any iteration).
 //! It is written under a temporary name and renamed into place, then `latest` (a one-line file)
 //! is replaced atomically; a reader sees a whole checkpoint or none.
 
@@ -48,10 +48,13 @@ struct State {
     #[serde(default)]
     commands: CommandCurriculum,
     seed: u64,
+    #[serde(default)]
     metrics: Vec<IterationMetrics>,
 }
 
 const STATE_VERSION: u32 = 1;
+/// Iterations of metrics a checkpoint's state keeps.
+pub const STATE_METRICS: usize = 10;
 
 /// A checkpoint in memory.
 #[derive(Debug, Clone)]
@@ -124,7 +127,7 @@ pub fn save(dir: &Path, ck: &Checkpoint) -> Result<PathBuf, CheckpointError> {
         randomization: ck.randomization.clone(),
         commands: ck.commands.clone(),
         seed: ck.seed,
-        metrics: ck.metrics.clone(),
+        metrics: ck.metrics[ck.metrics.len().saturating_sub(STATE_METRICS)..].to_vec(),
     };
     let json = serde_json::to_vec_pretty(&state).map_err(|e| CheckpointError::Invalid {
         path: tmp.display().to_string(),
@@ -158,11 +161,17 @@ impl Checkpoint {
             path: path.display().to_string(),
             what,
         };
-        let weights = PolicyWeights::load(
-            &path.join("policy.safetensors"),
-            device,
-            Some((variant, network)),
-        )?;
+        let policy_path = path.join("policy.safetensors");
+        let policy_bytes = std::fs::read(&policy_path).map_err(io(&policy_path))?;
+        let weights = PolicyWeights::from_bytes(&policy_bytes, device, Some((variant, network)))?;
+        if !keyest_policy::weights::has_centred_base_height(&policy_bytes) {
+            return Err(invalid(
+                "policy.safetensors predates the centred base-height field (its critic \
+                 statistics would be 21 network units off): run \
+                 `python tools/center_base_height.py` on it first"
+                    .into(),
+            ));
+        }
         let st_path = path.join("state.json");
         let st_bytes = std::fs::read(&st_path).map_err(io(&st_path))?;
         let state: State =

@@ -179,6 +179,21 @@ fn a_resumed_run_continues_exactly_like_an_uninterrupted_one() {
         e.to_string().contains("truncated") || e.to_string().contains("safetensors"),
         "{e}"
     );
+    // A policy file from before the base-height field was centred: the same file less its
+    // metadata key is refused, naming the migration.
+    let st = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).unwrap();
+    let mut meta = header.metadata().clone().unwrap();
+    assert!(meta
+        .remove(keyest_policy::weights::BASE_HEIGHT_REFERENCE_KEY)
+        .is_some());
+    let old = safetensors::serialize(st.tensors(), Some(meta)).unwrap();
+    std::fs::write(&p, &old).unwrap();
+    let (env, dt) = sim_env(4, 1);
+    let e = Runner::resume(cfg.clone(), env, &Device::Cpu, dt, &dir.join("checkpoints"))
+        .err()
+        .expect("refused");
+    assert!(e.to_string().contains("center_base_height.py"), "{e}");
     std::fs::write(&p, &bytes).unwrap();
     // A checkpoint of another variant.
     let (env, dt) = sim_env(4, 1);

@@ -1,7 +1,9 @@
 //! The weights file: safetensors, with metadata that says what the tensors are.
 //!
 //! Metadata keys: `format` = "keyest-policy", `format_version`, `variant`, `network` (the layer
-//! sizes as JSON), `policy_version`, `normalizer_clip`. Tensors: every parameter by its
+//! sizes as JSON), `policy_version`, `normalizer_clip`, `base_height_reference_m` (the height
+//! the privileged base-height field is centred on; files from before it was centred lack the
+//! key and act the same, but cannot resume training: `tools/center_base_height.py`). Tensors: every parameter by its
 //! [`ActorCritic::named_parameters`] name (f32) and the normalizers' statistics
 //! (`normalizer.frame.{mean,var,count}`, `normalizer.privileged.*`, f64). Python's
 //! `safetensors` reads it as plain tensors. Loading checks all of it and names what does not
@@ -17,6 +19,17 @@ use std::path::Path;
 
 pub const FORMAT: &str = "keyest-policy";
 pub const FORMAT_VERSION: u32 = 1;
+/// Metadata key of the base-height field's centre (`keyest_proto::privileged`).
+pub const BASE_HEIGHT_REFERENCE_KEY: &str = "base_height_reference_m";
+
+/// Does a weights file say it was trained on the centred base-height field?
+pub fn has_centred_base_height(bytes: &[u8]) -> bool {
+    safetensors::SafeTensors::read_metadata(bytes).is_ok_and(|(_, h)| {
+        h.metadata()
+            .as_ref()
+            .is_some_and(|m| m.contains_key(BASE_HEIGHT_REFERENCE_KEY))
+    })
+}
 
 /// A weights file that cannot be used, and why.
 #[derive(Debug, thiserror::Error)]
@@ -99,6 +112,10 @@ impl PolicyWeights {
             ("network", network),
             ("policy_version", self.policy_version.to_string()),
             ("normalizer_clip", self.frame_norm.clip.to_string()),
+            (
+                BASE_HEIGHT_REFERENCE_KEY,
+                privileged::BASE_HEIGHT_REFERENCE_M.to_string(),
+            ),
         ]
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
@@ -144,6 +161,14 @@ impl PolicyWeights {
         let clip: f32 = get("normalizer_clip")?
             .parse()
             .map_err(|_| WeightsError::Metadata("normalizer_clip is not a number".into()))?;
+        if let Some(r) = meta.get(BASE_HEIGHT_REFERENCE_KEY) {
+            if r.parse::<f32>().ok() != Some(privileged::BASE_HEIGHT_REFERENCE_M) {
+                return Err(WeightsError::Metadata(format!(
+                    "{BASE_HEIGHT_REFERENCE_KEY} is {r:?}; this build centres the base height on {} m",
+                    privileged::BASE_HEIGHT_REFERENCE_M
+                )));
+            }
+        }
         if let Some((v, n)) = expect {
             if v != variant {
                 return Err(WeightsError::VariantMismatch {

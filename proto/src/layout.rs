@@ -139,8 +139,12 @@ pub mod privileged {
     use super::*;
     /// Base linear velocity in the base frame, m/s.
     pub const BASE_LIN_VEL: usize = 0;
-    /// Base height above the terrain under it, m.
+    /// Base height above the terrain under it, less [`BASE_HEIGHT_REFERENCE_M`], m.
     pub const BASE_HEIGHT: usize = 1;
+    /// The base height the field is centred on: the robot's base height target (0.71 m,
+    /// docs/robot.md). Uncentred, the estimate would enter the backbone at about 0.7 × 30 = 21
+    /// network units, far from every other input and from a zero saliency baseline.
+    pub const BASE_HEIGHT_REFERENCE_M: f32 = 0.71;
     /// Terrain height at 3×3 points (0.1 m spacing) under each foot, relative to the foot
     /// sole, m; right foot first, rows along the foot's x.
     pub const FOOT_HEIGHTMAP: usize = 2;

@@ -169,7 +169,8 @@ pub struct TerrainConfig {
     pub resolution_m: f32,
     /// Flat border around the grid, m.
     pub border_m: f32,
-    /// Slope at the top level, rad.
+    /// Slope at the top level, rad. The evaluation's slope is 25° (0.436 rad); the top
+    /// levels go past it (0.5 rad, 28.6°) so the curriculum trains what is judged.
     pub max_slope_rad: f32,
     /// Step height at the top level, m.
     pub max_step_height_m: f32,
@@ -252,7 +253,10 @@ pub struct RewardConfig {
     pub orientation: GaussianTerm,
     /// r_h = G(0.2, 0.02)(|h* − h|), base height.
     pub base_height: GaussianTerm,
-    /// r_eVel = C(0.1, 1, 8)(Σ Q_v·V), foot speed in stance, m/s.
+    /// r_eVel = C(0.1, 1, 0.08)(Σ Q_v·V), foot speed in stance, m/s. The paper prints
+    /// σ = 8 without a unit; on m/s that kernel is flat over every speed a foot reaches
+    /// (C ≥ 0.098 up to 1 m/s), so σ is read as 8 cm/s: a stance foot slipping at 8 cm/s
+    /// earns half the term.
     pub gait_foot_vel: CauchyTerm,
     /// r_eFrc = C(0.1, 1, 8)(Σ Q_f·F), foot force in swing, N.
     pub gait_foot_force: CauchyTerm,
@@ -347,7 +351,7 @@ impl Default for TerrainConfig {
             max_init_level: 3,
             resolution_m: 0.05,
             border_m: 4.0,
-            max_slope_rad: 0.4,
+            max_slope_rad: 0.5,
             max_step_height_m: 0.15,
             step_width_m: 0.3,
             max_roughness_m: 0.05,
@@ -401,7 +405,7 @@ impl Default for RewardConfig {
             ang_vel: g(0.1, 0.02),
             orientation: g(0.1, 0.0025),
             base_height: g(0.2, 0.02),
-            gait_foot_vel: c(0.1, 1, 8.0),
+            gait_foot_vel: c(0.1, 1, 0.08),
             gait_foot_force: c(0.1, 1, 8.0),
             impact: c(0.1, 3, 0.2),
             torque_smoothness: c(0.1, 2, 160.0),

@@ -356,10 +356,11 @@ impl Env {
             self.sample([-c, c]),
             self.sample([-c, c]),
         );
-        let latency = [
-            (s * r.latency_steps[0] as f32).round() as usize,
-            (s * r.latency_steps[1] as f32).round() as usize,
-        ];
+        // Latency is a whole number of policy steps, so shrinking its range would round it away
+        // below scale 0.25: instead an episode draws from the full range with probability
+        // `s` (else the shortest latency), and any scale above 0 meets every latency.
+        let [lat_lo, lat_hi] = r.latency_steps;
+        let full_range_latency = self.rng.gen::<f32>() < s;
         EpisodeParams {
             robot: RobotParams {
                 base_com_offset_m: com,
@@ -369,7 +370,11 @@ impl Env {
                 kp_factor: self.sample(about(r.kp_factor, nominal.kp_factor)),
                 kd_factor: self.sample(about(r.kd_factor, nominal.kd_factor)),
             },
-            latency_steps: self.rng.gen_range(latency[0]..=latency[1]),
+            latency_steps: if full_range_latency {
+                self.rng.gen_range(lat_lo..=lat_hi)
+            } else {
+                lat_lo
+            },
         }
     }
 
@@ -816,7 +821,8 @@ impl Env {
         }
         let base = pose.translation;
         self.privileged[p[privileged::BASE_HEIGHT].offset] =
-            (base.z - terrain.height_at(base.x, base.y)) * p[privileged::BASE_HEIGHT].scale;
+            (base.z - terrain.height_at(base.x, base.y) - privileged::BASE_HEIGHT_REFERENCE_M)
+                * p[privileged::BASE_HEIGHT].scale;
         let yaw = Rotation::from_rotation_z(yaw_of(pose.rotation));
         let s = privileged::GRID_SPACING_M;
         let fg = privileged::FOOT_GRID as i32;

@@ -159,7 +159,7 @@ fn randomization_scale_shrinks_every_range_about_the_nominal_robot() {
     let pay = half(r.payload_kg, 0.0);
     let fr = half(r.friction, 1.0);
     let (mut lo_pay, mut hi_pay, mut max_com) = (f32::MAX, f32::MIN, 0.0f32);
-    let mut max_latency = 0;
+    let mut latency_count = [0usize; 3];
     for _ in 0..200 {
         env.reset().expect("reset");
         let p = *env.params();
@@ -167,20 +167,35 @@ fn randomization_scale_shrinks_every_range_about_the_nominal_robot() {
         assert!(inside(p.robot.payload_kg, pay), "{}", p.robot.payload_kg);
         assert!(inside(p.robot.friction, fr), "{}", p.robot.friction);
         assert!(inside(p.robot.kp_factor, half(r.kp_factor, 1.0)));
-        assert!(p.latency_steps <= 1);
+        assert!(p.latency_steps <= 2);
+        latency_count[p.latency_steps] += 1;
         for a in 0..3 {
             max_com = max_com.max(p.robot.base_com_offset_m[a].abs());
         }
         lo_pay = lo_pay.min(p.robot.payload_kg);
         hi_pay = hi_pay.max(p.robot.payload_kg);
-        max_latency = max_latency.max(p.latency_steps);
     }
     assert!(
         max_com <= 0.5 * r.base_com_offset_m + 1e-6 && max_com > 0.06,
         "{max_com}"
     );
     assert!(lo_pay < -0.5 && hi_pay > 5.0, "payload {lo_pay}..{hi_pay}");
-    assert_eq!(max_latency, 1);
+    // Latency is not shrunk (rounding would remove it): half the episodes draw from the full
+    // 0..=2 steps, the rest have none, so 0 is the most common and 2 still occurs.
+    let [l0, l1, l2] = latency_count;
+    assert!(l1 > 10 && l2 > 10 && l0 > l1 + l2 / 2, "{latency_count:?}");
+    // Even at a tenth of the ranges some episodes run with latency.
+    env.set_randomization_scale(0.1);
+    let delayed = (0..200)
+        .filter(|_| {
+            env.reset().expect("reset");
+            env.params().latency_steps > 0
+        })
+        .count();
+    assert!(
+        (3..=40).contains(&delayed),
+        "{delayed} of 200 delayed at scale 0.1"
+    );
     // A NaN scale is refused in favour of the full ranges, and the scale clamps to [0, 1].
     env.set_randomization_scale(f32::NAN);
     assert_eq!(env.randomization_scale(), 1.0);

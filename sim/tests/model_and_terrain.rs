@@ -221,7 +221,9 @@ fn flat_ground_heightmaps_read_the_base_height() {
     let _ = env.step(&[0.0; 12]).expect("step");
     let p = env.privileged();
     let f = &privileged::FIELDS;
-    let h = p[f[privileged::BASE_HEIGHT].offset] / f[privileged::BASE_HEIGHT].scale;
+    // The field is centred on the reference height.
+    let h = p[f[privileged::BASE_HEIGHT].offset] / f[privileged::BASE_HEIGHT].scale
+        + privileged::BASE_HEIGHT_REFERENCE_M;
     assert!((h - env.base_state().0.translation.z).abs() < 1e-5);
     for v in &p[f[privileged::BASE_HEIGHTMAP].range()] {
         assert!((v - h).abs() < 1e-5, "base heightmap {v} vs height {h}");
