@@ -25,6 +25,9 @@ pub struct Collector {
     steps: usize,
     /// Samples per second of the last chunk (simulation and inference).
     pub last_samples_per_s: f64,
+    /// Wall time of the last chunk, and the part of it spent in batched inference, s.
+    pub last_chunk_s: f64,
+    pub last_inference_s: f64,
 }
 
 impl Collector {
@@ -47,6 +50,8 @@ impl Collector {
             sequence: 0,
             steps: cfg.steps_per_chunk,
             last_samples_per_s: 0.0,
+            last_chunk_s: 0.0,
+            last_inference_s: 0.0,
         }
     }
 
@@ -84,8 +89,11 @@ impl Collector {
         let mut truncated = Vec::with_capacity(t_len * n);
         let mut episodes = Vec::new();
         let mut z = [0.0f32; NUM_JOINTS];
+        let mut inference_s = 0.0;
         for _ in 0..t_len {
+            let t_infer = Instant::now();
             let means = policy.act_mean_batch(self.histories.as_slice())?;
+            inference_s += t_infer.elapsed().as_secs_f64();
             let mut step_actions = vec![0.0f32; n * NUM_JOINTS];
             for e in 0..n {
                 for k in 0..NUM_JOINTS {
@@ -117,7 +125,9 @@ impl Collector {
             }
             self.privileged_now = s.privileged;
         }
-        self.last_samples_per_s = (n * t_len) as f64 / started.elapsed().as_secs_f64().max(1e-9);
+        self.last_chunk_s = started.elapsed().as_secs_f64();
+        self.last_inference_s = inference_s;
+        self.last_samples_per_s = (n * t_len) as f64 / self.last_chunk_s.max(1e-9);
         let chunk = TrajectoryChunk {
             worker_id: worker_id.to_string(),
             sequence: self.sequence,

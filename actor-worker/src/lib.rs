@@ -43,6 +43,17 @@ pub struct WorkerCounters {
     pub samples_published: AtomicU64,
     pub weights_swapped: AtomicU64,
     pub weights_refused: AtomicU64,
+    /// Time spent collecting chunks, and the part of it in batched inference, µs.
+    pub collect_us: AtomicU64,
+    pub inference_us: AtomicU64,
+}
+
+impl WorkerCounters {
+    /// The share of collection time spent in the policy's batched inference.
+    pub fn inference_share(&self) -> f64 {
+        self.inference_us.load(Ordering::Relaxed) as f64
+            / (self.collect_us.load(Ordering::Relaxed) as f64).max(1.0)
+    }
 }
 
 /// Checks a weights message fully (hash by the decoder, then the file's own metadata, shapes
@@ -223,6 +234,13 @@ fn work(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> {
         let samples = chunk.samples() as u64;
         traj_pub.put(chunk.encode()).wait().map_err(z)?;
         counters.chunks_published.fetch_add(1, Ordering::Relaxed);
+        let us = |s: f64| (s * 1e6) as u64;
+        counters
+            .collect_us
+            .fetch_add(us(collector.last_chunk_s), Ordering::Relaxed);
+        counters
+            .inference_us
+            .fetch_add(us(collector.last_inference_s), Ordering::Relaxed);
         chunks_this_version += 1;
         counters
             .samples_published
@@ -236,6 +254,7 @@ fn work(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> {
             "weights_swapped": counters.weights_swapped.load(Ordering::Relaxed),
             "weights_refused": counters.weights_refused.load(Ordering::Relaxed),
             "collection_samples_per_s": collector.last_samples_per_s,
+            "inference_share": counters.inference_share(),
         });
         let _ = status_pub.put(status.to_string()).wait();
     }

@@ -168,9 +168,14 @@ fn up(a: Up) -> Result<()> {
         });
         let result = service::run(cfg, &stop);
         stop.store(true, Ordering::Relaxed);
-        for h in handles {
+        for (i, h) in handles.into_iter().enumerate() {
             match h.join() {
-                Ok(Ok(_)) => {}
+                Ok(Ok(c)) => println!(
+                    "worker-{i}: {} chunks, {} samples; batched inference {:.1} % of collection",
+                    c.chunks_published.load(Ordering::Relaxed),
+                    c.samples_published.load(Ordering::Relaxed),
+                    100.0 * c.inference_share()
+                ),
                 Ok(Err(e)) => eprintln!("worker failed: {e:#}"),
                 Err(_) => eprintln!("worker panicked"),
             }
