@@ -133,7 +133,7 @@ pub struct TrainConfig {
     pub iterations: usize,
     /// Checkpoint every this many iterations (episodes are cut there too, so a resumed run
     /// continues exactly as an uninterrupted one). Presets: 100, i.e. 48 s of simulated time
-    /// at 48 steps, over twice the 20 s episode (see `episode_cut_warning`; session 1-4's 25
+    /// at 48 steps, over twice the 20 s episode (see `episode_cut_warning`; the earlier runs' 25
     /// cut every episode at 12 s, before any could time out).
     pub checkpoint_every: usize,
     /// Widen the domain randomization as episodes lengthen (off: the paper's full ranges).

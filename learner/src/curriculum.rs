@@ -13,7 +13,7 @@
 //!
 //! The command curriculum (legged_gym's idea, our criterion): a policy that stands gets almost
 //! nothing from the tracking kernel when the commands span −1…1.5 m/s, so it learns to stand
-//! and lean (docs/learning.md, session 4). The command ranges start at `initial_scale` of the
+//! and lean (docs/learning.md, the critic-rate runs). The command ranges start at `initial_scale` of the
 //! configured ranges (0: every command is "stand", the gait signal still asks for steps) and
 //! widen by `step` once the last `min_episodes` episodes at the current scale both last
 //! `raise_at_episode_s` and track with an RMS velocity error under `raise_below_rms_error_m_s`.
@@ -56,7 +56,7 @@ pub struct RandomizationCurriculumConfig {
     /// raised (one per env of the CPU preset, so one lucky env cannot raise it).
     pub min_episodes: usize,
     /// Hold the scale until the command curriculum has reached the full command ranges, and
-    /// count only episodes under them (session 5: raised on episode length alone, the
+    /// count only episodes under them (the command-curriculum runs: raised on episode length alone, the
     /// randomization outran the commands, which stalled at 0.4 while each randomization step
     /// cost episode length).
     pub wait_for_full_commands: bool,

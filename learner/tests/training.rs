@@ -351,7 +351,7 @@ fn checkpoints_that_cut_episodes_before_their_time_out_are_flagged() {
     // The preset: 100 × 48 steps × 10 ms = 48 s between cuts, over twice a 20 s episode.
     assert!((cfg.episode_cut_interval_s(0.01) - 48.0).abs() < 1e-9);
     assert_eq!(cfg.episode_cut_warning(0.01, 20.0), None);
-    // Sessions 1-4: every 25 iterations = 12 s, shorter than the episode itself.
+    // the earlier runs: every 25 iterations = 12 s, shorter than the episode itself.
     cfg.checkpoint_every = 25;
     let w = cfg.episode_cut_warning(0.01, 20.0).expect("flagged");
     assert!(w.contains("12.0 s") && w.contains("at least 84"), "{w}");

@@ -1,5 +1,5 @@
 //! How long ankle-pitch feedback holds the nominal robot at 1×, 2× and 3× FACTS.md's PD gains
-//! (docs/learning.md, session 4): `cargo run --release -p keyest-sim --example stand_gains`.
+//! (docs/learning.md, the critic-rate runs): `cargo run --release -p keyest-sim --example stand_gains`.
 //!
 //! No randomization, no noise, flat ground, 10 s at most. The feedback is the stand-in's
 //! (`Ankle_Y target += kp·pitch + kd·pitch rate`), with (0, 0) the pure PD stand.

@@ -272,7 +272,7 @@ fn curriculum_terrain_gets_harder_with_level() {
 #[test]
 fn a_foot_sliding_over_flat_heightfield_ground_meets_no_edge_bumps() {
     // A flat grid must behave as a plane: without parry's internal-edge fix a box sliding across
-    // the triangles' shared edges is kicked up and tilted (session 7: every flat-trained policy
+    // the triangles' shared edges is kicked up and tilted (the full-command runs: every flat-trained policy
     // fell on the flat run-up of the evaluation strips and walked them once the fix was in).
     let cfg = TerrainConfig {
         kind: TerrainKind::EvalBars,

@@ -1,6 +1,6 @@
 //! `keyest-sim`: run simulated Wukong-IV episodes and print what happened.
 //!
-//! The main job of this stage of keyest: it loads the model, builds the terrain, runs
+//! The simulator on its own: it loads the model, builds the terrain, runs
 //! episodes with a stand-in controller (ankle-pitch feedback, or zero actions), prints each
 //! episode's length, end reason, return and per-term rewards, and can record MCAP.
 
