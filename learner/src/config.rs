@@ -225,6 +225,9 @@ impl TrainConfig {
                 why: why.into(),
             })
         };
+        if let Err(why) = self.network.validate() {
+            return bad("network", format!("{:?}", self.network), &why);
+        }
         let p = &self.ppo;
         if p.num_envs == 0 {
             return bad("ppo.num_envs", p.num_envs.to_string(), "must be ≥ 1");

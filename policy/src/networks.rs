@@ -60,6 +60,71 @@ impl NetworkConfig {
     }
 }
 
+/// Widest hidden layer a weights file may ask for (the paper's widest is 2048).
+pub const MAX_LAYER_WIDTH: usize = 16_384;
+/// Most hidden layers per network a weights file may ask for.
+pub const MAX_HIDDEN_LAYERS: usize = 8;
+/// Largest latent a weights file may ask for (the lab configuration's is 16).
+pub const MAX_LATENT_DIM: usize = 1024;
+
+impl NetworkConfig {
+    /// Checks sizes a file or a config could set to anything, naming the field.
+    pub fn validate(&self) -> std::result::Result<(), String> {
+        for (name, hidden) in [
+            ("encoder_hidden", &self.encoder_hidden),
+            ("decoder_hidden", &self.decoder_hidden),
+            ("backbone_hidden", &self.backbone_hidden),
+            ("critic_hidden", &self.critic_hidden),
+        ] {
+            if hidden.len() > MAX_HIDDEN_LAYERS {
+                return Err(format!(
+                    "{name} has {} layers, at most {MAX_HIDDEN_LAYERS}",
+                    hidden.len()
+                ));
+            }
+            if let Some(w) = hidden.iter().find(|&&w| w == 0 || w > MAX_LAYER_WIDTH) {
+                return Err(format!("{name} has a layer of {w}, not in 1..={MAX_LAYER_WIDTH}"));
+            }
+        }
+        if self.latent_dim == 0 || self.latent_dim > MAX_LATENT_DIM {
+            return Err(format!(
+                "latent_dim = {} must be in 1..={MAX_LATENT_DIM}",
+                self.latent_dim
+            ));
+        }
+        if !(self.init_action_std.is_finite() && self.init_action_std > 0.0) {
+            return Err(format!(
+                "init_action_std = {} must be finite and > 0",
+                self.init_action_std
+            ));
+        }
+        Ok(())
+    }
+
+    /// Scalar parameters of the networks of `variant` (as [`ActorCritic::num_parameters`]),
+    /// computed from the sizes alone, without allocating.
+    pub fn num_parameters(&self, variant: Variant) -> usize {
+        let mlp = |inp: usize, hidden: &[usize], out: usize| {
+            let mut sizes = vec![inp];
+            sizes.extend_from_slice(hidden);
+            sizes.push(out);
+            sizes.windows(2).map(|w| w[0] * w[1] + w[1]).sum::<usize>()
+        };
+        let est = variant.estimate_dim();
+        let lat = if variant.has_latent() { self.latent_dim } else { 0 };
+        let decoder = if variant.has_latent() {
+            mlp(lat + est, &self.decoder_hidden, obs::DIM)
+        } else {
+            0
+        };
+        mlp(HISTORY_DIM, &self.encoder_hidden, est + 2 * lat)
+            + decoder
+            + mlp(CURRENT_DIM + lat + est, &self.backbone_hidden, NUM_JOINTS)
+            + mlp(CURRENT_DIM + privileged::DIM, &self.critic_hidden, 1)
+            + NUM_JOINTS
+    }
+}
+
 /// Name prefixes of the parameters by network (the learner may give each its own rate).
 pub const ENCODER_PREFIX: &str = "encoder";
 pub const DECODER_PREFIX: &str = "decoder";
@@ -453,6 +518,20 @@ mod tests {
             assert_eq!(enc.latent_mean.is_some(), v.has_latent());
             assert_eq!(ac.decoder.is_some(), v.has_latent());
         }
+    }
+
+    #[test]
+    fn parameter_counts_from_sizes_match_the_built_networks() {
+        for v in Variant::ALL {
+            for c in [NetworkConfig::cpu(), NetworkConfig::paper()] {
+                let ac = ActorCritic::zeroed(v, c.clone(), &Device::Cpu).unwrap();
+                assert_eq!(c.num_parameters(v), ac.num_parameters(), "{v}");
+                assert!(c.validate().is_ok());
+            }
+        }
+        let mut wide = NetworkConfig::cpu();
+        wide.encoder_hidden = vec![1 << 30];
+        assert!(wide.validate().unwrap_err().contains("encoder_hidden"));
     }
 
     #[test]

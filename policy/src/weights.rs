@@ -161,6 +161,24 @@ impl PolicyWeights {
         let clip: f32 = get("normalizer_clip")?
             .parse()
             .map_err(|_| WeightsError::Metadata("normalizer_clip is not a number".into()))?;
+        // `f32::clamp` panics on a NaN or negative bound: the clip is checked here, once.
+        if !(clip.is_finite() && clip > 0.0) {
+            return Err(WeightsError::Metadata(format!(
+                "normalizer_clip = {clip} must be finite and > 0"
+            )));
+        }
+        // Layer sizes come from the file: bound them before anything is allocated, and a file
+        // must hold four bytes for every parameter its metadata announces.
+        network
+            .validate()
+            .map_err(|e| WeightsError::Metadata(format!("network: {e}")))?;
+        let announced = network.num_parameters(variant);
+        if announced.saturating_mul(4) > bytes.len() {
+            return Err(WeightsError::Metadata(format!(
+                "network metadata announces {announced} parameters but the file has only {} bytes",
+                bytes.len()
+            )));
+        }
         if let Some(r) = meta.get(BASE_HEIGHT_REFERENCE_KEY) {
             if r.parse::<f32>().ok() != Some(privileged::BASE_HEIGHT_REFERENCE_M) {
                 return Err(WeightsError::Metadata(format!(
@@ -236,6 +254,13 @@ impl PolicyWeights {
                     return Err(WeightsError::Tensor {
                         name,
                         what: format!("expected {len} finite values, got {}", v.len()),
+                    });
+                }
+                // Variances and counts are never negative (a square root follows).
+                if k != "mean" && v.iter().any(|x| *x < 0.0) {
+                    return Err(WeightsError::Tensor {
+                        name,
+                        what: "holds a negative value".into(),
                     });
                 }
                 seen.insert(name);

@@ -125,3 +125,57 @@ fn saving_is_atomic_and_loading_a_missing_file_names_it() {
     assert!(e.to_string().contains("absent.safetensors"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `bytes` with one metadata entry replaced (what a client written from the format alone could
+/// send).
+fn with_meta(bytes: &[u8], key: &str, value: &str) -> Vec<u8> {
+    let st = safetensors::SafeTensors::deserialize(bytes).unwrap();
+    let (_, header) = safetensors::SafeTensors::read_metadata(bytes).unwrap();
+    let mut meta = header.metadata().clone().unwrap();
+    meta.insert(key.to_string(), value.to_string());
+    safetensors::serialize(st.tensors(), Some(meta)).unwrap()
+}
+
+/// A file that passes the hash can still carry metadata that would panic or exhaust memory:
+/// each is refused with the field named, before anything is allocated.
+#[test]
+fn metadata_that_would_crash_a_process_is_refused_by_name() {
+    let bytes = weights(Variant::Key2).to_bytes().unwrap();
+    for clip in ["NaN", "-1", "0", "inf"] {
+        let e = PolicyWeights::from_bytes(
+            &with_meta(&bytes, "normalizer_clip", clip),
+            &Device::Cpu,
+            None,
+        )
+        .unwrap_err();
+        assert!(e.to_string().contains("normalizer_clip"), "{clip}: {e}");
+    }
+    // Layers of a billion units, announced in a file of a few MB.
+    let mut huge = NetworkConfig::cpu();
+    huge.backbone_hidden = vec![1 << 30, 1 << 30];
+    let e = PolicyWeights::from_bytes(
+        &with_meta(&bytes, "network", &serde_json::to_string(&huge).unwrap()),
+        &Device::Cpu,
+        None,
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("backbone_hidden"), "{e}");
+    // Within the bounds but more parameters than the file has bytes for.
+    let mut big = NetworkConfig::cpu();
+    big.encoder_hidden = vec![8192, 8192];
+    let e = PolicyWeights::from_bytes(
+        &with_meta(&bytes, "network", &serde_json::to_string(&big).unwrap()),
+        &Device::Cpu,
+        None,
+    )
+    .unwrap_err();
+    assert!(e.to_string().contains("announces"), "{e}");
+    // A negative variance would become the square root of a negative number.
+    let mut w = weights(Variant::Key2);
+    w.frame_norm.var[3] = -1.0;
+    let e = PolicyWeights::from_bytes(&w.to_bytes().unwrap(), &Device::Cpu, None).unwrap_err();
+    assert!(
+        e.to_string().contains("normalizer.frame.var") && e.to_string().contains("negative"),
+        "{e}"
+    );
+}
