@@ -223,6 +223,7 @@ impl CompareJob {
                         resume,
                         minutes: None,
                         cuda: self.cuda,
+                        stop: None,
                     };
                     let progress = std::cell::RefCell::new(&mut say);
                     let out = train::run(

@@ -130,7 +130,8 @@ fn up(a: Up) -> Result<()> {
         threads: cores,
         ..Default::default()
     };
-    let stop = AtomicBool::new(false);
+    let stop = keyest_net::stop_on_signals()?;
+    let stop: &AtomicBool = &stop;
     std::thread::scope(|s| -> Result<()> {
         let mut handles = Vec::new();
         for i in 0..a.workers {
@@ -149,7 +150,6 @@ fn up(a: Up) -> Result<()> {
                 threads: worker_threads,
                 ..Default::default()
             };
-            let stop = &stop;
             handles.push(s.spawn(move || keyest_actor_worker::run(w, stop)));
         }
         let robot = (!a.no_robot).then(|| {
@@ -163,10 +163,9 @@ fn up(a: Up) -> Result<()> {
                 sim_config: a.sim_config.clone(),
                 ..Default::default()
             };
-            let stop = &stop;
             s.spawn(move || keyest_robot_agent::run(r, stop))
         });
-        let result = service::run(cfg, &stop);
+        let result = service::run(cfg, stop);
         stop.store(true, Ordering::Relaxed);
         for (i, h) in handles.into_iter().enumerate() {
             match h.join() {

@@ -12,6 +12,8 @@ use keyest_sim::config::SimConfig;
 use keyest_sim::{EnvShared, VecEnv};
 use std::io::Write;
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Instant;
 
 /// Everything one run needs.
@@ -25,6 +27,8 @@ pub struct TrainJob {
     /// Stop after this much wall time, checkpointing first.
     pub minutes: Option<f64>,
     pub cuda: bool,
+    /// Raised (e.g. by SIGINT/SIGTERM) to stop after the current iteration, checkpointing first.
+    pub stop: Option<Arc<AtomicBool>>,
 }
 
 /// How a run ended.
@@ -105,6 +109,7 @@ pub fn run(
         if job
             .minutes
             .is_some_and(|mins| started.elapsed().as_secs_f64() > mins * 60.0)
+            || job.stop.as_ref().is_some_and(|s| s.load(Ordering::Relaxed))
         {
             break;
         }

@@ -5,12 +5,15 @@
 //! connects to a router or to the learner by name (`tcp/learner:7447`), because multicast
 //! scouting does not cross Docker bridges (`shared/notes/zenoh.md`).
 //!
-//! Also owns the small pieces every role shares around the session: a rate-limited warning
-//! for dropped messages, so a flood of bad input cannot flood the log.
+//! Also owns the small pieces every role's process shares around the session: a rate-limited
+//! warning for dropped messages, so a flood of bad input cannot flood the log, and the stop
+//! flag that SIGINT and SIGTERM raise ([`stop_on_signals`]).
 //!
 //! Does not own: key expressions or message encodings (`keyest-proto`), nor any role's logic.
 
 use serde::{Deserialize, Serialize};
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
@@ -138,4 +141,19 @@ impl RateLimitedLog {
             self.suppressed += 1;
         }
     }
+}
+
+/// A stop flag that SIGINT and SIGTERM raise. Every role's loop watches its flag and ends
+/// cleanly on it (the learner checkpoints the iteration it reached and finalizes its MCAP, the
+/// robot agent commands damping, workers withdraw their liveliness token); a second signal
+/// ends the process at once (exit 130), for a role stuck where it cannot look at the flag.
+pub fn stop_on_signals() -> std::io::Result<Arc<AtomicBool>> {
+    use signal_hook::consts::{SIGINT, SIGTERM};
+    let stop = Arc::new(AtomicBool::new(false));
+    for signal in [SIGINT, SIGTERM] {
+        // Registered first, so it sees the flag as the previous signal left it.
+        signal_hook::flag::register_conditional_shutdown(signal, 130, stop.clone())?;
+        signal_hook::flag::register(signal, stop.clone())?;
+    }
+    Ok(stop)
 }

@@ -572,6 +572,23 @@ pub fn run_with(
             k = due;
         }
     }
+    // Stopped (a signal, `seconds`, or the caller): the robot is left in damping, never at the
+    // policy's last target.
+    let hold = robot
+        .read_state()
+        .map(|s| s.joint_pos_rad)
+        .unwrap_or(default_rad);
+    let last = JointTargets {
+        sequence: k,
+        stamp_s: start.elapsed().as_secs_f64(),
+        joint_pos_target_rad: hold,
+        damping: true,
+        policy_version: policy.as_ref().map(|p| p.policy_version).unwrap_or(0),
+    };
+    if let Err(e) = robot.send(&last) {
+        eprintln!("robot agent: final damping command failed: {e}");
+    }
+    shared.report.lock().unwrap_or_else(|p| p.into_inner()).mode = "stopped (damping)".into();
     validator_done.store(true, Ordering::Relaxed);
     let _ = validator.join();
     if let Some(r) = recorder {

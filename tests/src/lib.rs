@@ -71,6 +71,22 @@ impl Proc {
         let _ = self.child.kill();
         let _ = self.child.wait();
     }
+    /// Sends SIGTERM and waits up to `limit` for the exit; the exit status, or None if the
+    /// process was still running (it is killed then).
+    pub fn terminate(&mut self, limit: Duration) -> Option<std::process::ExitStatus> {
+        let _ = Command::new("kill")
+            .args(["-TERM", &self.child.id().to_string()])
+            .status();
+        let t0 = std::time::Instant::now();
+        while t0.elapsed() < limit {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return Some(status);
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        self.kill();
+        None
+    }
     pub fn is_running(&mut self) -> bool {
         matches!(self.child.try_wait(), Ok(None))
     }
@@ -293,4 +309,9 @@ impl Cluster {
             .and_then(|w| w[worker]["chunks_accepted"].as_u64())
             .unwrap_or(0)
     }
+}
+
+/// Does the MCAP file at `path` read back whole, with the summary a finished writer leaves?
+pub fn mcap_is_finalized(path: &Path) -> bool {
+    std::fs::read(path).is_ok_and(|b| matches!(mcap::Summary::read(&b), Ok(Some(_))))
 }

@@ -191,3 +191,72 @@ fn malformed_and_stale_messages_are_counted_and_nothing_crashes() {
     assert_eq!(c.accepted("evil"), 0, "{dropped}");
     assert!(w0.log_text().contains("sha256"), "{}", w0.log_text());
 }
+
+/// SIGTERM ends the learner within 10 s with exit 0, a loadable checkpoint of the iteration it
+/// reached and a finalized metrics MCAP; a worker ends likewise and the learner sees it leave.
+#[test]
+fn sigterm_ends_the_learner_and_a_worker_cleanly() {
+    let dir = scratch("sigterm");
+    let port = free_port();
+    let run = "sigterm";
+    let mut args = learner_args(run, port, 1000, false);
+    // Checkpoints only on the way out: the one found afterwards is the stop's.
+    let at = args
+        .iter()
+        .position(|a| a == "--checkpoint-every")
+        .expect("flag");
+    args[at + 1] = "1000".into();
+    let mut learner = Proc::spawn("learner", "learner", &args, &dir);
+    let mut worker = Proc::spawn(
+        "w0",
+        "actor-worker",
+        &worker_args(run, port, "w0", &dir),
+        &dir,
+    );
+    let s = listening_session(&format!("tcp/127.0.0.1:{port}"));
+    wait_for("three iterations", LONG, &[&learner, &worker], || {
+        policy_version(&s, run).filter(|&v| v >= 3)
+    });
+    let status = worker.terminate(Duration::from_secs(10));
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "worker: {status:?}\n{}",
+        worker.log_text()
+    );
+    wait_for("learner sees the worker leave", LONG, &[&learner], || {
+        query(&s, run, "workers").filter(|w| w["w0"]["alive"] == false)
+    });
+    let status = learner.terminate(Duration::from_secs(10));
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "learner: {status:?}\n{}",
+        learner.log_text()
+    );
+    let run_dir = dir.join("runs").join(run);
+    let last = std::fs::read_to_string(run_dir.join("metrics.jsonl"))
+        .expect("metrics")
+        .lines()
+        .filter_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .filter_map(|m| m["iteration"].as_u64())
+        .max()
+        .expect("an iteration");
+    let latest = std::fs::read_to_string(run_dir.join("checkpoints/latest")).expect("checkpoint");
+    assert_eq!(latest.trim(), format!("iter-{last:06}"));
+    assert!(run_dir
+        .join("checkpoints")
+        .join(latest.trim())
+        .join("policy.safetensors")
+        .exists());
+    assert!(mcap_is_finalized(&run_dir.join("metrics.mcap")));
+    // The checkpoint loads: a learner resumes from it.
+    let mut resumed = Proc::spawn(
+        "resumed",
+        "learner",
+        &learner_args(run, port, last as usize + 1, true),
+        &dir,
+    );
+    wait_for("the resumed learner starts", LONG, &[], || {
+        resumed.log_text().contains("resumed").then_some(())
+    });
+    resumed.kill();
+}

@@ -89,7 +89,8 @@ fn robot_agent_follows_weights_under_load() {
 
 /// Over the Zenoh bridge: with fresh states the agent runs the policy and publishes targets;
 /// when states stop it goes to damping and says the state is stale; malformed states are
-/// counted and never reach the policy.
+/// counted and never reach the policy. SIGTERM then ends it within 10 s with exit 0, a last
+/// damping command to the driver and a finalized telemetry MCAP.
 #[test]
 fn robot_bridge_damps_on_stale_state_and_refuses_malformed() {
     // A learner alone publishes version 0: enough weights to drive the robot.
@@ -99,7 +100,12 @@ fn robot_bridge_damps_on_stale_state_and_refuses_malformed() {
     let robot = Proc::spawn(
         "robot",
         "robot-agent",
-        &robot_args(run, port, "b1", &["--interface", "zenoh-bridge"]),
+        &robot_args(
+            run,
+            port,
+            "b1",
+            &["--interface", "zenoh-bridge", "--record", "telemetry.mcap"],
+        ),
         dir,
     );
     let targets: Arc<Mutex<Vec<JointTargets>>> = Arc::default();
@@ -172,4 +178,46 @@ fn robot_bridge_damps_on_stale_state_and_refuses_malformed() {
         let t = targets.lock().expect("lock");
         (t.len() > n + 5 && t.last().is_some_and(|t| t.damping)).then_some(())
     });
+    // States flow again: the policy runs, and then the agent is told to stop.
+    let state_pub = s
+        .declare_publisher(keys::robot("b1", "state"))
+        .wait()
+        .expect("publisher");
+    let again = Arc::new(AtomicBool::new(true));
+    let a2 = again.clone();
+    let driver = std::thread::spawn(move || {
+        let mut seq = 1_000_000;
+        while a2.load(Ordering::Relaxed) {
+            seq += 1;
+            let st = RobotState {
+                sequence: seq,
+                stamp_s: seq as f64 * 0.01,
+                base_ang_vel_rad_s: [0.0; 3],
+                projected_gravity: [0.0, 0.0, -1.0],
+                joint_pos_rad: [0.1; NUM_JOINTS],
+                joint_vel_rad_s: [0.0; NUM_JOINTS],
+            };
+            state_pub.put(st.encode()).wait().expect("put");
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    });
+    wait_for("policy mode again", LONG, &[&robot], || {
+        robot_status(s, "b1").filter(|st| st["mode"] == "policy")
+    });
+    let mut robot = robot;
+    let status = robot.terminate(Duration::from_secs(10));
+    again.store(false, Ordering::Relaxed);
+    driver.join().expect("driver");
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "{status:?}\n{}",
+        robot.log_text()
+    );
+    std::thread::sleep(Duration::from_millis(200));
+    assert!(targets
+        .lock()
+        .expect("lock")
+        .last()
+        .is_some_and(|t| t.damping));
+    assert!(mcap_is_finalized(&dir.join("telemetry.mcap")));
 }

@@ -4,7 +4,6 @@ use anyhow::Result;
 use clap::Parser;
 use keyest_actor_worker::WorkerConfig;
 use std::path::PathBuf;
-use std::sync::atomic::AtomicBool;
 
 #[derive(Parser, Debug)]
 #[command(about = "keyest actor worker: rollouts of the current policy, published over Zenoh")]
@@ -63,7 +62,7 @@ fn main() -> Result<()> {
         cfg.terrain = a.terrain;
     }
     let cfg = cfg.with_env().map_err(anyhow::Error::msg)?;
-    let stop = AtomicBool::new(false);
+    let stop = keyest_net::stop_on_signals()?;
     keyest_actor_worker::run(cfg, &stop)?;
     Ok(())
 }

@@ -100,6 +100,7 @@ fn main() -> Result<()> {
         resume: args.resume,
         minutes: args.minutes,
         cuda: args.cuda,
+        stop: Some(keyest_net::stop_on_signals()?),
     };
     let bar = ProgressBar::new(cfg.iterations as u64);
     bar.set_style(ProgressStyle::with_template(

@@ -7,7 +7,6 @@ use keyest_learner::service::{self, ServiceConfig};
 use keyest_learner::{Preset, TrainConfig};
 use keyest_policy::Variant;
 use std::path::PathBuf;
-use std::sync::atomic::AtomicBool;
 
 #[derive(Parser, Debug)]
 #[command(about = "keyest learner service: trains on workers' chunks, broadcasts weights")]
@@ -95,7 +94,7 @@ fn main() -> Result<()> {
         cfg.minutes = v;
     }
     cfg.resume |= a.resume;
-    let stop = AtomicBool::new(false);
+    let stop = keyest_net::stop_on_signals()?;
     let s = service::run(cfg, &stop)?;
     println!(
         "learner: done at iteration {} (weights v{}), run dir {}",

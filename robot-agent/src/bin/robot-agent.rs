@@ -5,7 +5,6 @@ use anyhow::Result;
 use clap::Parser;
 use keyest_robot_agent::{AgentConfig, InterfaceKind};
 use std::path::PathBuf;
-use std::sync::atomic::AtomicBool;
 
 #[derive(Parser, Debug)]
 #[command(about = "keyest robot agent: runs the policy at 100 Hz with weight hot-swap")]
@@ -64,7 +63,7 @@ fn main() -> Result<()> {
     if a.weights.is_some() {
         cfg.weights_file = a.weights;
     }
-    let stop = AtomicBool::new(false);
+    let stop = keyest_net::stop_on_signals()?;
     let report = keyest_robot_agent::run(cfg, &stop)?;
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())
