@@ -366,8 +366,14 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
         .wait()
         .map_err(z)?;
 
+    // A resumed learner records beside the earlier file, never over it.
+    let mcap_name = if cfg.resume {
+        format!("metrics-from-{iteration:06}.mcap")
+    } else {
+        "metrics.mcap".to_string()
+    };
     let mut recorder = keyest_sim::record::JsonMcap::create(
-        &run_dir.join("metrics.mcap"),
+        &run_dir.join(mcap_name),
         &[(
             "/metrics",
             "keyest.IterationMetrics",
@@ -543,8 +549,7 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
         let _ = metrics_pub.put(json.to_string()).wait();
         use std::io::Write;
         writeln!(jsonl, "{json}")?;
-        let t_ns = started.elapsed().as_nanos() as u64;
-        recorder.write("/metrics", t_ns, &json)?;
+        recorder.write("/metrics", keyest_proto::wire::unix_ns(), &json)?;
         recorder.flush()?;
         if (iteration - first_iteration - 1).is_multiple_of(HEADER_EVERY) {
             println!("{}", IterationMetrics::header());

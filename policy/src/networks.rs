@@ -83,7 +83,9 @@ impl NetworkConfig {
                 ));
             }
             if let Some(w) = hidden.iter().find(|&&w| w == 0 || w > MAX_LAYER_WIDTH) {
-                return Err(format!("{name} has a layer of {w}, not in 1..={MAX_LAYER_WIDTH}"));
+                return Err(format!(
+                    "{name} has a layer of {w}, not in 1..={MAX_LAYER_WIDTH}"
+                ));
             }
         }
         if self.latent_dim == 0 || self.latent_dim > MAX_LATENT_DIM {
@@ -111,7 +113,11 @@ impl NetworkConfig {
             sizes.windows(2).map(|w| w[0] * w[1] + w[1]).sum::<usize>()
         };
         let est = variant.estimate_dim();
-        let lat = if variant.has_latent() { self.latent_dim } else { 0 };
+        let lat = if variant.has_latent() {
+            self.latent_dim
+        } else {
+            0
+        };
         let decoder = if variant.has_latent() {
             mlp(lat + est, &self.decoder_hidden, obs::DIM)
         } else {

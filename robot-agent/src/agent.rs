@@ -109,6 +109,9 @@ pub struct AgentReport {
     pub cmd_vel_refused: u64,
     /// Malformed robot states refused (Zenoh bridge).
     pub states_refused: u64,
+    /// Telemetry records that could not be written (disk full, read-only directory): counted
+    /// and logged, never a reason to leave the loop.
+    pub record_errors: u64,
 }
 
 /// Timing samples kept per series: 20 minutes at 100 Hz. Older halves are dropped, so a robot
@@ -404,6 +407,8 @@ pub fn run_with(
             ),
         }
     }
+    let mut record_errors = 0u64;
+    let mut record_warn = keyest_net::RateLimitedLog::new(Duration::from_secs(5));
     let mut policy: Option<SingleStepActor> = None;
     let mut nan_latched = false;
     let mut prev_action = [0.0f32; NUM_JOINTS];
@@ -535,7 +540,10 @@ pub fn run_with(
         });
         let _ = telemetry.put(tele.to_string()).wait();
         if let Some(r) = &mut recorder {
-            r.write("/telemetry", (msg.stamp_s * 1e9) as u64, &tele)?;
+            if let Err(e) = r.write("/telemetry", unix_ns(), &tele) {
+                record_errors += 1;
+                record_warn.warn(|| format!("robot agent: telemetry record failed: {e}"));
+            }
         }
         let tick_us = woke.elapsed().as_secs_f64() * 1e6;
         {
@@ -553,6 +561,7 @@ pub fn run_with(
             let mut rep = shared.report.lock().unwrap_or_else(|p| p.into_inner());
             rep.ticks += 1;
             rep.states_refused = robot.states_refused();
+            rep.record_errors = record_errors;
             rep.mode = new_mode.into();
             rep.mode_reason = reason;
             if damping {
@@ -592,7 +601,9 @@ pub fn run_with(
     validator_done.store(true, Ordering::Relaxed);
     let _ = validator.join();
     if let Some(r) = recorder {
-        r.finish()?;
+        if let Err(e) = r.finish() {
+            eprintln!("robot agent: the telemetry recording could not be finished: {e}");
+        }
     }
     Ok(shared.snapshot())
 }

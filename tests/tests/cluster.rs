@@ -193,7 +193,8 @@ fn malformed_and_stale_messages_are_counted_and_nothing_crashes() {
 }
 
 /// SIGTERM ends the learner within 10 s with exit 0, a loadable checkpoint of the iteration it
-/// reached and a finalized metrics MCAP; a worker ends likewise and the learner sees it leave.
+/// reached and a finalized metrics MCAP, which a resumed learner leaves alone; a worker ends
+/// likewise and the learner sees it leave.
 #[test]
 fn sigterm_ends_the_learner_and_a_worker_cleanly() {
     let dir = scratch("sigterm");
@@ -258,5 +259,13 @@ fn sigterm_ends_the_learner_and_a_worker_cleanly() {
     wait_for("the resumed learner starts", LONG, &[], || {
         resumed.log_text().contains("resumed").then_some(())
     });
+    // It records beside the first learner's metrics, which stay whole.
+    wait_for("the resumed learner's recording", LONG, &[&resumed], || {
+        run_dir
+            .join(format!("metrics-from-{last:06}.mcap"))
+            .exists()
+            .then_some(())
+    });
+    assert!(mcap_is_finalized(&run_dir.join("metrics.mcap")));
     resumed.kill();
 }
