@@ -150,7 +150,11 @@ fn up(a: Up) -> Result<()> {
                 threads: worker_threads,
                 ..Default::default()
             };
-            handles.push(s.spawn(move || keyest_actor_worker::run(w, stop)));
+            // A role that fails stops the others: `keyest up` ends with its error, never waits.
+            handles.push(s.spawn(move || {
+                keyest_actor_worker::run(w, stop)
+                    .inspect_err(|_| stop.store(true, Ordering::Relaxed))
+            }));
         }
         let robot = (!a.no_robot).then(|| {
             let r = AgentConfig {
@@ -163,10 +167,14 @@ fn up(a: Up) -> Result<()> {
                 sim_config: a.sim_config.clone(),
                 ..Default::default()
             };
-            s.spawn(move || keyest_robot_agent::run(r, stop))
+            s.spawn(move || {
+                keyest_robot_agent::run(r, stop)
+                    .inspect_err(|_| stop.store(true, Ordering::Relaxed))
+            })
         });
         let result = service::run(cfg, stop);
         stop.store(true, Ordering::Relaxed);
+        let mut failed: Option<anyhow::Error> = None;
         for (i, h) in handles.into_iter().enumerate() {
             match h.join() {
                 Ok(Ok(c)) => println!(
@@ -175,8 +183,12 @@ fn up(a: Up) -> Result<()> {
                     c.samples_published.load(Ordering::Relaxed),
                     100.0 * c.inference_share()
                 ),
-                Ok(Err(e)) => eprintln!("worker failed: {e:#}"),
-                Err(_) => eprintln!("worker panicked"),
+                Ok(Err(e)) => {
+                    failed.get_or_insert(e.context(format!("worker-{i} failed")));
+                }
+                Err(_) => {
+                    failed.get_or_insert(anyhow::anyhow!("worker-{i} panicked"));
+                }
             }
         }
         if let Some(h) = robot {
@@ -198,11 +210,18 @@ fn up(a: Up) -> Result<()> {
                     );
                     println!("robot agent report: {}", path.display());
                 }
-                Ok(Err(e)) => eprintln!("robot agent failed: {e:#}"),
-                Err(_) => eprintln!("robot agent panicked"),
+                Ok(Err(e)) => {
+                    failed.get_or_insert(e.context("the robot agent failed"));
+                }
+                Err(_) => {
+                    failed.get_or_insert(anyhow::anyhow!("the robot agent panicked"));
+                }
             }
         }
         let s = result?;
+        if let Some(e) = failed {
+            return Err(e);
+        }
         println!(
             "done: {} iterations, weights v{} in {}; live metrics while running: keyest metrics --run {}",
             s.iterations,

@@ -59,6 +59,9 @@ pub struct ServiceConfig {
     pub queue_chunks: usize,
     /// Stop after this many minutes (0: no limit).
     pub minutes: f64,
+    /// Without a chunk for this long the learner says so, naming the workers it last saw
+    /// (0: never), s.
+    pub silence_warn_s: f64,
     /// Threads of the learner's own pool (PPO's matrix products; 0: one per core). Roles
     /// sharing a machine each get their own pool, so none queues behind another's work.
     pub threads: usize,
@@ -79,6 +82,7 @@ impl Default for ServiceConfig {
             policy_dt_s: 0.01,
             queue_chunks: 64,
             minutes: 0.0,
+            silence_warn_s: 30.0,
             threads: 0,
         }
     }
@@ -431,6 +435,8 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
     let mut warn = RateLimitedLog::new(Duration::from_secs(5));
     let started = Instant::now();
     let mut collect_started = Instant::now();
+    let mut last_chunk = Instant::now();
+    let mut silence = RateLimitedLog::new(Duration::from_secs_f64(cfg.silence_warn_s.max(1.0)));
     let batch = train.batch_size();
     while iteration < train.iterations && !stop.load(Ordering::Relaxed) {
         if cfg.minutes > 0.0 && started.elapsed().as_secs_f64() > cfg.minutes * 60.0 {
@@ -438,8 +444,35 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
             break;
         }
         let msg = match rx.recv_timeout(Duration::from_millis(100)) {
-            Ok(m) => m,
-            Err(RecvTimeoutError::Timeout) => continue,
+            Ok(m) => {
+                last_chunk = Instant::now();
+                m
+            }
+            Err(RecvTimeoutError::Timeout) => {
+                let quiet_s = last_chunk.elapsed().as_secs_f64();
+                if cfg.silence_warn_s > 0.0 && quiet_s > cfg.silence_warn_s {
+                    silence.warn(|| {
+                        let l = live.lock().unwrap_or_else(|p| p.into_inner());
+                        let seen: Vec<String> = l
+                            .workers
+                            .iter()
+                            .map(|(id, w)| {
+                                format!("{id} ({})", if w.alive { "alive" } else { "gone" })
+                            })
+                            .collect();
+                        format!(
+                            "learner: no chunk for {quiet_s:.0} s at iteration {iteration}; \
+                             workers seen: {}",
+                            if seen.is_empty() {
+                                "none".to_string()
+                            } else {
+                                seen.join(", ")
+                            }
+                        )
+                    });
+                }
+                continue;
+            }
             Err(RecvTimeoutError::Disconnected) => break,
         };
         let chunk = match TrajectoryChunk::decode(&msg.bytes) {

@@ -23,12 +23,21 @@ use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::sync::Arc;
 
-/// Path of the Wukong-IV model: `KEYEST_MODEL` when set (a container ships the file beside
-/// its binaries), else the one in this crate's source tree.
+/// The Wukong-IV model this crate ships, built into the binary: an installed or copied binary
+/// needs no source tree.
+pub const WUKONG4_URDF: &str = include_str!("../assets/wukong4.urdf");
+
+/// Path of the Wukong-IV model in this crate's source tree (the file [`WUKONG4_URDF`] holds).
 pub fn default_model_path() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/wukong4.urdf")
+}
+
+/// The Wukong-IV model: the file `KEYEST_MODEL` names when set (a changed model without a
+/// rebuild), else the one built in.
+pub fn wukong4_model() -> Result<RobotModel, crate::model::ModelError> {
     match std::env::var_os("KEYEST_MODEL") {
-        Some(p) => PathBuf::from(p),
-        None => PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("assets/wukong4.urdf"),
+        Some(p) => RobotModel::from_urdf_file(std::path::Path::new(&p)),
+        None => RobotModel::from_urdf_str(WUKONG4_URDF),
     }
 }
 
@@ -67,7 +76,7 @@ impl EnvShared {
 
     /// The shipped Wukong-IV model with `cfg`.
     pub fn wukong4(cfg: SimConfig) -> Result<Arc<Self>, EnvError> {
-        let model = RobotModel::from_urdf_file(&default_model_path())?;
+        let model = wukong4_model()?;
         Self::new(cfg, model)
     }
 }

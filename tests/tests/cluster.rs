@@ -269,3 +269,18 @@ fn sigterm_ends_the_learner_and_a_worker_cleanly() {
     assert!(mcap_is_finalized(&run_dir.join("metrics.mcap")));
     resumed.kill();
 }
+
+/// A learner that receives no chunk says so instead of waiting mute, naming the workers it saw.
+#[test]
+fn a_learner_without_chunks_says_so() {
+    let dir = scratch("silence");
+    let port = free_port();
+    std::fs::write(dir.join("learner.toml"), "silence_warn_s = 1.0\n").expect("config");
+    let mut args = learner_args("silence", port, 10, false);
+    args.extend(["--config".to_string(), "learner.toml".to_string()]);
+    let learner = Proc::spawn("learner", "learner", &args, &dir);
+    wait_for("the silence warning", LONG, &[&learner], || {
+        let log = learner.log_text();
+        (log.contains("no chunk for") && log.contains("workers seen: none")).then_some(())
+    });
+}
