@@ -158,9 +158,12 @@ fn work(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> {
     let mut epoch_queried = 0u64;
     let mut chunks_this_version = 0usize;
     let mut version_since = Instant::now();
-    eprintln!(
+    tracing::info!(
         "worker {}: {} envs × {} steps per chunk, run {}",
-        cfg.worker_id, cfg.num_envs, cfg.steps_per_chunk, cfg.run
+        cfg.worker_id,
+        cfg.num_envs,
+        cfg.steps_per_chunk,
+        cfg.run
     );
     while !stop.load(Ordering::Relaxed) {
         if let Some((msg, w)) = inbox
@@ -182,7 +185,7 @@ fn work(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> {
         }
         let alive = learner_alive.load(Ordering::SeqCst);
         if alive != learner_seen {
-            eprintln!(
+            tracing::info!(
                 "worker {}: learner {}",
                 cfg.worker_id,
                 if alive {

@@ -330,6 +330,7 @@ fn print_item(item: &str, v: &serde_json::Value) -> Result<()> {
 }
 
 fn main() -> Result<()> {
+    keyest_net::init_logging();
     match Cli::parse().command {
         Command::Up(a) => up(a),
         Command::Metrics(a) => metrics(a),

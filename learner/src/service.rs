@@ -243,7 +243,7 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
         privileged_norm = ck.weights.privileged_norm.clone();
         iteration = ck.iteration;
         history = ck.metrics;
-        eprintln!(
+        tracing::info!(
             "learner: resumed {} at iteration {iteration}",
             ck_dir.display()
         );
@@ -305,12 +305,12 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
                 zenoh::sample::SampleKind::Put => {
                     w.alive = true;
                     w.joins += 1;
-                    eprintln!("learner: worker {id} joined");
+                    tracing::info!("learner: worker {id} joined");
                 }
                 zenoh::sample::SampleKind::Delete => {
                     w.alive = false;
                     w.leaves += 1;
-                    eprintln!("learner: worker {id} left");
+                    tracing::info!("learner: worker {id} left");
                 }
             }
         })
@@ -412,7 +412,7 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
     let mut version = iteration as u64;
     behaviour.insert(version, (frame_norm.clone(), privileged_norm.clone()));
     publish(version, &ppo, &frame_norm, &privileged_norm)?;
-    eprintln!(
+    tracing::info!(
         "learner: run {} session {session_id:016x}, {} {} parameters, {} samples per iteration, \
          weights v{version} published",
         cfg.run,
@@ -440,7 +440,7 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
     let batch = train.batch_size();
     while iteration < train.iterations && !stop.load(Ordering::Relaxed) {
         if cfg.minutes > 0.0 && started.elapsed().as_secs_f64() > cfg.minutes * 60.0 {
-            eprintln!("learner: wall-time budget reached");
+            tracing::info!("learner: wall-time budget reached");
             break;
         }
         let msg = match rx.recv_timeout(Duration::from_millis(100)) {
@@ -619,7 +619,7 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
         (l.history.clone(), bytes, samples)
     };
     if samples > 0 {
-        eprintln!(
+        tracing::info!(
             "learner: accepted {samples} samples in {bytes} bytes of chunks \
              ({:.0} bytes per sample)",
             bytes as f64 / samples as f64

@@ -134,7 +134,7 @@ impl RateLimitedLog {
             } else {
                 String::new()
             };
-            eprintln!("warning: {}{extra}", what());
+            tracing::warn!("{}{extra}", what());
             self.last = Some(now);
             self.suppressed = 0;
         } else {
@@ -156,4 +156,19 @@ pub fn stop_on_signals() -> std::io::Result<Arc<AtomicBool>> {
         signal_hook::flag::register(signal, stop.clone())?;
     }
     Ok(stop)
+}
+
+/// Logging for every keyest binary, to stderr: `RUST_LOG` when set (`RUST_LOG=debug`,
+/// `RUST_LOG=keyest_learner=debug,zenoh=info`), else keyest's at info and Zenoh's at warn.
+/// Colours only on a terminal, so log files stay plain text.
+pub fn init_logging() {
+    use std::io::IsTerminal;
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::stderr().is_terminal())
+        .with_target(false)
+        .try_init();
 }

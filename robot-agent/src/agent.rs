@@ -317,7 +317,7 @@ pub fn run_with(
                     Ok(r) => *ready.lock().unwrap_or_else(|p| p.into_inner()) = Some(r),
                     Err(e) => {
                         shared.refused.fetch_add(1, Ordering::Relaxed);
-                        eprintln!("robot agent: weights refused: {e}");
+                        tracing::warn!("robot agent: weights refused: {e}");
                     }
                 }
             }
@@ -353,7 +353,7 @@ pub fn run_with(
             Ok(c) => *cmd_cb.lock().unwrap_or_else(|p| p.into_inner()) = c,
             Err(e) => {
                 shared_cb.cmd_refused.fetch_add(1, Ordering::Relaxed);
-                eprintln!("robot agent: cmd_vel refused: {e}");
+                tracing::warn!("robot agent: cmd_vel refused: {e}");
             }
         })
         .wait()
@@ -400,8 +400,8 @@ pub fn run_with(
 
     if cfg.realtime {
         match make_realtime() {
-            Ok(()) => eprintln!("robot agent {}: loop thread runs SCHED_FIFO", cfg.robot_id),
-            Err(e) => eprintln!(
+            Ok(()) => tracing::info!("robot agent {}: loop thread runs SCHED_FIFO", cfg.robot_id),
+            Err(e) => tracing::warn!(
                 "robot agent {}: no real-time scheduling ({e}); jitter will follow the load",
                 cfg.robot_id
             ),
@@ -512,12 +512,12 @@ pub fn run_with(
             policy_version: policy.as_ref().map(|p| p.policy_version).unwrap_or(0),
         };
         if let Err(e) = robot.send(&msg) {
-            eprintln!("robot agent: send failed: {e}");
+            tracing::warn!("robot agent: send failed: {e}");
         }
         gait_phase = (gait_phase + gait_hz * dt as f32).rem_euclid(1.0);
         let new_mode = if damping { "damping" } else { "policy" };
         if new_mode != mode.0 || (damping && reason != mode.1) {
-            eprintln!(
+            tracing::info!(
                 "robot agent {}: mode {new_mode}{}",
                 cfg.robot_id,
                 if damping {
@@ -595,14 +595,14 @@ pub fn run_with(
         policy_version: policy.as_ref().map(|p| p.policy_version).unwrap_or(0),
     };
     if let Err(e) = robot.send(&last) {
-        eprintln!("robot agent: final damping command failed: {e}");
+        tracing::warn!("robot agent: final damping command failed: {e}");
     }
     shared.report.lock().unwrap_or_else(|p| p.into_inner()).mode = "stopped (damping)".into();
     validator_done.store(true, Ordering::Relaxed);
     let _ = validator.join();
     if let Some(r) = recorder {
         if let Err(e) = r.finish() {
-            eprintln!("robot agent: the telemetry recording could not be finished: {e}");
+            tracing::warn!("robot agent: the telemetry recording could not be finished: {e}");
         }
     }
     Ok(shared.snapshot())

@@ -32,6 +32,7 @@ struct Args {
 }
 
 fn main() -> Result<()> {
+    keyest_net::init_logging();
     let a = Args::parse();
     let mut cfg = match &a.config {
         Some(p) => WorkerConfig::from_file(p)?,

@@ -64,6 +64,7 @@ fn parse_preset(s: &str) -> Result<Preset, String> {
 }
 
 fn main() -> Result<()> {
+    keyest_net::init_logging();
     let args = Args::parse();
     let run_dir = args.runs_dir.join(&args.name);
     let mut cfg = match &args.config {

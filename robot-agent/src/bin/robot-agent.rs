@@ -33,6 +33,7 @@ struct Args {
 }
 
 fn main() -> Result<()> {
+    keyest_net::init_logging();
     let a = Args::parse();
     let mut cfg = match &a.config {
         Some(p) => keyest_sim::config::read_toml::<AgentConfig>(p)?,
