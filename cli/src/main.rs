@@ -54,13 +54,16 @@ struct Up {
     /// Envs per worker; an iteration is workers × envs × 48 samples.
     #[arg(long, default_value_t = 32)]
     envs_per_worker: usize,
-    #[arg(long, default_value_t = 20)]
-    iterations: usize,
+    /// Iterations to train [default: the training config's, 20 with the preset].
+    #[arg(long)]
+    iterations: Option<usize>,
     /// Stop after this many minutes of wall time (0: no limit).
     #[arg(long, default_value_t = 0.0)]
     minutes: f64,
-    #[arg(long, default_value = "Key2")]
-    variant: Variant,
+    /// EstNet, Key1, Key2, FullEst, IrrEst or Implicit [default: Key2, or the training
+    /// config's]; a training config of another variant is refused.
+    #[arg(long)]
+    variant: Option<Variant>,
     /// Training config (TOML); else the CPU preset.
     #[arg(long)]
     train_config: Option<PathBuf>,
@@ -110,11 +113,28 @@ fn up(a: Up) -> Result<()> {
         n => n,
     };
     let worker_threads = (cores / a.workers.max(1)).max(1);
+    // A flag given overrides the config; none is ignored silently.
     let mut train = match &a.train_config {
-        Some(p) => TrainConfig::from_file(p)?,
-        None => TrainConfig::preset(Preset::Cpu, a.variant),
+        Some(p) => {
+            let t = TrainConfig::from_file(p)?;
+            if let Some(v) = a.variant.filter(|v| *v != t.variant) {
+                anyhow::bail!(
+                    "--variant {v} but {} trains {}: drop one of them",
+                    p.display(),
+                    t.variant
+                );
+            }
+            t
+        }
+        None => {
+            let mut t = TrainConfig::preset(Preset::Cpu, a.variant.unwrap_or(Variant::Key2));
+            t.iterations = 20;
+            t
+        }
     };
-    train.iterations = a.iterations;
+    if let Some(n) = a.iterations {
+        train.iterations = n;
+    }
     train.ppo.num_envs = a.workers * a.envs_per_worker;
     let steps = train.ppo.steps_per_env;
     let cfg = ServiceConfig {

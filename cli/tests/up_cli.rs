@@ -38,3 +38,19 @@ fn up_with_an_unreadable_robot_model_exits_naming_the_file() {
     );
     assert!(took < Duration::from_secs(60), "took {took:?}");
 }
+
+/// A flag that contradicts the training config is refused, naming both, not silently ignored.
+#[test]
+fn up_refuses_a_variant_its_training_config_contradicts() {
+    let config = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/key2-cpu.toml");
+    let out = Command::new(env!("CARGO_BIN_EXE_keyest"))
+        .args(["up", "--train-config", config, "--variant", "FullEst"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("FullEst") && stderr.contains("Key2") && stderr.contains("key2-cpu.toml"),
+        "{stderr}"
+    );
+}
