@@ -12,6 +12,7 @@ mod analysis;
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand};
 use keyest_actor_worker::WorkerConfig;
+use keyest_learner::checkpoint::Resume;
 use keyest_learner::metrics::IterationMetrics;
 use keyest_learner::service::{self, ServiceConfig};
 use keyest_learner::{Preset, TrainConfig};
@@ -78,8 +79,10 @@ struct Up {
     port: u16,
     #[arg(long, default_value = "runs")]
     runs_dir: PathBuf,
-    #[arg(long)]
-    resume: bool,
+    /// Continue from the run's latest checkpoint: `--resume` (an error without one) or
+    /// `--resume auto` (start fresh when there is none).
+    #[arg(long, num_args = 0..=1, default_missing_value = "yes", value_enum, default_value = "no")]
+    resume: Resume,
     /// Leave out the simulated robot agent (it follows the weights at 100 Hz).
     #[arg(long)]
     no_robot: bool,
@@ -145,7 +148,9 @@ fn up(a: Up) -> Result<()> {
         },
         train,
         runs_dir: a.runs_dir.clone(),
-        resume: a.resume,
+        resume: a
+            .resume
+            .resolve(&a.runs_dir.join(&a.run).join("checkpoints")),
         minutes: a.minutes,
         threads: cores,
         ..Default::default()

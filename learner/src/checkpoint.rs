@@ -236,3 +236,37 @@ impl Checkpoint {
         Ok(())
     }
 }
+
+/// When to continue from a run's checkpoint: the `--resume` flag of every training command.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+pub enum Resume {
+    /// Start fresh.
+    #[default]
+    No,
+    /// Continue; no checkpoint is an error (`--resume` alone).
+    Yes,
+    /// Continue when a checkpoint exists, else start fresh: one command starts and restarts.
+    Auto,
+}
+
+impl Resume {
+    /// Whether to resume from the checkpoint directory `dir`, saying which for `Auto`.
+    pub fn resolve(self, dir: &Path) -> bool {
+        match self {
+            Resume::No => false,
+            Resume::Yes => true,
+            Resume::Auto => {
+                let found = dir.join("latest").exists();
+                if found {
+                    tracing::info!("--resume auto: continuing from {}", dir.display());
+                } else {
+                    tracing::info!(
+                        "--resume auto: no checkpoint in {}, starting fresh",
+                        dir.display()
+                    );
+                }
+                found
+            }
+        }
+    }
+}

@@ -250,14 +250,13 @@ fn sigterm_ends_the_learner_and_a_worker_cleanly() {
         .exists());
     assert!(mcap_is_finalized(&run_dir.join("metrics.mcap")));
     // The checkpoint loads: a learner resumes from it.
-    let mut resumed = Proc::spawn(
-        "resumed",
-        "learner",
-        &learner_args(run, port, last as usize + 1, true),
-        &dir,
-    );
+    // `--resume auto` finds it and says so.
+    let mut args = learner_args(run, port, last as usize + 1, false);
+    args.extend(["--resume".to_string(), "auto".to_string()]);
+    let mut resumed = Proc::spawn("resumed", "learner", &args, &dir);
     wait_for("the resumed learner starts", LONG, &[], || {
-        resumed.log_text().contains("resumed").then_some(())
+        let log = resumed.log_text();
+        (log.contains("continuing from") && log.contains("resumed")).then_some(())
     });
     // It records beside the first learner's metrics, which stay whole.
     wait_for("the resumed learner's recording", LONG, &[&resumed], || {
@@ -270,17 +269,22 @@ fn sigterm_ends_the_learner_and_a_worker_cleanly() {
     resumed.kill();
 }
 
-/// A learner that receives no chunk says so instead of waiting mute, naming the workers it saw.
+/// A learner that receives no chunk says so instead of waiting mute, naming the workers it saw;
+/// `--resume auto` with no checkpoint starts it fresh.
 #[test]
 fn a_learner_without_chunks_says_so() {
     let dir = scratch("silence");
     let port = free_port();
     std::fs::write(dir.join("learner.toml"), "silence_warn_s = 1.0\n").expect("config");
+    // `--resume auto` without a checkpoint starts fresh, and says so.
     let mut args = learner_args("silence", port, 10, false);
-    args.extend(["--config".to_string(), "learner.toml".to_string()]);
+    args.extend(["--config", "learner.toml", "--resume", "auto"].map(String::from));
     let learner = Proc::spawn("learner", "learner", &args, &dir);
     wait_for("the silence warning", LONG, &[&learner], || {
         let log = learner.log_text();
-        (log.contains("no chunk for") && log.contains("workers seen: none")).then_some(())
+        (log.contains("starting fresh")
+            && log.contains("no chunk for")
+            && log.contains("workers seen: none"))
+        .then_some(())
     });
 }

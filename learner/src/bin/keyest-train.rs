@@ -6,6 +6,7 @@
 use anyhow::{bail, Result};
 use clap::Parser;
 use indicatif::{ProgressBar, ProgressStyle};
+use keyest_learner::checkpoint::Resume;
 use keyest_learner::metrics::IterationMetrics;
 use keyest_learner::train::{self, TrainJob};
 use keyest_learner::{Preset, TrainConfig};
@@ -44,9 +45,10 @@ struct Args {
     num_envs: Option<usize>,
     #[arg(long)]
     seed: Option<u64>,
-    /// Continue from the run's latest checkpoint.
-    #[arg(long)]
-    resume: bool,
+    /// Continue from the run's latest checkpoint: `--resume` (an error without one) or
+    /// `--resume auto` (start fresh when there is none).
+    #[arg(long, num_args = 0..=1, default_missing_value = "yes", value_enum, default_value = "no")]
+    resume: Resume,
     /// Stop after this many minutes of wall time (checkpointing first).
     #[arg(long)]
     minutes: Option<f64>,
@@ -94,11 +96,12 @@ fn main() -> Result<()> {
         Some(other) => bail!("unknown terrain {other:?}: flat or curriculum"),
         None => {}
     }
+    let resume = args.resume.resolve(&run_dir.join("checkpoints"));
     let job = TrainJob {
         cfg: cfg.clone(),
         sim,
         run_dir,
-        resume: args.resume,
+        resume,
         minutes: args.minutes,
         cuda: args.cuda,
         stop: Some(keyest_net::stop_on_signals()?),

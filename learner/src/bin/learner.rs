@@ -3,6 +3,7 @@
 
 use anyhow::Result;
 use clap::Parser;
+use keyest_learner::checkpoint::Resume;
 use keyest_learner::service::{self, ServiceConfig};
 use keyest_learner::{Preset, TrainConfig};
 use keyest_policy::Variant;
@@ -41,9 +42,10 @@ struct Args {
     checkpoint_every: Option<usize>,
     #[arg(long)]
     runs_dir: Option<PathBuf>,
-    /// Continue from runs/<run>/checkpoints/latest.
-    #[arg(long)]
-    resume: bool,
+    /// Continue from the run's latest checkpoint: `--resume` (an error without one) or
+    /// `--resume auto` (start fresh when there is none).
+    #[arg(long, num_args = 0..=1, default_missing_value = "yes", value_enum, default_value = "no")]
+    resume: Resume,
     #[arg(long)]
     minutes: Option<f64>,
 }
@@ -94,7 +96,9 @@ fn main() -> Result<()> {
     if let Some(v) = a.minutes {
         cfg.minutes = v;
     }
-    cfg.resume |= a.resume;
+    cfg.resume |= a
+        .resume
+        .resolve(&cfg.runs_dir.join(&cfg.run).join("checkpoints"));
     let stop = keyest_net::stop_on_signals()?;
     let s = service::run(cfg, &stop)?;
     println!(
