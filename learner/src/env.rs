@@ -32,6 +32,8 @@ pub struct EpisodeEnd {
     pub term_sums: Vec<(String, f32)>,
     pub rms_lin_vel_error_m_s: f32,
     pub terrain_level: usize,
+    /// The randomization scale the episode ran at (1 where it is not known: the wire).
+    pub randomization_scale: f32,
 }
 
 /// A vector of environments the trainer can drive.
@@ -95,6 +97,7 @@ impl TrainEnv for keyest_sim::VecEnv {
                         .collect(),
                     rms_lin_vel_error_m_s: e.rms_lin_vel_error_m_s,
                     terrain_level: e.terrain_level,
+                    randomization_scale: e.randomization_scale,
                 })
                 .collect(),
         })

@@ -62,6 +62,8 @@ pub struct Runner<E: TrainEnv> {
     /// Lengths (policy steps) of the episodes that ended in the current iteration's rollout
     /// (`recent` is a capped window, so it cannot count them).
     ended_steps: Vec<usize>,
+    /// The randomization scale each ended episode ran at.
+    ended_randomization_scale: Vec<f32>,
     /// Their RMS velocity errors, m/s (the command curriculum's criterion).
     ended_rms_error_m_s: Vec<f64>,
 }
@@ -95,6 +97,7 @@ impl<E: TrainEnv> Runner<E> {
             randomization,
             commands,
             ended_steps: Vec::new(),
+            ended_randomization_scale: Vec::new(),
             ended_rms_error_m_s: Vec::new(),
         };
         r.env.set_randomization_scale(r.randomization.scale);
@@ -240,6 +243,7 @@ impl<E: TrainEnv> Runner<E> {
             self.privileged_now = t.privileged;
             for ep in t.episodes {
                 self.ended_steps.push(ep.length_steps);
+                self.ended_randomization_scale.push(ep.randomization_scale);
                 self.ended_rms_error_m_s
                     .push(f64::from(ep.rms_lin_vel_error_m_s));
                 self.recent.push_back(ep);
@@ -267,6 +271,7 @@ impl<E: TrainEnv> Runner<E> {
     pub fn iterate(&mut self, run_dir: Option<&Path>) -> anyhow::Result<&IterationMetrics> {
         let t0 = Instant::now();
         self.ended_steps.clear();
+        self.ended_randomization_scale.clear();
         self.ended_rms_error_m_s.clear();
         let rollout = self.collect()?;
         let t_collect = t0.elapsed().as_secs_f64();
@@ -279,9 +284,17 @@ impl<E: TrainEnv> Runner<E> {
             .copied()
             .zip(self.ended_rms_error_m_s.iter().copied())
             .collect();
+        // The randomization is judged by episodes run at its current scale: right after a raise
+        // the episodes that end are the long ones begun before it.
+        let at_scale: Vec<f64> = lengths
+            .iter()
+            .zip(&self.ended_randomization_scale)
+            .filter(|(_, &s)| (s - scale_before).abs() < 1e-6)
+            .map(|(&l, _)| l)
+            .collect();
         if let Some(scale) = self.randomization.observe(
             &self.cfg.randomization_curriculum,
-            lengths,
+            at_scale,
             command_scale_before,
         ) {
             self.env.set_randomization_scale(scale);

@@ -130,6 +130,8 @@ pub struct EpisodeInfo {
     pub commanded_m: f32,
     /// RMS error between commanded and measured planar base velocity, m/s.
     pub rms_lin_vel_error_m_s: f32,
+    /// The randomization scale the episode's robot was drawn at.
+    pub randomization_scale: f32,
 }
 
 /// Result of one policy step.
@@ -159,6 +161,9 @@ pub struct Command {
 pub struct EpisodeParams {
     pub robot: RobotParams,
     pub latency_steps: usize,
+    /// The randomization scale the episode was drawn at (a curriculum judges a scale by the
+    /// episodes that ran under it, not by those that merely ended after it was raised).
+    pub randomization_scale: f32,
 }
 
 /// Offset of the sole below the foot collider's centre (half the TIPTOE box), m.
@@ -240,6 +245,7 @@ impl Env {
             params: EpisodeParams {
                 robot: RobotParams::default(),
                 latency_steps: 0,
+                randomization_scale: 1.0,
             },
             command: Command::default(),
             gait_phase: 0.0,
@@ -348,6 +354,7 @@ impl Env {
             return EpisodeParams {
                 robot: RobotParams::default(),
                 latency_steps: 0,
+                randomization_scale: self.randomization_scale,
             };
         }
         let nominal = RobotParams::default();
@@ -384,6 +391,7 @@ impl Env {
             } else {
                 lat_lo
             },
+            randomization_scale: s,
         }
     }
 
@@ -728,6 +736,7 @@ impl Env {
             walked_m: walked,
             commanded_m: self.commanded_m,
             rms_lin_vel_error_m_s: (self.sq_vel_error_sum / steps as f32).sqrt(),
+            randomization_scale: self.params.randomization_scale,
         };
         let t = &self.shared.cfg.terrain;
         if t.kind == TerrainKind::Curriculum {

@@ -534,3 +534,21 @@ fn worst_limit_violation(margin_rad: f32) -> f32 {
     }
     worst
 }
+
+/// An episode reports the randomization scale its robot was drawn at, not the one set while it
+/// ran: a curriculum that raises the scale judges the new scale by episodes run under it.
+#[test]
+fn an_episode_reports_the_randomization_scale_it_was_drawn_at() {
+    let shared = EnvShared::wukong4(flat_randomized()).expect("shared");
+    let mut env = Env::new(shared, 11).expect("env");
+    env.set_randomization_scale(0.3);
+    env.reset().expect("reset");
+    assert_eq!(env.params().randomization_scale, 0.3);
+    env.set_randomization_scale(0.8);
+    let ended = (0..3000)
+        .find_map(|_| env.step(&[0.0; 12]).expect("step").episode)
+        .expect("an unpowered robot falls within 30 s");
+    assert_eq!(ended.randomization_scale, 0.3);
+    // The next episode is drawn at the new scale.
+    assert_eq!(env.params().randomization_scale, 0.8);
+}
