@@ -3,11 +3,13 @@
 //! rsl_rl's split: [`ppo`] (the algorithm, one file), [`storage`] (rollouts and GAE),
 //! [`runner`] (the collect–update loop, metrics, checkpoint boundaries), [`env`] (the
 //! environment interface the runner drives), plus [`optimizer`] (Adam with checkpointable
-//! state), [`checkpoint`], [`metrics`], [`curriculum`] (the randomization curriculum), [`config`] (every hyperparameter, with sources) and [`train`]
-//! (one run written under its run directory).
+//! state), [`checkpoint`] (and `--resume auto`), [`metrics`], [`curriculum`] (the randomization
+//! and command curricula), [`config`] (every hyperparameter, with sources), [`train`] (one
+//! run written under its run directory), [`ingest`] (trajectory chunks into rollouts) and
+//! [`service`] (the cluster's learner over Zenoh: chunk admission, PPO, weight broadcast, live
+//! metrics, checkpoints).
 //!
-//! Does not own the networks (`keyest-policy`) or the simulator (`keyest-sim`). The Zenoh
-//! service comes with the cluster and will reuse all of this.
+//! Does not own the networks (`keyest-policy`) or the simulator (`keyest-sim`).
 
 pub mod checkpoint;
 pub mod config;
