@@ -131,7 +131,7 @@ fn main() -> Result<()> {
     )?;
     bar.finish();
     if !out.finished {
-        println!("wall-time budget reached");
+        println!("stopped before the last iteration (wall-time budget or a signal), checkpointed");
     }
     println!(
         "done: iteration {}, weights {}",
