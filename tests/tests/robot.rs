@@ -121,34 +121,9 @@ fn robot_bridge_damps_on_stale_state_and_refuses_malformed() {
         .expect("subscriber");
     wait_for("bridge agent up", LONG, &[&robot], || robot_status(s, "b1"));
 
-    // A driver publishing states at 100 Hz.
+    // A driver publishing states at 100 Hz, with a malformed one every 10th.
     let publishing = Arc::new(AtomicBool::new(true));
-    let state_pub = s
-        .declare_publisher(keys::robot("b1", "state"))
-        .wait()
-        .expect("publisher");
-    let p2 = publishing.clone();
-    let driver = std::thread::spawn(move || {
-        let mut seq = 0;
-        while p2.load(Ordering::Relaxed) {
-            seq += 1;
-            let st = RobotState {
-                sequence: seq,
-                stamp_s: seq as f64 * 0.01,
-                base_ang_vel_rad_s: [0.0; 3],
-                projected_gravity: [0.0, 0.0, -1.0],
-                joint_pos_rad: [0.1; NUM_JOINTS],
-                joint_vel_rad_s: [0.0; NUM_JOINTS],
-            };
-            state_pub.put(st.encode()).wait().expect("put");
-            if seq % 10 == 1 {
-                let mut bad = st.encode();
-                bad.truncate(20);
-                state_pub.put(bad).wait().expect("put");
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    });
+    let driver = drive_states(s, "b1", publishing.clone(), 0, true);
     let st = wait_for("policy mode on fresh states", LONG, &[&robot], || {
         robot_status(s, "b1").filter(|st| st["mode"] == "policy")
     });
@@ -179,28 +154,8 @@ fn robot_bridge_damps_on_stale_state_and_refuses_malformed() {
         (t.len() > n + 5 && t.last().is_some_and(|t| t.damping)).then_some(())
     });
     // States flow again: the policy runs, and then the agent is told to stop.
-    let state_pub = s
-        .declare_publisher(keys::robot("b1", "state"))
-        .wait()
-        .expect("publisher");
     let again = Arc::new(AtomicBool::new(true));
-    let a2 = again.clone();
-    let driver = std::thread::spawn(move || {
-        let mut seq = 1_000_000;
-        while a2.load(Ordering::Relaxed) {
-            seq += 1;
-            let st = RobotState {
-                sequence: seq,
-                stamp_s: seq as f64 * 0.01,
-                base_ang_vel_rad_s: [0.0; 3],
-                projected_gravity: [0.0, 0.0, -1.0],
-                joint_pos_rad: [0.1; NUM_JOINTS],
-                joint_vel_rad_s: [0.0; NUM_JOINTS],
-            };
-            state_pub.put(st.encode()).wait().expect("put");
-            std::thread::sleep(Duration::from_millis(10));
-        }
-    });
+    let driver = drive_states(s, "b1", again.clone(), 1_000_000, false);
     wait_for("policy mode again", LONG, &[&robot], || {
         robot_status(s, "b1").filter(|st| st["mode"] == "policy")
     });
@@ -220,4 +175,40 @@ fn robot_bridge_damps_on_stale_state_and_refuses_malformed() {
         .last()
         .is_some_and(|t| t.damping));
     assert!(mcap_is_finalized(&dir.join("telemetry.mcap")));
+}
+
+/// A robot driver publishing `robot`'s states at 100 Hz while `running`, sequences from
+/// `first_sequence` (and a malformed state every 10th when `malformed`).
+fn drive_states(
+    s: &keyest_net::zenoh::Session,
+    robot: &str,
+    running: Arc<AtomicBool>,
+    first_sequence: u64,
+    malformed: bool,
+) -> std::thread::JoinHandle<()> {
+    let state_pub = s
+        .declare_publisher(keys::robot(robot, "state"))
+        .wait()
+        .expect("publisher");
+    std::thread::spawn(move || {
+        let mut seq = first_sequence;
+        while running.load(Ordering::Relaxed) {
+            seq += 1;
+            let st = RobotState {
+                sequence: seq,
+                stamp_s: seq as f64 * 0.01,
+                base_ang_vel_rad_s: [0.0; 3],
+                projected_gravity: [0.0, 0.0, -1.0],
+                joint_pos_rad: [0.1; NUM_JOINTS],
+                joint_vel_rad_s: [0.0; NUM_JOINTS],
+            };
+            state_pub.put(st.encode()).wait().expect("put");
+            if malformed && seq % 10 == 1 {
+                let mut bad = st.encode();
+                bad.truncate(20);
+                state_pub.put(bad).wait().expect("put");
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    })
 }
