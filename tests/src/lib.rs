@@ -74,9 +74,10 @@ impl Proc {
     /// Sends SIGTERM and waits up to `limit` for the exit; the exit status, or None if the
     /// process was still running (it is killed then).
     pub fn terminate(&mut self, limit: Duration) -> Option<std::process::ExitStatus> {
-        let _ = Command::new("kill")
-            .args(["-TERM", &self.child.id().to_string()])
-            .status();
+        // SAFETY: kill(2) on our own child's pid with a valid signal number.
+        unsafe {
+            libc::kill(self.child.id() as libc::pid_t, libc::SIGTERM);
+        }
         let t0 = std::time::Instant::now();
         while t0.elapsed() < limit {
             if let Ok(Some(status)) = self.child.try_wait() {
