@@ -109,6 +109,8 @@ pub struct AgentReport {
     pub cmd_vel_refused: u64,
     /// Malformed robot states refused (Zenoh bridge).
     pub states_refused: u64,
+    /// The loop's last command, once stopped, was damping (sent to the robot).
+    pub final_damping: bool,
     /// Telemetry records that could not be written (disk full, read-only directory): counted
     /// and logged, never a reason to leave the loop.
     pub record_errors: u64,
@@ -594,10 +596,18 @@ pub fn run_with(
         damping: true,
         policy_version: policy.as_ref().map(|p| p.policy_version).unwrap_or(0),
     };
-    if let Err(e) = robot.send(&last) {
-        tracing::warn!("robot agent: final damping command failed: {e}");
-    }
-    shared.report.lock().unwrap_or_else(|p| p.into_inner()).mode = "stopped (damping)".into();
+    let final_damping = match robot.send(&last) {
+        Ok(()) => true,
+        Err(e) => {
+            tracing::warn!("robot agent: final damping command failed: {e}");
+            false
+        }
+    };
+    shared
+        .report
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .final_damping = final_damping;
     validator_done.store(true, Ordering::Relaxed);
     let _ = validator.join();
     if let Some(r) = recorder {

@@ -25,6 +25,7 @@ fn without_weights_the_loop_damps_at_its_rate() {
     assert_eq!(r.damping_ticks, r.ticks);
     assert_eq!(r.mode, "damping");
     assert!(r.mode_reason.contains("no weights"), "{}", r.mode_reason);
+    assert!(r.final_damping);
     assert_eq!(r.policy_version, None);
 }
 
@@ -53,6 +54,8 @@ fn with_weights_the_loop_runs_the_policy() {
     assert!((95..=101).contains(&r.ticks), "{} ticks", r.ticks);
     assert_eq!(r.policy_version, Some(11));
     assert_eq!(r.mode, "policy");
+    // Stopped, it leaves the robot in damping rather than at the policy's last target.
+    assert!(r.final_damping);
     assert_eq!(r.inference.count as u64, r.ticks);
     assert!(
         r.inference.p50_us > 0.0 && r.inference.p50_us < 10_000.0,
