@@ -5,9 +5,9 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 if [ ! -x bench-venv/bin/python ]; then python3 -m venv bench-venv; fi
 bench-venv/bin/python -c "import jax" 2>/dev/null || bench-venv/bin/pip install --quiet "jax[cpu]"
-cargo build --release -p keyest-learner --bin ppo-bench >&2
+cargo build --release -p keyest-learner --example ppo_bench >&2
 out=$(mktemp)
-./target/release/ppo-bench "$@" | tee "$out"
+./target/release/examples/ppo_bench "$@" | tee "$out"
 bench-venv/bin/python bench/ppo_jax.py | tee -a "$out"
 bench-venv/bin/python - "$out" <<'PY'
 import json, sys

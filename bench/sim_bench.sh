@@ -10,9 +10,9 @@ if [ ! -x bench-venv/bin/python ]; then
   python3 -m venv bench-venv
   bench-venv/bin/pip install --quiet mujoco numpy
 fi
-cargo build --release -p keyest-sim --bin sim-bench >&2
+cargo build --release -p keyest-sim --example sim_bench >&2
 out=$(mktemp)
-./target/release/sim-bench "$SECONDS_SIM" | tee "$out"
+./target/release/examples/sim_bench "$SECONDS_SIM" | tee "$out"
 bench-venv/bin/python bench/mujoco_bench.py sim/assets/wukong4.urdf "$SECONDS_SIM" | tee -a "$out"
 bench-venv/bin/python - "$out" <<'PY'
 import json, sys, platform, os

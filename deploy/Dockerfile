@@ -1,4 +1,4 @@
-# The keyest image: the release binaries, the shared libraries they link, and the robot model.
+# The keyest image: the release `keyest` binary, the shared libraries they link, and the robot model.
 # `deploy/build-image.sh` assembles `rootfs/` from a host build (no registry is needed, so the
 # image builds offline); with registry access, a multi-stage build on rust:bookworm and
 # debian:bookworm-slim would do the same.

@@ -1,13 +1,13 @@
 #!/usr/bin/env bash
-# Builds the `keyest:local` image offline: release binaries from this machine's cargo, the
-# shared libraries `ldd` lists for them, and the robot model, in a FROM-scratch image.
+# Builds the `keyest:local` image offline: the release `keyest` binary from this machine's
+# cargo, the shared libraries `ldd` lists for it, and the robot model, in a FROM-scratch image.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-cargo build --release -p keyest-learner -p keyest-actor-worker -p keyest-robot-agent -p keyest
+cargo build --release -p keyest
 root=deploy/rootfs
 rm -rf "$root"
 mkdir -p "$root/usr/local/bin" "$root/opt/keyest" "$root/data" "$root/tmp"
-for b in learner actor-worker robot-agent keyest; do
+for b in keyest; do
   cp "target/release/$b" "$root/usr/local/bin/"
   # Every absolute path ldd names: the libraries and the dynamic loader itself.
   ldd "target/release/$b" | grep -o '/[^ ]*' | while read -r lib; do

@@ -28,8 +28,8 @@ pub struct WorkerConfig {
     pub seed: u64,
     /// Simulator config (TOML); keyest-sim's defaults when absent.
     pub sim_config: Option<PathBuf>,
-    /// Overrides the simulator config's ground: flat or curriculum.
-    pub terrain: Option<String>,
+    /// Overrides the simulator config's ground (`flat`, `curriculum`, ...).
+    pub terrain: Option<TerrainKind>,
     /// Threads of the worker's own pool (env steps and rollout inference; 0: one per core).
     /// Roles sharing a machine each get their own pool, so none queues behind another's work.
     pub threads: usize,
@@ -59,30 +59,6 @@ impl Default for WorkerConfig {
 impl WorkerConfig {
     pub fn from_file(path: &std::path::Path) -> Result<Self, keyest_sim::config::ConfigError> {
         keyest_sim::config::read_toml(path)
-    }
-
-    /// Applies `KEYEST_RUN`, `KEYEST_WORKER_ID`, `KEYEST_NUM_ENVS`, `KEYEST_SEED` and the
-    /// session's `KEYEST_ZENOH_*` when set.
-    pub fn with_env(mut self) -> Result<Self, String> {
-        let var = |k: &str| std::env::var(k).ok();
-        if let Some(v) = var("KEYEST_RUN") {
-            self.run = v;
-        }
-        if let Some(v) = var("KEYEST_WORKER_ID") {
-            self.worker_id = v;
-        }
-        if let Some(v) = var("KEYEST_NUM_ENVS") {
-            self.num_envs = v
-                .parse()
-                .map_err(|_| format!("KEYEST_NUM_ENVS={v:?} is not a count"))?;
-        }
-        if let Some(v) = var("KEYEST_SEED") {
-            self.seed = v
-                .parse()
-                .map_err(|_| format!("KEYEST_SEED={v:?} is not an integer"))?;
-        }
-        self.net = self.net.with_env();
-        Ok(self)
     }
 
     pub fn validate(&self) -> Result<(), String> {
@@ -121,11 +97,8 @@ impl WorkerConfig {
             Some(p) => SimConfig::from_file(p)?,
             None => SimConfig::default(),
         };
-        match self.terrain.as_deref() {
-            Some("flat") => sim.terrain.kind = TerrainKind::Flat,
-            Some("curriculum") => sim.terrain.kind = TerrainKind::Curriculum,
-            Some(other) => anyhow::bail!("unknown terrain {other:?}: flat or curriculum"),
-            None => {}
+        if let Some(kind) = self.terrain {
+            sim.terrain.kind = kind;
         }
         sim.validate()?;
         Ok(sim)

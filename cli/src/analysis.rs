@@ -2,7 +2,7 @@
 //! command line (the work is in `keyest-analysis`).
 
 use anyhow::{bail, Context, Result};
-use clap::Parser;
+use clap::Args;
 use keyest_analysis::compare::{self, CompareJob, SaliencyConfig};
 use keyest_analysis::protocol::{self, EvalConfig};
 use keyest_analysis::saliency;
@@ -12,7 +12,7 @@ use keyest_sim::config::SimConfig;
 use std::path::{Path, PathBuf};
 
 /// Protocol settings shared by `eval` and `compare`.
-#[derive(Parser, Debug, Clone)]
+#[derive(Args, Debug, Clone)]
 pub struct EvalArgs {
     /// Evaluation config (TOML, fields of EvalConfig); defaults are the paper's protocol.
     #[arg(long)]
@@ -94,7 +94,7 @@ fn load_weights(path: &Path) -> Result<PolicyWeights> {
         .with_context(|| format!("loading {}", path.display()))
 }
 
-#[derive(Parser, Debug)]
+#[derive(Args, Debug)]
 pub struct Eval {
     /// Weights file (policy.safetensors of a run).
     #[arg(long)]
@@ -148,10 +148,12 @@ pub fn eval(a: Eval) -> Result<()> {
     write_out(a.out.as_deref(), &e)
 }
 
-#[derive(Parser, Debug)]
+#[derive(Args, Debug)]
 pub struct Saliency {
+    /// Weights file (policy.safetensors of a run).
     #[arg(long)]
     weights: PathBuf,
+    /// Simulator config of the run (default: sim.toml beside the weights, else the defaults).
     #[arg(long)]
     sim_config: Option<PathBuf>,
     /// Backbone inputs attributed (N).
@@ -160,10 +162,13 @@ pub struct Saliency {
     /// Integral horizon p (paper 25).
     #[arg(long, default_value_t = saliency::PAPER_STEPS)]
     steps: usize,
+    /// Parallel environments that collect the attributed inputs.
     #[arg(long, default_value_t = 32)]
     num_envs: usize,
+    /// Seed of the environments.
     #[arg(long, default_value_t = 77)]
     seed: u64,
+    /// Write the saliency as JSON here.
     #[arg(long)]
     out: Option<PathBuf>,
 }
@@ -202,7 +207,7 @@ pub fn saliency(a: Saliency) -> Result<()> {
     write_out(a.out.as_deref(), &r)
 }
 
-#[derive(Parser, Debug)]
+#[derive(Args, Debug)]
 pub struct Compare {
     /// Everything of the comparison goes here; re-running the same command resumes it.
     #[arg(long, default_value = "runs/compare")]
@@ -222,6 +227,7 @@ pub struct Compare {
     /// Parallel environments per run (overrides the training config).
     #[arg(long)]
     num_envs: Option<usize>,
+    /// Simulator config of every run (default: the built-in one).
     #[arg(long)]
     sim_config: Option<PathBuf>,
     #[command(flatten)]
@@ -229,6 +235,7 @@ pub struct Compare {
     /// Backbone inputs attributed for the FullEst saliency.
     #[arg(long, default_value_t = 2048)]
     saliency_samples: usize,
+    /// Train on CUDA (a build with the `cuda` feature).
     #[arg(long)]
     cuda: bool,
 }

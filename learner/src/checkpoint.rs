@@ -238,7 +238,7 @@ impl Checkpoint {
 }
 
 /// When to continue from a run's checkpoint: the `--resume` flag of every training command.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, clap::ValueEnum)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum Resume {
     /// Start fresh.
     #[default]

@@ -47,25 +47,6 @@ pub enum NetError {
 }
 
 impl NetConfig {
-    /// Applies `KEYEST_ZENOH_LISTEN` / `KEYEST_ZENOH_CONNECT` (comma-separated) when set, as a
-    /// container sets them.
-    pub fn with_env(mut self) -> Self {
-        let list = |v: String| {
-            v.split(',')
-                .map(str::trim)
-                .filter(|s| !s.is_empty())
-                .map(str::to_owned)
-                .collect::<Vec<_>>()
-        };
-        if let Ok(v) = std::env::var("KEYEST_ZENOH_LISTEN") {
-            self.listen = list(v);
-        }
-        if let Ok(v) = std::env::var("KEYEST_ZENOH_CONNECT") {
-            self.connect = list(v);
-        }
-        self
-    }
-
     fn check(&self) -> Result<(), NetError> {
         for e in self.listen.iter().chain(&self.connect) {
             let ok = e

@@ -1,6 +1,7 @@
-//! keyest-tests: multi-process tests of the cluster. The tests start the real `learner` and
-//! `actor-worker` binaries (built by `cargo test --workspace`, found next to the test
-//! executable), talk to them over real Zenoh sessions on loopback, and kill and restart them.
+//! keyest-tests: multi-process tests of the cluster. The tests start the real `keyest learner`,
+//! `keyest worker` and `keyest agent` (the `keyest` binary built by `cargo test --workspace`,
+//! found next to the test executable), talk to them over real Zenoh sessions on loopback, and
+//! kill and restart them.
 //!
 //! This library holds the shared plumbing: finding binaries, free ports, child processes that
 //! die with the test, and queries of the learner's live metrics.
@@ -50,11 +51,13 @@ pub struct Proc {
 }
 
 impl Proc {
-    pub fn spawn(name: &str, binary: &str, args: &[String], dir: &Path) -> Self {
+    /// Starts `keyest <subcommand> <args>` in `dir`.
+    pub fn spawn(name: &str, subcommand: &str, args: &[String], dir: &Path) -> Self {
         let log = dir.join(format!("{name}.log"));
         let out = std::fs::File::create(&log).expect("log file");
         let err = out.try_clone().expect("log file");
-        let child = Command::new(bin(binary))
+        let child = Command::new(bin("keyest"))
+            .arg(subcommand)
             .args(args)
             .current_dir(dir)
             .stdout(Stdio::from(out))
@@ -258,7 +261,7 @@ impl Cluster {
         );
         let workers = worker_ids
             .iter()
-            .map(|id| Proc::spawn(id, "actor-worker", &worker_args(run, port, id, &dir), &dir))
+            .map(|id| Proc::spawn(id, "worker", &worker_args(run, port, id, &dir), &dir))
             .collect();
         let session = listening_session(&endpoint);
         Self {
@@ -276,7 +279,7 @@ impl Cluster {
     pub fn spawn_worker(&self, id: &str) -> Proc {
         Proc::spawn(
             id,
-            "actor-worker",
+            "worker",
             &worker_args(&self.run, self.port, id, &self.dir),
             &self.dir,
         )

@@ -208,12 +208,7 @@ fn sigterm_ends_the_learner_and_a_worker_cleanly() {
         .expect("flag");
     args[at + 1] = "1000".into();
     let mut learner = Proc::spawn("learner", "learner", &args, &dir);
-    let mut worker = Proc::spawn(
-        "w0",
-        "actor-worker",
-        &worker_args(run, port, "w0", &dir),
-        &dir,
-    );
+    let mut worker = Proc::spawn("w0", "worker", &worker_args(run, port, "w0", &dir), &dir);
     let s = listening_session(&format!("tcp/127.0.0.1:{port}"));
     wait_for("three iterations", LONG, &[&learner, &worker], || {
         policy_version(&s, run).filter(|&v| v >= 3)

@@ -37,12 +37,7 @@ fn robot_agent_follows_weights_under_load() {
     let c = Cluster::start("robotload", &["w0", "w1"]);
     let (run, port, dir, s) = (c.run.as_str(), c.port, &c.dir, &c.session);
     let v0 = c.wait_version(2);
-    let robot = Proc::spawn(
-        "robot",
-        "robot-agent",
-        &robot_args(run, port, "r1", &[]),
-        dir,
-    );
+    let robot = Proc::spawn("robot", "agent", &robot_args(run, port, "r1", &[]), dir);
     let st = wait_for(
         "late-joining robot holds the current weights",
         LONG,
@@ -99,7 +94,7 @@ fn robot_bridge_damps_on_stale_state_and_refuses_malformed() {
     c.wait_version(0);
     let robot = Proc::spawn(
         "robot",
-        "robot-agent",
+        "agent",
         &robot_args(
             run,
             port,

@@ -1,11 +1,10 @@
-//! `keyest-sim`: run simulated Wukong-IV episodes and print what happened.
-//!
-//! The simulator on its own: it loads the model, builds the terrain, runs
+//! `keyest sim`: the simulator on its own. It loads the model, builds the terrain, runs
 //! episodes with a stand-in controller (ankle-pitch feedback, or zero actions), prints each
 //! episode's length, end reason, return and per-term rewards, and can record MCAP.
 
+use crate::args::terrain_parser;
 use anyhow::{Context, Result};
-use clap::{Parser, ValueEnum};
+use clap::{Args, ValueEnum};
 use keyest_proto::NUM_JOINTS;
 use keyest_sim::config::{SimConfig, TerrainKind};
 use keyest_sim::record::Recorder;
@@ -21,16 +20,9 @@ enum Controller {
     Ankle,
 }
 
-/// Parses a terrain kind by its config-file name (`flat`, `eval_stairs`, ...).
-fn parse_terrain(s: &str) -> Result<TerrainKind, String> {
-    serde_json::from_value(serde_json::Value::String(s.replace('-', "_")))
-        .map_err(|_| format!("unknown terrain {s:?}; one of flat, curriculum, eval_stairs, eval_slope, eval_bars, eval_soft"))
-}
-
-#[derive(Parser, Debug)]
-#[command(about = "Run simulated Wukong-IV episodes and print what happened")]
-struct Args {
-    /// Config file (TOML); defaults are the paper's and FACTS.md's values.
+#[derive(Args, Debug)]
+pub struct Sim {
+    /// Simulator config (TOML); the defaults are the paper's and docs/robot.md's values.
     #[arg(long)]
     config: Option<PathBuf>,
     /// Print the full default configuration as TOML and exit.
@@ -42,11 +34,13 @@ struct Args {
     /// Episode length override, s.
     #[arg(long, default_value_t = 5.0)]
     seconds: f32,
+    /// What drives the joints.
     #[arg(long, value_enum, default_value_t = Controller::Ankle)]
     controller: Controller,
-    /// Ground override: flat, curriculum, eval_stairs, eval_slope, eval_bars, eval_soft.
-    #[arg(long, value_parser = parse_terrain)]
+    /// Ground, overriding the config's.
+    #[arg(long, value_parser = terrain_parser())]
     terrain: Option<TerrainKind>,
+    /// Seed of the randomization and the commands.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Record the first episode to this MCAP file.
@@ -54,8 +48,7 @@ struct Args {
     record: Option<PathBuf>,
 }
 
-fn main() -> Result<()> {
-    let args = Args::parse();
+pub fn sim(args: Sim) -> Result<()> {
     if args.print_default_config {
         print!("{}", SimConfig::default().to_toml());
         return Ok(());

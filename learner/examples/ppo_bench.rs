@@ -1,4 +1,4 @@
-//! `ppo-bench`: PPO update throughput (samples per second through forward, backward and the
+//! The `ppo_bench` example (`cargo run --release -p keyest-learner --example ppo_bench -- cpu|paper`): PPO update throughput (samples per second through forward, backward and the
 //! optimizer step) for the CPU and paper presets, on a synthetic rollout. Prints JSON lines;
 //! `bench/ppo_bench.sh` runs JAX on the same networks beside it.
 

@@ -1,4 +1,4 @@
-//! `sim-bench`: policy steps per second of the keyest environment, printed as JSON lines.
+//! The `sim_bench` example (`cargo run --release -p keyest-sim --example sim_bench`): policy steps per second of the keyest environment, printed as JSON lines.
 //!
 //! Scenarios: 1 env and 64 envs, flat and rough ground (the rough-slope column at level 0:
 //! ±1 cm, no slope), dt 1 ms × 10 and 2 ms × 5, the robot standing under the ankle-pitch

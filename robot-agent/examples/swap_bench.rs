@@ -1,4 +1,4 @@
-//! `swap-bench`: weight broadcast latency, from publication to swapped in at a robot agent's
+//! The `swap_bench` example (`cargo run --release -p keyest-robot-agent --example swap_bench`): weight broadcast latency, from publication to swapped in at a robot agent's
 //! tick, for a network preset. A publisher session plays the learner (the same message, Block
 //! congestion control); the agent runs its real loop on the simulated robot in this process
 //! with its own Zenoh session over loopback. Prints one JSON line.

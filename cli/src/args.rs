@@ -1,0 +1,252 @@
+//! The flags every command shares, defined once and flattened into each subcommand.
+//!
+//! One precedence rule for every setting: a flag, else its `KEYEST_*` variable, else the
+//! config file (`--config` and friends), else the built-in default. Clap resolves the first
+//! two (a flag's `env`), so every flag here is an `Option` that overrides the file's value only
+//! when given; `--print-config` shows the result.
+
+use anyhow::{bail, Result};
+use clap::builder::{PossibleValuesParser, TypedValueParser};
+use clap::{Args, ValueEnum};
+use keyest_learner::checkpoint::Resume;
+use keyest_learner::{Preset, TrainConfig};
+use keyest_net::NetConfig;
+use keyest_policy::Variant;
+use keyest_sim::config::{SimConfig, TerrainKind};
+use std::path::{Path, PathBuf};
+
+/// A parser that lists `names` as the possible values (in `--help` and in errors) and maps
+/// each through its serde name, so a config file and a flag spell an enum alike.
+fn serde_enum<T>(names: &'static [&'static str]) -> impl TypedValueParser<Value = T>
+where
+    T: serde::de::DeserializeOwned + Clone + Send + Sync + 'static,
+{
+    PossibleValuesParser::new(names).try_map(|s: String| {
+        serde_json::from_value::<T>(serde_json::Value::String(s.clone()))
+            .map_err(|e| format!("{s:?}: {e}"))
+    })
+}
+
+/// `--variant`: the paper's six, by their names.
+pub fn variant_parser() -> impl TypedValueParser<Value = Variant> {
+    PossibleValuesParser::new(["EstNet", "Key1", "Key2", "FullEst", "IrrEst", "Implicit"])
+        .try_map(|s: String| s.parse::<Variant>().map_err(|e| e.to_string()))
+}
+
+/// `--terrain`: every ground the simulator builds.
+pub fn terrain_parser() -> impl TypedValueParser<Value = TerrainKind> {
+    serde_enum(&[
+        "flat",
+        "curriculum",
+        "eval_stairs",
+        "eval_slope",
+        "eval_bars",
+        "eval_soft",
+    ])
+}
+
+/// `--preset`: network and PPO sizes.
+#[derive(Copy, Clone, Debug, ValueEnum)]
+pub enum PresetArg {
+    /// Small networks and 64 envs: learns on a 2-core CPU.
+    Cpu,
+    /// The paper's sizes (wants a GPU learner).
+    Paper,
+}
+
+impl From<PresetArg> for Preset {
+    fn from(p: PresetArg) -> Self {
+        match p {
+            PresetArg::Cpu => Preset::Cpu,
+            PresetArg::Paper => Preset::Paper,
+        }
+    }
+}
+
+/// `--resume`.
+#[derive(Copy, Clone, Debug, Default, PartialEq, Eq, ValueEnum)]
+pub enum ResumeArg {
+    /// Start fresh.
+    #[default]
+    No,
+    /// Continue from the run's latest checkpoint; none is an error (`--resume` alone).
+    Yes,
+    /// Continue when a checkpoint exists, else start fresh: one command starts and restarts.
+    Auto,
+}
+
+impl From<ResumeArg> for Resume {
+    fn from(r: ResumeArg) -> Self {
+        match r {
+            ResumeArg::No => Resume::No,
+            ResumeArg::Yes => Resume::Yes,
+            ResumeArg::Auto => Resume::Auto,
+        }
+    }
+}
+
+/// The run a role belongs to.
+#[derive(Args, Debug, Clone, Default)]
+pub struct RunName {
+    /// Run name: the `<run>` of every Zenoh key [config: run; default: local].
+    #[arg(long, env = "KEYEST_RUN")]
+    pub run: Option<String>,
+}
+
+/// Where a training run's files go.
+#[derive(Args, Debug, Clone, Default)]
+pub struct RunsDir {
+    /// Directory holding one directory per run (`<runs-dir>/<run>/`) [config: runs_dir;
+    /// default: runs].
+    #[arg(long, env = "KEYEST_RUNS_DIR")]
+    pub runs_dir: Option<PathBuf>,
+}
+
+/// Zenoh endpoints.
+#[derive(Args, Debug, Clone, Default)]
+pub struct NetArgs {
+    /// Zenoh endpoint(s) to listen on, e.g. tcp/0.0.0.0:7447 (comma-separated in the
+    /// variable) [config: net.listen].
+    #[arg(long, env = "KEYEST_ZENOH_LISTEN", value_delimiter = ',')]
+    pub listen: Vec<String>,
+    /// Zenoh endpoint(s) to connect to: the learner or a router, e.g. tcp/127.0.0.1:7447
+    /// [config: net.connect].
+    #[arg(long, env = "KEYEST_ZENOH_CONNECT", value_delimiter = ',')]
+    pub connect: Vec<String>,
+}
+
+impl NetArgs {
+    /// Replaces the config's endpoint lists that a flag or variable gave.
+    pub fn apply(&self, net: &mut NetConfig) {
+        if !self.listen.is_empty() {
+            net.listen = self.listen.clone();
+        }
+        if !self.connect.is_empty() {
+            net.connect = self.connect.clone();
+        }
+    }
+}
+
+/// The simulator a role runs.
+#[derive(Args, Debug, Clone, Default)]
+pub struct SimArgs {
+    /// Simulator config (TOML) [default: the built-in one, `keyest sim --print-default-config`].
+    #[arg(long, env = "KEYEST_SIM_CONFIG")]
+    pub sim_config: Option<PathBuf>,
+    /// Ground, overriding the simulator config's.
+    #[arg(long, value_parser = terrain_parser())]
+    pub terrain: Option<TerrainKind>,
+}
+
+impl SimArgs {
+    pub fn load(&self) -> Result<SimConfig> {
+        let mut sim = match &self.sim_config {
+            Some(p) => SimConfig::from_file(p)?,
+            None => SimConfig::default(),
+        };
+        if let Some(t) = self.terrain {
+            sim.terrain.kind = t;
+        }
+        Ok(sim)
+    }
+}
+
+/// What to train: a training config, else a preset and a variant, with overrides.
+#[derive(Args, Debug, Clone, Default)]
+pub struct TrainArgs {
+    /// Training config (TOML, every field of TrainConfig) [default: --preset with --variant].
+    #[arg(long, env = "KEYEST_TRAIN_CONFIG")]
+    pub train_config: Option<PathBuf>,
+    /// The paper's variant to train [default: Key2, or the training config's; a config of
+    /// another variant is refused].
+    #[arg(long, value_parser = variant_parser())]
+    pub variant: Option<Variant>,
+    /// Network and PPO sizes when no training config is given [default: cpu].
+    #[arg(long, value_enum)]
+    pub preset: Option<PresetArg>,
+    /// Iterations to train [config: iterations].
+    #[arg(long)]
+    pub iterations: Option<usize>,
+    /// Parallel environments per iteration; an iteration is num_envs × steps_per_env samples
+    /// [config: ppo.num_envs].
+    #[arg(long)]
+    pub num_envs: Option<usize>,
+    /// Seed of networks and environments [config: seed].
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Stop after this many minutes of wall time, checkpointing first (0: no limit).
+    #[arg(long)]
+    pub minutes: Option<f64>,
+    /// Continue from the run's latest checkpoint: `--resume` (an error without one) or
+    /// `--resume auto` (start fresh when there is none).
+    #[arg(long, value_enum, num_args = 0..=1, default_missing_value = "yes", default_value = "no")]
+    pub resume: ResumeArg,
+}
+
+impl TrainArgs {
+    /// The training config: the file's, else the preset's, with the flags applied. A flag that
+    /// contradicts the file (another variant, a preset beside a file) is refused, never
+    /// ignored.
+    pub fn resolve(&self, preset_iterations: Option<usize>) -> Result<TrainConfig> {
+        let mut t = match &self.train_config {
+            Some(p) => {
+                let t = TrainConfig::from_file(p)?;
+                if let Some(v) = self.variant.filter(|v| *v != t.variant) {
+                    bail!(
+                        "--variant {v} but {} trains {}: drop one of them",
+                        p.display(),
+                        t.variant
+                    );
+                }
+                if self.preset.is_some() {
+                    bail!(
+                        "--preset and --train-config {} both give the sizes: drop one of them",
+                        p.display()
+                    );
+                }
+                t
+            }
+            None => {
+                let preset = self.preset.unwrap_or(PresetArg::Cpu).into();
+                let mut t = TrainConfig::preset(preset, self.variant.unwrap_or(Variant::Key2));
+                if let Some(n) = preset_iterations {
+                    t.iterations = n;
+                }
+                t
+            }
+        };
+        if let Some(n) = self.iterations {
+            t.iterations = n;
+        }
+        if let Some(n) = self.num_envs {
+            t.ppo.num_envs = n;
+        }
+        if let Some(s) = self.seed {
+            t.seed = s;
+        }
+        t.validate()?;
+        Ok(t)
+    }
+
+    /// Whether to resume, given the run's checkpoint directory (`auto` says which it chose).
+    pub fn resume(&self, checkpoints: &Path) -> bool {
+        Resume::from(self.resume).resolve(checkpoints)
+    }
+}
+
+/// Reads a role's config file (TOML, every field optional), else the role's defaults.
+pub fn read_config<T>(path: Option<&Path>) -> Result<T>
+where
+    T: serde::de::DeserializeOwned + Default,
+{
+    Ok(match path {
+        Some(p) => keyest_sim::config::read_toml::<T>(p)?,
+        None => T::default(),
+    })
+}
+
+/// `--print-config`: the resolved config as TOML on stdout.
+pub fn print_config<T: serde::Serialize>(cfg: &T) -> Result<()> {
+    print!("{}", toml::to_string(cfg)?);
+    Ok(())
+}

@@ -1,0 +1,228 @@
+//! `keyest learner`, `keyest worker`, `keyest agent`: each role of the cluster as its own
+//! process (or container), connected to the others by Zenoh endpoints.
+
+use crate::args::{self, NetArgs, RunName, RunsDir, SimArgs, TrainArgs};
+use anyhow::Result;
+use clap::{Args, ValueEnum};
+use keyest_actor_worker::WorkerConfig;
+use keyest_learner::service::{self, ServiceConfig};
+use keyest_robot_agent::{AgentConfig, InterfaceKind};
+use std::path::PathBuf;
+
+#[derive(Args, Debug)]
+pub struct Learner {
+    /// Service config (TOML, every field of ServiceConfig optional).
+    #[arg(long, env = "KEYEST_LEARNER_CONFIG")]
+    config: Option<PathBuf>,
+    #[command(flatten)]
+    run: RunName,
+    #[command(flatten)]
+    runs_dir: RunsDir,
+    #[command(flatten)]
+    net: NetArgs,
+    #[command(flatten)]
+    train: TrainArgs,
+    /// Chunks older than this many weights versions are dropped [config: max_policy_lag].
+    #[arg(long)]
+    max_policy_lag: Option<u64>,
+    /// Checkpoint every this many iterations [training config: checkpoint_every].
+    #[arg(long)]
+    checkpoint_every: Option<usize>,
+    /// Threads of the learner's pool (0: one per core) [config: threads].
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Print the resolved service config as TOML and exit.
+    #[arg(long)]
+    print_config: bool,
+}
+
+pub fn learner(a: Learner) -> Result<()> {
+    let mut cfg: ServiceConfig = args::read_config(a.config.as_deref())?;
+    cfg.train = a.train.resolve(None)?;
+    if let Some(v) = a.run.run {
+        cfg.run = v;
+    }
+    if let Some(v) = a.runs_dir.runs_dir {
+        cfg.runs_dir = v;
+    }
+    a.net.apply(&mut cfg.net);
+    if let Some(v) = a.max_policy_lag {
+        cfg.max_policy_lag = v;
+    }
+    if let Some(v) = a.checkpoint_every {
+        cfg.train.checkpoint_every = v;
+    }
+    if let Some(v) = a.threads {
+        cfg.threads = v;
+    }
+    if let Some(v) = a.train.minutes {
+        cfg.minutes = v;
+    }
+    if a.print_config {
+        #[derive(serde::Serialize)]
+        struct Resolved<'a> {
+            service: &'a ServiceConfig,
+            train: &'a keyest_learner::TrainConfig,
+        }
+        return args::print_config(&Resolved {
+            service: &cfg,
+            train: &cfg.train,
+        });
+    }
+    cfg.resume |= a
+        .train
+        .resume(&cfg.runs_dir.join(&cfg.run).join("checkpoints"));
+    let stop = keyest_net::stop_on_signals()?;
+    let s = service::run(cfg, &stop)?;
+    println!(
+        "learner: done at iteration {} (weights v{}), run dir {}",
+        s.iterations,
+        s.policy_version,
+        s.run_dir.display()
+    );
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct Worker {
+    /// Worker config (TOML, every field of WorkerConfig optional).
+    #[arg(long, env = "KEYEST_WORKER_CONFIG")]
+    config: Option<PathBuf>,
+    #[command(flatten)]
+    run: RunName,
+    /// This worker's id, unique in the run (`[A-Za-z0-9_-]`) [config: worker_id].
+    #[arg(long, env = "KEYEST_WORKER_ID")]
+    id: Option<String>,
+    #[command(flatten)]
+    net: NetArgs,
+    /// Parallel environments [config: num_envs].
+    #[arg(long, env = "KEYEST_NUM_ENVS")]
+    num_envs: Option<usize>,
+    /// Policy steps per env per chunk (the learner's steps per iteration) [config:
+    /// steps_per_chunk].
+    #[arg(long)]
+    steps_per_chunk: Option<usize>,
+    /// Seed of the envs and the action noise [config: seed].
+    #[arg(long, env = "KEYEST_SEED")]
+    seed: Option<u64>,
+    #[command(flatten)]
+    sim: SimArgs,
+    /// Threads of the worker's pool (0: one per core) [config: threads].
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Print the resolved worker config as TOML and exit.
+    #[arg(long)]
+    print_config: bool,
+}
+
+pub fn worker(a: Worker) -> Result<()> {
+    let mut cfg: WorkerConfig = args::read_config(a.config.as_deref())?;
+    if let Some(v) = a.run.run {
+        cfg.run = v;
+    }
+    if let Some(v) = a.id {
+        cfg.worker_id = v;
+    }
+    a.net.apply(&mut cfg.net);
+    if let Some(v) = a.num_envs {
+        cfg.num_envs = v;
+    }
+    if let Some(v) = a.steps_per_chunk {
+        cfg.steps_per_chunk = v;
+    }
+    if let Some(v) = a.seed {
+        cfg.seed = v;
+    }
+    if a.sim.sim_config.is_some() {
+        cfg.sim_config = a.sim.sim_config;
+    }
+    if a.sim.terrain.is_some() {
+        cfg.terrain = a.sim.terrain;
+    }
+    if let Some(v) = a.threads {
+        cfg.threads = v;
+    }
+    if a.print_config {
+        return args::print_config(&cfg);
+    }
+    let stop = keyest_net::stop_on_signals()?;
+    keyest_actor_worker::run(cfg, &stop)?;
+    Ok(())
+}
+
+/// `--interface`.
+#[derive(Copy, Clone, Debug, ValueEnum)]
+enum Interface {
+    /// The simulated robot.
+    Sim,
+    /// A real robot's driver over Zenoh (`keyest/<run>/robot/<id>/state` in, `command` out).
+    ZenohBridge,
+}
+
+#[derive(Args, Debug)]
+pub struct Agent {
+    /// Agent config (TOML, every field of AgentConfig optional).
+    #[arg(long, env = "KEYEST_AGENT_CONFIG")]
+    config: Option<PathBuf>,
+    #[command(flatten)]
+    run: RunName,
+    /// This robot's id, unique in the run [config: robot_id].
+    #[arg(long, env = "KEYEST_ROBOT_ID")]
+    id: Option<String>,
+    #[command(flatten)]
+    net: NetArgs,
+    /// The robot driven [config: interface; default: sim].
+    #[arg(long, value_enum)]
+    interface: Option<Interface>,
+    /// Simulator config of the simulated robot and of the control constants; it must match
+    /// the training run's [config: sim_config].
+    #[arg(long, env = "KEYEST_SIM_CONFIG")]
+    sim_config: Option<PathBuf>,
+    /// Stop after this many seconds (0: run until stopped) [config: seconds].
+    #[arg(long)]
+    seconds: Option<f64>,
+    /// Record 100 Hz telemetry to this MCAP file [config: record].
+    #[arg(long)]
+    record: Option<PathBuf>,
+    /// Start from this weights file instead of waiting for the learner [config: weights_file].
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// Print the resolved agent config as TOML and exit.
+    #[arg(long)]
+    print_config: bool,
+}
+
+pub fn agent(a: Agent) -> Result<()> {
+    let mut cfg: AgentConfig = args::read_config(a.config.as_deref())?;
+    if let Some(v) = a.run.run {
+        cfg.run = v;
+    }
+    if let Some(v) = a.id {
+        cfg.robot_id = v;
+    }
+    a.net.apply(&mut cfg.net);
+    match a.interface {
+        Some(Interface::Sim) => cfg.interface = InterfaceKind::Sim,
+        Some(Interface::ZenohBridge) => cfg.interface = InterfaceKind::ZenohBridge,
+        None => {}
+    }
+    if a.sim_config.is_some() {
+        cfg.sim_config = a.sim_config;
+    }
+    if let Some(v) = a.seconds {
+        cfg.seconds = v;
+    }
+    if a.record.is_some() {
+        cfg.record = a.record;
+    }
+    if a.weights.is_some() {
+        cfg.weights_file = a.weights;
+    }
+    if a.print_config {
+        return args::print_config(&cfg);
+    }
+    let stop = keyest_net::stop_on_signals()?;
+    let report = keyest_robot_agent::run(cfg, &stop)?;
+    println!("{}", serde_json::to_string_pretty(&report)?);
+    Ok(())
+}

@@ -1,0 +1,167 @@
+//! The `keyest` command's conventions: every subcommand documents itself, and every setting
+//! follows one precedence (flag > KEYEST_* variable > config file > default), seen through
+//! `--print-config`.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+const SUBCOMMANDS: [&str; 10] = [
+    "up", "train", "learner", "worker", "agent", "metrics", "sim", "eval", "saliency", "compare",
+];
+
+/// `keyest` with none of the caller's KEYEST_* variables.
+fn keyest() -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_keyest"));
+    for (k, _) in std::env::vars() {
+        if k.starts_with("KEYEST_") {
+            c.env_remove(k);
+        }
+    }
+    c
+}
+
+fn stdout(out: &Output) -> String {
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("keyest-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// The resolved worker config as TOML.
+fn worker_config(config: &Path, env: &[(&str, &str)], flags: &[&str]) -> toml::Table {
+    let mut c = keyest();
+    c.args(["worker", "--print-config", "--config"])
+        .arg(config)
+        .args(flags);
+    for (k, v) in env {
+        c.env(k, v);
+    }
+    toml::from_str(&stdout(&c.output().unwrap())).unwrap()
+}
+
+#[test]
+fn every_subcommand_has_help_and_the_command_a_version() {
+    for sub in SUBCOMMANDS {
+        let text = stdout(&keyest().args([sub, "--help"]).output().unwrap());
+        assert!(
+            text.contains(&format!("Usage: keyest {sub}")),
+            "{sub}: {text}"
+        );
+        // Every flag says what it does: beside it (short help) or on the next line (long).
+        let lines: Vec<&str> = text.lines().collect();
+        for (i, line) in lines.iter().enumerate() {
+            let Some(flag) = line.trim_start().strip_prefix("--") else {
+                continue;
+            };
+            let beside = flag
+                .split_once("  ")
+                .map(|(_, d)| d.trim())
+                .is_some_and(|d| !d.is_empty() && !d.starts_with('['));
+            let below = lines.get(i + 1).is_some_and(|n| {
+                n.starts_with("          ") && !n.trim().is_empty() && !n.trim().starts_with('[')
+            });
+            assert!(beside || below, "{sub}: {line:?} has no help");
+        }
+    }
+    let v = stdout(&keyest().arg("--version").output().unwrap());
+    assert!(v.starts_with("keyest "), "{v}");
+}
+
+#[test]
+fn a_flag_beats_its_variable_which_beats_the_config_file() {
+    let dir = scratch("precedence");
+    let file = dir.join("worker.toml");
+    std::fs::write(
+        &file,
+        "run = \"from-file\"\nseed = 5\nnum_envs = 8\n[net]\nconnect = [\"tcp/10.0.0.1:7447\"]\n",
+    )
+    .unwrap();
+    // The file over the defaults.
+    let c = worker_config(&file, &[], &[]);
+    assert_eq!(c["run"].as_str(), Some("from-file"));
+    assert_eq!(c["seed"].as_integer(), Some(5));
+    assert_eq!(c["worker_id"].as_str(), Some("worker-0"), "default kept");
+    // A variable over the file.
+    let env = [
+        ("KEYEST_RUN", "from-env"),
+        ("KEYEST_ZENOH_CONNECT", "tcp/10.0.0.2:1,tcp/10.0.0.3:2"),
+    ];
+    let c = worker_config(&file, &env, &[]);
+    assert_eq!(c["run"].as_str(), Some("from-env"));
+    assert_eq!(
+        c["seed"].as_integer(),
+        Some(5),
+        "the file's, no variable set"
+    );
+    let connect: Vec<&str> = c["net"]["connect"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|v| v.as_str())
+        .collect();
+    assert_eq!(connect, ["tcp/10.0.0.2:1", "tcp/10.0.0.3:2"]);
+    // A flag over the variable.
+    let c = worker_config(&file, &env, &["--run", "from-flag", "--seed", "9"]);
+    assert_eq!(c["run"].as_str(), Some("from-flag"));
+    assert_eq!(c["seed"].as_integer(), Some(9));
+}
+
+#[test]
+fn the_learner_resolves_its_training_config_and_refuses_contradictions() {
+    let train = concat!(env!("CARGO_MANIFEST_DIR"), "/../configs/key2-cpu.toml");
+    let out = keyest()
+        .args(["learner", "--print-config", "--train-config", train])
+        .args(["--iterations", "7", "--run", "r9"])
+        .output()
+        .unwrap();
+    let c: toml::Table = toml::from_str(&stdout(&out)).unwrap();
+    assert_eq!(c["service"]["run"].as_str(), Some("r9"));
+    assert_eq!(c["train"]["iterations"].as_integer(), Some(7));
+    assert_eq!(c["train"]["variant"].as_str(), Some("Key2"));
+    // A preset beside a training config would be ignored: refused instead.
+    let out = keyest()
+        .args(["learner", "--train-config", train, "--preset", "paper"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("--preset") && err.contains("key2-cpu.toml"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_broken_config_file_is_named_with_what_is_wrong() {
+    let dir = scratch("broken");
+    let file = dir.join("agent.toml");
+    std::fs::write(&file, "run = \"a\"\nrate_hz = \"fast\"\n").unwrap();
+    let out = keyest()
+        .args(["agent", "--print-config", "--config"])
+        .arg(&file)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(
+        err.contains("agent.toml") && err.contains("rate_hz"),
+        "{err}"
+    );
+    // An unknown enum value names the ones there are.
+    let out = keyest()
+        .args(["worker", "--terrain", "ice", "--print-config"])
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success());
+    assert!(err.contains("ice") && err.contains("eval_stairs"), "{err}");
+}
