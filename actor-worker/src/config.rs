@@ -30,6 +30,9 @@ pub struct WorkerConfig {
     pub sim_config: Option<PathBuf>,
     /// Overrides the simulator config's ground (`flat`, `curriculum`, ...).
     pub terrain: Option<TerrainKind>,
+    /// Public keys (`*.pub` of `keyest keygen`) whose weights this worker accepts; empty:
+    /// weights are not authenticated.
+    pub trusted_keys: Vec<PathBuf>,
     /// Threads of the worker's own pool (env steps and rollout inference; 0: one per core).
     /// Roles sharing a machine each get their own pool, so none queues behind another's work.
     pub threads: usize,
@@ -51,6 +54,7 @@ impl Default for WorkerConfig {
             seed: 1,
             sim_config: None,
             terrain: None,
+            trusted_keys: Vec::new(),
             threads: 0,
         }
     }

@@ -20,8 +20,9 @@ pub use config::WorkerConfig;
 
 use anyhow::{Context, Result};
 use keyest_net::{zenoh, RateLimitedLog};
-use keyest_policy::PolicyWeights;
+use keyest_policy::{PolicyWeights, WeightsGate};
 use keyest_proto::keys;
+use keyest_proto::sign::TrustedKeys;
 use keyest_proto::wire::WeightsMessage;
 use keyest_sim::{EnvShared, VecEnv};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
@@ -43,6 +44,8 @@ pub struct WorkerCounters {
     pub samples_published: AtomicU64,
     pub weights_swapped: AtomicU64,
     pub weights_refused: AtomicU64,
+    /// Refused weights by reason (`keyest_policy::Refusal::reason`).
+    pub weights_refused_by: Mutex<std::collections::BTreeMap<&'static str, u64>>,
     /// Time spent collecting chunks, and the part of it in batched inference, µs.
     pub collect_us: AtomicU64,
     pub inference_us: AtomicU64,
@@ -54,27 +57,6 @@ impl WorkerCounters {
         self.inference_us.load(Ordering::Relaxed) as f64
             / (self.collect_us.load(Ordering::Relaxed) as f64).max(1.0)
     }
-}
-
-/// Checks a weights message fully (hash by the decoder, then the file's own metadata, shapes
-/// and finiteness) — off the loop, in the subscriber.
-fn accept_weights(bytes: &[u8]) -> Result<(WeightsMessage, PolicyWeights), String> {
-    let msg = WeightsMessage::decode(bytes).map_err(|e| e.to_string())?;
-    let w = PolicyWeights::from_bytes(&msg.safetensors, &candle_core::Device::Cpu, None)
-        .map_err(|e| e.to_string())?;
-    if w.model.variant.name() != msg.variant {
-        return Err(format!(
-            "message says variant {} but the file holds {}",
-            msg.variant, w.model.variant
-        ));
-    }
-    if w.policy_version != msg.version {
-        return Err(format!(
-            "message says version {} but the file holds {}",
-            msg.version, w.policy_version
-        ));
-    }
-    Ok((msg, w))
 }
 
 /// Runs a worker until `stop`, on a thread pool of `cfg.threads`.
@@ -103,18 +85,34 @@ fn work(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> {
         .declare_token(&status_key)
         .wait()
         .map_err(z)?;
+    let trusted = TrustedKeys::load(&cfg.trusted_keys)?;
+    if !trusted.enforced() {
+        tracing::warn!(
+            "worker {}: no trusted_keys: weights are not authenticated (any peer can supply them)",
+            cfg.worker_id
+        );
+    }
+    let gate = Mutex::new(WeightsGate::new(trusted, None));
     let inbox = Arc::new(Mutex::new(Inbox::default()));
     let warn = Arc::new(Mutex::new(RateLimitedLog::new(Duration::from_secs(5))));
     let deliver = {
         let inbox = inbox.clone();
         let warn = warn.clone();
         let counters = counters.clone();
-        move |bytes: &[u8]| match accept_weights(bytes) {
-            Ok((msg, w)) => {
+        let gate = Arc::new(gate);
+        move |bytes: &[u8]| match gate.lock().unwrap_or_else(|p| p.into_inner()).accept(bytes) {
+            Ok(Some((msg, w))) => {
                 inbox.lock().unwrap_or_else(|p| p.into_inner()).newest = Some((msg, w));
             }
+            Ok(None) => {}
             Err(e) => {
                 counters.weights_refused.fetch_add(1, Ordering::Relaxed);
+                *counters
+                    .weights_refused_by
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .entry(e.reason())
+                    .or_default() += 1;
                 warn.lock()
                     .unwrap_or_else(|p| p.into_inner())
                     .warn(|| format!("weights refused: {e}"));
@@ -256,6 +254,7 @@ fn work(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> {
             "samples_published": counters.samples_published.load(Ordering::Relaxed),
             "weights_swapped": counters.weights_swapped.load(Ordering::Relaxed),
             "weights_refused": counters.weights_refused.load(Ordering::Relaxed),
+            "weights_refused_by_reason": counters.weights_refused_by.lock().unwrap_or_else(|p| p.into_inner()).clone(),
             "collection_samples_per_s": collector.last_samples_per_s,
             "inference_share": counters.inference_share(),
         });

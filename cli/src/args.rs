@@ -127,6 +127,28 @@ impl NetArgs {
     }
 }
 
+/// Whose weights a receiver runs.
+#[derive(Args, Debug, Clone, Default)]
+pub struct TrustArgs {
+    /// Public key (`*.pub` of `keyest keygen`) whose signed weights are accepted; repeat for
+    /// several (comma-separated in the variable). With none, weights are not authenticated
+    /// [config: trusted_keys].
+    #[arg(
+        long = "trusted-key",
+        env = "KEYEST_TRUSTED_KEYS",
+        value_delimiter = ','
+    )]
+    pub trusted_keys: Vec<PathBuf>,
+}
+
+impl TrustArgs {
+    pub fn apply(&self, keys: &mut Vec<PathBuf>) {
+        if !self.trusted_keys.is_empty() {
+            *keys = self.trusted_keys.clone();
+        }
+    }
+}
+
 /// The simulator a role runs.
 #[derive(Args, Debug, Clone, Default)]
 pub struct SimArgs {

@@ -3,11 +3,13 @@
 //! `up` runs the whole cluster on one machine; `learner`, `worker` and `agent` run its roles as
 //! separate processes or containers; `train` trains in one process; `metrics` reads a running
 //! learner; `sim` runs the simulator alone; `eval`, `saliency` and `compare` are the paper's
-//! analysis. Every flag is defined once (`args`) and the same precedence holds everywhere:
-//! flag, then `KEYEST_*` variable, then config file, then default.
+//! analysis; `keygen` makes the key that signs weights. Every flag is defined once (`args`)
+//! and the same precedence holds everywhere: flag, then `KEYEST_*` variable, then config
+//! file, then default.
 
 mod analysis;
 mod args;
+mod keys;
 mod metrics;
 mod roles;
 mod sim;
@@ -51,6 +53,8 @@ enum Command {
     Saliency(analysis::Saliency),
     /// Train, evaluate and tabulate the six variants over several seeds (resumable).
     Compare(analysis::Compare),
+    /// An Ed25519 key pair: the learner signs weights, workers and agents trust its public key.
+    Keygen(keys::Keygen),
 }
 
 fn main() -> Result<()> {
@@ -66,5 +70,6 @@ fn main() -> Result<()> {
         Command::Eval(a) => analysis::eval(a),
         Command::Saliency(a) => analysis::saliency(a),
         Command::Compare(a) => analysis::compare(a),
+        Command::Keygen(a) => keys::keygen(a),
     }
 }

@@ -1,7 +1,7 @@
 //! `keyest learner`, `keyest worker`, `keyest agent`: each role of the cluster as its own
 //! process (or container), connected to the others by Zenoh endpoints.
 
-use crate::args::{self, NetArgs, RunName, RunsDir, SimArgs, TrainArgs};
+use crate::args::{self, NetArgs, RunName, RunsDir, SimArgs, TrainArgs, TrustArgs};
 use anyhow::Result;
 use clap::{Args, ValueEnum};
 use keyest_actor_worker::WorkerConfig;
@@ -28,6 +28,9 @@ pub struct Learner {
     /// Checkpoint every this many iterations [training config: checkpoint_every].
     #[arg(long)]
     checkpoint_every: Option<usize>,
+    /// Ed25519 key that signs every weights version (`keyest keygen`) [config: signing_key].
+    #[arg(long, env = "KEYEST_SIGNING_KEY")]
+    signing_key: Option<PathBuf>,
     /// Threads of the learner's pool (0: one per core) [config: threads].
     #[arg(long)]
     threads: Option<usize>,
@@ -54,6 +57,9 @@ pub fn learner(a: Learner) -> Result<()> {
     }
     if let Some(v) = a.threads {
         cfg.threads = v;
+    }
+    if a.signing_key.is_some() {
+        cfg.signing_key = a.signing_key;
     }
     if let Some(v) = a.train.minutes {
         cfg.minutes = v;
@@ -107,6 +113,8 @@ pub struct Worker {
     seed: Option<u64>,
     #[command(flatten)]
     sim: SimArgs,
+    #[command(flatten)]
+    trust: TrustArgs,
     /// Threads of the worker's pool (0: one per core) [config: threads].
     #[arg(long)]
     threads: Option<usize>,
@@ -142,6 +150,7 @@ pub fn worker(a: Worker) -> Result<()> {
     if let Some(v) = a.threads {
         cfg.threads = v;
     }
+    a.trust.apply(&mut cfg.trusted_keys);
     if a.print_config {
         return args::print_config(&cfg);
     }
@@ -187,6 +196,8 @@ pub struct Agent {
     /// Start from this weights file instead of waiting for the learner [config: weights_file].
     #[arg(long)]
     weights: Option<PathBuf>,
+    #[command(flatten)]
+    trust: TrustArgs,
     /// Print the resolved agent config as TOML and exit.
     #[arg(long)]
     print_config: bool,
@@ -218,6 +229,7 @@ pub fn agent(a: Agent) -> Result<()> {
     if a.weights.is_some() {
         cfg.weights_file = a.weights;
     }
+    a.trust.apply(&mut cfg.trusted_keys);
     if a.print_config {
         return args::print_config(&cfg);
     }

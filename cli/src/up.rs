@@ -10,7 +10,7 @@ use keyest_learner::service::{self, ServiceConfig};
 use keyest_net::NetConfig;
 use keyest_robot_agent::{AgentConfig, AgentReport};
 use keyest_sim::config::TerrainKind;
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
 use std::thread::ScopedJoinHandle;
@@ -108,11 +108,18 @@ pub fn up(a: Up) -> Result<()> {
         0 => std::thread::available_parallelism().map_or(1, |n| n.get()),
         n => n,
     };
-    let cfg = service_config(&a, &endpoint, cores)?;
+    let mut cfg = service_config(&a, &endpoint, cores)?;
     let (run, run_dir) = (cfg.run.clone(), cfg.runs_dir.join(&cfg.run));
+    // A throwaway key pair for this invocation: the roles run signed weights only, as a
+    // deployment does, and nothing secret outlives the command.
+    let keys = ThrowawayKeys::new()?;
+    cfg.signing_key = Some(keys.secret());
     let worker_threads = (cores / a.workers.max(1)).max(1);
     let workers: Vec<WorkerConfig> = (0..a.workers)
-        .map(|i| worker_config(&a, &cfg, i, &endpoint, worker_threads))
+        .map(|i| WorkerConfig {
+            trusted_keys: vec![keys.public()],
+            ..worker_config(&a, &cfg, i, &endpoint, worker_threads)
+        })
         .collect();
     let robot = (!a.no_robot).then(|| AgentConfig {
         run: run.clone(),
@@ -122,6 +129,7 @@ pub fn up(a: Up) -> Result<()> {
             connect: vec![endpoint.clone()],
         },
         sim_config: a.sim.sim_config.clone(),
+        trusted_keys: vec![keys.public()],
         ..Default::default()
     });
     let stop = keyest_net::stop_on_signals()?;
@@ -208,4 +216,36 @@ fn report_robot(h: ScopedJoinHandle<'_, Result<AgentReport>>, run_dir: &Path) ->
     );
     println!("robot agent report: {}", path.display());
     Ok(())
+}
+
+/// A key pair in a private temporary directory, removed when dropped.
+struct ThrowawayKeys {
+    dir: PathBuf,
+}
+
+impl ThrowawayKeys {
+    fn new() -> Result<Self> {
+        let dir = std::env::temp_dir().join(format!("keyest-up-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir)?;
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            std::fs::set_permissions(&dir, std::fs::Permissions::from_mode(0o700))?;
+        }
+        crate::keys::write_pair(&dir.join("learner"))?;
+        Ok(Self { dir })
+    }
+    fn secret(&self) -> PathBuf {
+        self.dir.join("learner.key")
+    }
+    fn public(&self) -> PathBuf {
+        self.dir.join("learner.pub")
+    }
+}
+
+impl Drop for ThrowawayKeys {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
 }

@@ -21,6 +21,7 @@ use keyest_net::{zenoh, NetConfig, RateLimitedLog};
 use keyest_policy::{ActorCritic, PolicyWeights, RunningNorm};
 use keyest_proto::codec::DecodeError;
 use keyest_proto::keys;
+use keyest_proto::sign::WeightsSigner;
 use keyest_proto::wire::{TrajectoryChunk, WeightsMessage};
 use keyest_proto::{frame, privileged};
 use rand::SeedableRng;
@@ -62,6 +63,10 @@ pub struct ServiceConfig {
     /// Without a chunk for this long the learner says so, naming the workers it last saw
     /// (0: never), s.
     pub silence_warn_s: f64,
+    /// The learner's Ed25519 key (`*.key` of `keyest keygen`): every weights version is
+    /// signed with it. Without one the weights go out unsigned, and receivers that trust
+    /// keys refuse them.
+    pub signing_key: Option<PathBuf>,
     /// Threads of the learner's own pool (PPO's matrix products; 0: one per core). Roles
     /// sharing a machine each get their own pool, so none queues behind another's work.
     pub threads: usize,
@@ -83,6 +88,7 @@ impl Default for ServiceConfig {
             queue_chunks: 64,
             minutes: 0.0,
             silence_warn_s: 30.0,
+            signing_key: None,
             threads: 0,
         }
     }
@@ -389,6 +395,17 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
         .append(true)
         .open(run_dir.join("metrics.jsonl"))?;
 
+    let signer = match &cfg.signing_key {
+        Some(p) => {
+            let k = WeightsSigner::load(p)?;
+            tracing::info!("learner: weights signed by {}", k.public_hex());
+            Some(k)
+        }
+        None => {
+            tracing::warn!("learner: no signing_key: weights go out unsigned");
+            None
+        }
+    };
     // Behaviour statistics of the versions still accepted.
     let mut behaviour: BTreeMap<u64, (RunningNorm, RunningNorm)> = BTreeMap::new();
     let publish = |version: u64,
@@ -402,7 +419,10 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
             privileged_norm: privileged_norm.clone(),
             policy_version: version,
         };
-        let msg = WeightsMessage::new(session_id, version, train.variant.name(), w.to_bytes()?);
+        let mut msg = WeightsMessage::new(session_id, version, train.variant.name(), w.to_bytes()?);
+        if let Some(k) = &signer {
+            k.sign(&mut msg);
+        }
         let bytes = Arc::new(msg.encode());
         *latest_weights.lock().unwrap_or_else(|p| p.into_inner()) = Some(bytes.clone());
         weights_pub.put(bytes.as_slice()).wait().map_err(z)?;

@@ -2,11 +2,13 @@
 //!
 //! Owns the networks (encoder μ, decoder η, backbone ψ, critic; [`networks`]), the six
 //! estimation variants ([`variant`]), running observation normalization ([`normalizer`]), the
-//! safetensors weights file ([`weights`]) and acting ([`inference`]).
+//! safetensors weights file ([`weights`]), acting ([`inference`]) and whether a weights message
+//! from the network may run ([`accept`]).
 //!
 //! Does not own: how the networks are trained (`keyest-learner`), nor the observation layout
 //! (`keyest-proto`). CPU by default; the `cuda` feature builds candle with CUDA.
 
+pub mod accept;
 pub mod history;
 pub mod inference;
 pub mod networks;
@@ -14,6 +16,7 @@ pub mod normalizer;
 pub mod variant;
 pub mod weights;
 
+pub use accept::{Refusal, WeightsGate};
 pub use history::Histories;
 pub use inference::{Policy, SingleStepActor};
 pub use networks::{ActorCritic, NetworkConfig};

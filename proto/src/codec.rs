@@ -10,7 +10,8 @@ use thiserror::Error;
 /// First four bytes of every binary keyest message.
 pub const MAGIC: [u8; 4] = *b"KEYE";
 /// Wire format version this build writes and reads.
-pub const WIRE_VERSION: u16 = 1;
+/// (2: weights messages carry an optional Ed25519 signature.)
+pub const WIRE_VERSION: u16 = 2;
 /// Header length in bytes.
 pub const HEADER_LEN: usize = 8;
 

@@ -16,6 +16,7 @@ pub mod codec;
 pub mod keys;
 pub mod layout;
 pub mod observe;
+pub mod sign;
 pub mod wire;
 
 pub use layout::*;

@@ -7,6 +7,7 @@
 //! names the field; it never panics on any input (the fuzz targets in `fuzz/` check that).
 
 use crate::codec::{in_range, DecodeError, Reader, Writer};
+use crate::sign::WeightsSignature;
 use crate::{frame, privileged, NUM_JOINTS};
 use sha2::{Digest, Sha256};
 
@@ -247,6 +248,8 @@ pub struct WeightsMessage {
     pub sha256: [u8; 32],
     /// The safetensors weights file.
     pub safetensors: Vec<u8>,
+    /// The learner's signature (`crate::sign`); `None` from a learner without a key.
+    pub signature: Option<WeightsSignature>,
 }
 
 impl WeightsMessage {
@@ -261,6 +264,7 @@ impl WeightsMessage {
             variant: variant.to_owned(),
             sha256: sha,
             safetensors,
+            signature: None,
         }
     }
 
@@ -272,6 +276,14 @@ impl WeightsMessage {
         w.str(&self.variant);
         w.bytes_fixed(&self.sha256);
         w.blob(&self.safetensors);
+        match &self.signature {
+            None => w.u8(0),
+            Some(s) => {
+                w.u8(1);
+                w.bytes_fixed(&s.signer);
+                w.bytes_fixed(&s.signature);
+            }
+        }
         w.finish()
     }
 
@@ -293,6 +305,20 @@ impl WeightsMessage {
         check_id("variant", &variant)?;
         let sha = r.bytes_fixed::<32>("sha256")?;
         let file = r.blob("safetensors", MAX_WEIGHTS_BYTES)?;
+        let signature = match r.u8("signature kind")? {
+            0 => None,
+            1 => Some(WeightsSignature {
+                signer: r.bytes_fixed::<32>("signer")?,
+                signature: r.bytes_fixed::<64>("signature")?,
+            }),
+            k => {
+                return Err(DecodeError::Implausible {
+                    field: "signature kind",
+                    value: k.to_string(),
+                    allowed: "0 (unsigned) or 1 (Ed25519)".into(),
+                })
+            }
+        };
         r.finish()?;
         Ok(Self {
             learner_session,
@@ -301,6 +327,7 @@ impl WeightsMessage {
             variant,
             sha256: sha,
             safetensors: file.to_vec(),
+            signature,
         })
     }
 

@@ -93,7 +93,7 @@ fn chunk_refusals_name_the_field() {
         TrajectoryChunk::decode(&b).unwrap_err(),
         DecodeError::UnknownVersion {
             got: 9,
-            supported: 1
+            supported: keyest_proto::codec::WIRE_VERSION
         }
     );
     assert!(matches!(
@@ -216,13 +216,28 @@ fn weights_message_checks_its_hash() {
     let b = m.encode();
     assert_eq!(WeightsMessage::decode(&b).expect("decodes"), m);
     assert_eq!(m.sha256_hex().len(), 64);
+    // The file's last byte (an unsigned message ends with the signature kind, 0).
     let mut bad = b.clone();
-    let last = bad.len() - 1;
+    let last = bad.len() - 2;
     bad[last] ^= 0xFF;
     assert_eq!(
         WeightsMessage::decode(&bad).unwrap_err(),
         DecodeError::ShaMismatch
     );
+    let mut bad = b.clone();
+    let kind = bad.len() - 1;
+    bad[kind] = 7;
+    assert!(matches!(
+        WeightsMessage::decode(&bad),
+        Err(DecodeError::Implausible {
+            field: "signature kind",
+            ..
+        })
+    ));
+    // A signature round-trips.
+    let mut signed = m.clone();
+    keyest_proto::sign::WeightsSigner::from_secret([5; 32]).sign(&mut signed);
+    assert_eq!(WeightsMessage::decode(&signed.encode()).unwrap(), signed);
     let mut bad = m.clone();
     bad.variant = "no such/variant".into();
     assert!(matches!(

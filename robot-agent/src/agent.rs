@@ -5,14 +5,16 @@ use crate::stats::{percentiles, Percentiles};
 use anyhow::Result;
 use keyest_net::zenoh::{self, Wait};
 use keyest_net::NetConfig;
-use keyest_policy::{Histories, PolicyWeights, SingleStepActor, Variant};
+use keyest_policy::{Histories, PolicyWeights, Refusal, SingleStepActor, Variant, WeightsGate};
 use keyest_proto::observe::{
     actor_frame, command_block, observation, CommandSignal, Proprioception,
 };
-use keyest_proto::wire::{unix_ns, CmdVel, JointTargets, WeightsMessage};
+use keyest_proto::sign::TrustedKeys;
+use keyest_proto::wire::{unix_ns, CmdVel, JointTargets};
 use keyest_proto::{keys, NUM_JOINTS};
 use keyest_sim::config::SimConfig;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
@@ -53,6 +55,9 @@ pub struct AgentConfig {
     pub record: Option<PathBuf>,
     /// Start without weights from a file (else the learner's broadcast).
     pub weights_file: Option<PathBuf>,
+    /// Public keys (`*.pub` of `keyest keygen`) whose weights this agent runs; empty: weights
+    /// are not authenticated. A `weights_file` given locally is the operator's and needs none.
+    pub trusted_keys: Vec<PathBuf>,
     /// Ask for real-time scheduling (SCHED_FIFO) for the loop thread; without the privilege
     /// the loop runs at normal priority and says so.
     pub realtime: bool,
@@ -76,6 +81,7 @@ impl Default for AgentConfig {
             seed: 7,
             record: None,
             weights_file: None,
+            trusted_keys: Vec::new(),
             realtime: true,
         }
     }
@@ -103,6 +109,9 @@ pub struct AgentReport {
     /// Longest time the loop itself spent swapping (taking the validated policy), µs.
     pub swap_in_loop_max_us: f64,
     pub weights_refused: u64,
+    /// The same, by reason (`keyest_policy::Refusal::reason`: unsigned, untrusted_signer,
+    /// bad_signature, replayed, malformed, bad_file, variant).
+    pub weights_refused_by_reason: BTreeMap<String, u64>,
     /// From the learner's publication to swapped in at a tick.
     pub weight_swap_latency: Percentiles,
     pub damping_ticks: u64,
@@ -139,6 +148,7 @@ struct Shared {
     report: Mutex<AgentReport>,
     timing: Mutex<Timing>,
     refused: AtomicU64,
+    refused_by: Mutex<BTreeMap<String, u64>>,
     cmd_refused: AtomicU64,
 }
 
@@ -163,6 +173,11 @@ impl Shared {
         r.tick = percentiles(&t.2);
         r.weight_swap_latency = percentiles(&t.3);
         r.weights_refused = self.refused.load(Ordering::Relaxed);
+        r.weights_refused_by_reason = self
+            .refused_by
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .clone();
         r.cmd_vel_refused = self.cmd_refused.load(Ordering::Relaxed);
         r
     }
@@ -179,36 +194,6 @@ fn ready(w: &PolicyWeights, published_unix_ns: u64) -> Result<Ready, String> {
         actor: SingleStepActor::new(w).map_err(|e| e.to_string())?,
         published_unix_ns,
     })
-}
-
-fn validate(bytes: &[u8], want: Option<Variant>) -> Result<Ready, String> {
-    let msg = WeightsMessage::decode_unverified(bytes).map_err(|e| e.to_string())?;
-    // The hash and the file's own checks run side by side; both must pass.
-    let (sha, loaded) = std::thread::scope(|s| {
-        let sha = s.spawn(|| msg.verify());
-        let loaded = PolicyWeights::from_bytes(&msg.safetensors, &candle_core::Device::Cpu, None);
-        (sha.join(), loaded)
-    });
-    match sha {
-        Ok(r) => r.map_err(|e| e.to_string())?,
-        Err(_) => return Err("sha256 check panicked".into()),
-    }
-    let w = loaded.map_err(|e| e.to_string())?;
-    if w.model.variant.name() != msg.variant {
-        return Err(format!(
-            "message says {} but the file holds {}",
-            msg.variant, w.model.variant
-        ));
-    }
-    if let Some(v) = want {
-        if v != w.model.variant {
-            return Err(format!(
-                "weights are {}, this agent runs {v}",
-                w.model.variant
-            ));
-        }
-    }
-    ready(&w, msg.published_unix_ns)
 }
 
 /// SCHED_FIFO for the calling thread (Linux); `Err` with the OS's reason otherwise.
@@ -287,6 +272,7 @@ pub fn run_with(
         }),
         timing: Mutex::new(Timing::default()),
         refused: AtomicU64::new(0),
+        refused_by: Mutex::new(BTreeMap::new()),
         cmd_refused: AtomicU64::new(0),
     });
 
@@ -303,22 +289,41 @@ pub fn run_with(
         })
         .wait()
         .map_err(z)?;
+    let trusted = TrustedKeys::load(&cfg.trusted_keys)?;
+    if !trusted.enforced() {
+        tracing::warn!(
+            "robot agent {}: no trusted_keys: weights are not authenticated (any peer can supply them)",
+            cfg.robot_id
+        );
+    }
     let validator_done = Arc::new(AtomicBool::new(false));
     // Replaced policies are freed here too, not on the loop's thread (megabytes to unmap).
     let (retire, retired) = mpsc::channel::<SingleStepActor>();
     let validator = {
         let (ready, shared, done) = (ready.clone(), shared.clone(), validator_done.clone());
-        let want = cfg.variant;
+        let mut gate = WeightsGate::new(trusted, cfg.variant);
         std::thread::spawn(move || {
             while !done.load(Ordering::Relaxed) {
                 while retired.try_recv().is_ok() {}
                 let Ok(bytes) = rx.recv_timeout(Duration::from_millis(20)) else {
                     continue;
                 };
-                match validate(&bytes.to_bytes(), want) {
-                    Ok(r) => *ready.lock().unwrap_or_else(|p| p.into_inner()) = Some(r),
+                let accepted = gate.accept(&bytes.to_bytes()).and_then(|a| {
+                    a.map(|(msg, w)| self::ready(&w, msg.published_unix_ns))
+                        .transpose()
+                        .map_err(Refusal::File)
+                });
+                match accepted {
+                    Ok(Some(r)) => *ready.lock().unwrap_or_else(|p| p.into_inner()) = Some(r),
+                    Ok(None) => {}
                     Err(e) => {
                         shared.refused.fetch_add(1, Ordering::Relaxed);
+                        *shared
+                            .refused_by
+                            .lock()
+                            .unwrap_or_else(|p| p.into_inner())
+                            .entry(e.reason().to_string())
+                            .or_default() += 1;
                         tracing::warn!("robot agent: weights refused: {e}");
                     }
                 }

@@ -161,8 +161,12 @@ fn malformed_and_stale_messages_are_counted_and_nothing_crashes() {
         .declare_publisher(keys::weights(run))
         .wait()
         .expect("publisher");
-    let mut bad_weights = w.encode();
-    let last = bad_weights.len() - 1;
+    // A version ahead of the learner's, so that it is no replay and reaches the hash check.
+    let mut ahead = w.clone();
+    ahead.version += 1_000_000;
+    let mut bad_weights = ahead.encode();
+    // The file's last byte (the message ends with the signature kind).
+    let last = bad_weights.len() - 2;
     bad_weights[last] ^= 0xFF;
     let w0 = &c.workers[0];
     wait_for("a worker refuses the bad weights", LONG, &[w0], || {

@@ -1,0 +1,117 @@
+//! Only the learner's weights reach a robot: a real learner signing with a key made by
+//! `keyest keygen`, a real worker and robot agent trusting its public key, and a peer on the
+//! same Zenoh network putting unsigned, foreign, forged and replayed weights.
+
+use keyest_net::zenoh::Wait;
+use keyest_proto::keys;
+use keyest_proto::sign::WeightsSigner;
+use keyest_proto::wire::WeightsMessage;
+use keyest_tests::*;
+use std::time::Duration;
+
+const LONG: Duration = Duration::from_secs(120);
+
+fn keygen(dir: &std::path::Path, name: &str) {
+    let out = std::process::Command::new(bin("keyest"))
+        .args(["keygen", "--out", name])
+        .current_dir(dir)
+        .output()
+        .expect("keyest keygen");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// The learner's newest weights message, from its cache.
+fn latest(s: &keyest_net::zenoh::Session, run: &str) -> Option<WeightsMessage> {
+    let replies = s
+        .get(keys::weights_latest(run))
+        .timeout(Duration::from_secs(2))
+        .wait()
+        .ok()?;
+    let r = replies.recv().ok()?;
+    WeightsMessage::decode(&r.result().ok()?.payload().to_bytes()).ok()
+}
+
+#[test]
+fn a_robot_runs_only_the_signed_newest_weights_of_its_learner() {
+    let run = "trust";
+    let dir = scratch(run);
+    keygen(&dir, "learner");
+    keygen(&dir, "stranger");
+    let port = free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let mut largs = learner_args(run, port, 1000, false);
+    largs.extend(["--signing-key", "learner.key"].map(String::from));
+    let learner = Proc::spawn("learner", "learner", &largs, &dir);
+    let mut wargs = worker_args(run, port, "w0", &dir);
+    wargs.extend(["--trusted-key", "learner.pub"].map(String::from));
+    let worker = Proc::spawn("w0", "worker", &wargs, &dir);
+    let s = listening_session(&endpoint);
+    let agent_args: Vec<String> = [
+        "--run",
+        run,
+        "--id",
+        "t1",
+        "--connect",
+        &endpoint,
+        "--trusted-key",
+        "learner.pub",
+    ]
+    .map(String::from)
+    .to_vec();
+    let robot = Proc::spawn("robot", "agent", &agent_args, &dir);
+    let procs = [&learner, &worker, &robot];
+
+    let first = wait_for("the learner's signed first version", LONG, &procs, || {
+        latest(&s, run).filter(|m| m.signature.is_some())
+    });
+    wait_for(
+        "the robot runs a newer signed version",
+        LONG,
+        &procs,
+        || robot_status(&s, "t1").filter(|st| st["policy_version"].as_u64() > Some(first.version)),
+    );
+
+    let put = s
+        .declare_publisher(keys::weights(run))
+        .wait()
+        .expect("publisher");
+    let stranger = WeightsSigner::load(&dir.join("stranger.key")).expect("stranger key");
+    let st = wait_for(
+        "every bad message refused and counted by reason",
+        LONG,
+        &procs,
+        || {
+            let current = latest(&s, run)?;
+            let mut unsigned = current.clone();
+            unsigned.version += 1000;
+            unsigned.signature = None;
+            let mut foreign = unsigned.clone();
+            stranger.sign(&mut foreign);
+            let mut forged = current.clone();
+            forged.version += 1000;
+            for m in [&unsigned, &foreign, &forged, &first] {
+                put.put(m.encode()).wait().ok()?;
+            }
+            let st = robot_status(&s, "t1")?;
+            let by = &st["weights_refused_by_reason"];
+            let all = ["unsigned", "untrusted_signer", "bad_signature", "replayed"]
+                .iter()
+                .all(|r| by[r].as_u64() >= Some(1));
+            all.then_some(st)
+        },
+    );
+    assert_eq!(st["mode"], "policy", "the loop goes on: {st}");
+    assert!(
+        st["policy_version"].as_u64() < Some(1000),
+        "no forged version runs: {st}"
+    );
+    // Training goes on under the flood: the robot still follows the learner.
+    let v = st["policy_version"].as_u64().unwrap_or(0);
+    wait_for("the robot follows the learner on", LONG, &procs, || {
+        robot_status(&s, "t1").filter(|st| st["policy_version"].as_u64() > Some(v))
+    });
+}
