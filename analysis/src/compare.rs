@@ -3,7 +3,7 @@
 //!
 //! Everything lives under one directory:
 //! `plan.json` (what was asked: refuses to resume under different settings),
-//! `runs/<Variant>-seed<k>/` (a `keyest-train` run dir plus `done.json` and `eval.json`),
+//! `runs/<Variant>-seed<k>/` (a `keyest train` run dir plus `done.json` and `eval.json`),
 //! `saliency-FullEst-seed<k>.json`, `table.md` and `table.csv`.
 //!
 //! Resuming: a run with `done.json` is not trained again; a run with checkpoints but no

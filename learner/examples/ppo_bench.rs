@@ -14,7 +14,7 @@ use std::time::Instant;
 
 fn main() -> Result<()> {
     let cuda = std::env::args().any(|a| a == "--cuda");
-    // `ppo-bench cpu` or `ppo-bench paper` runs one preset; both by default.
+    // `ppo_bench cpu` or `ppo_bench paper` runs one preset; both by default.
     let only: Vec<String> = std::env::args()
         .skip(1)
         .filter(|a| !a.starts_with("--"))

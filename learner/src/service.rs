@@ -222,7 +222,7 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
         anyhow::bail!(
             "randomization_curriculum.enabled / command_curriculum.enabled: the cluster's actor \
              workers sample the full randomization and command ranges; the curricula run in \
-             keyest-train only"
+             keyest train only"
         );
     }
     let train = cfg.train.clone();

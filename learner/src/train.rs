@@ -1,4 +1,4 @@
-//! One training run in one process, written under a run directory: what `keyest-train` does and
+//! One training run in one process, written under a run directory: what `keyest train` does and
 //! what the analysis crate's comparison repeats for every (variant, seed).
 //!
 //! Layout of a run directory: `train.toml` and `sim.toml` (the full configuration),
