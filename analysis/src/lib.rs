@@ -6,6 +6,8 @@
 //!   fluctuation on a template command trajectory, traversal success on the four evaluation
 //!   terrains, estimate errors) and its metric functions.
 //! - [`saliency`]: integrated gradients and the importance measures of section II-E.
+//! - [`play`]: one robot through a command script, recorded to MCAP with estimates beside
+//!   their truth (`keyest play`).
 //! - [`compare`]: trains the six variants over several seeds under one budget, evaluates each,
 //!   resumes a partly done comparison, and writes the paper's Table I as Markdown and CSV.
 //!
@@ -14,6 +16,7 @@
 
 pub mod compare;
 pub mod driver;
+pub mod play;
 pub mod protocol;
 pub mod saliency;
 
@@ -26,6 +29,8 @@ pub enum AnalysisError {
     Env(#[from] keyest_sim::env::EnvError),
     #[error(transparent)]
     Weights(#[from] keyest_policy::weights::WeightsError),
+    #[error(transparent)]
+    Record(#[from] keyest_sim::record::RecordError),
     #[error("{0}")]
     Invalid(String),
 }

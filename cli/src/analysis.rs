@@ -302,3 +302,66 @@ pub fn compare(a: Compare) -> Result<()> {
     );
     Ok(())
 }
+
+#[derive(Args, Debug)]
+pub struct Play {
+    /// Weights file (policy.safetensors of a run).
+    #[arg(long)]
+    weights: PathBuf,
+    /// Simulator config of the run (default: sim.toml beside the weights, else the defaults).
+    #[arg(long)]
+    sim_config: Option<PathBuf>,
+    /// Ground, overriding the simulator config's.
+    #[arg(long, value_parser = crate::args::terrain_parser())]
+    terrain: Option<keyest_sim::config::TerrainKind>,
+    /// Command `VX,VY,YAW` (m/s, m/s, rad/s), or `VX,VY,YAW@T` from T seconds on; repeat for
+    /// a script [default: 0.5,0,0].
+    #[arg(long = "command")]
+    commands: Vec<keyest_analysis::play::ScriptedCommand>,
+    /// Simulated seconds to play.
+    #[arg(long, default_value_t = 20.0)]
+    seconds: f32,
+    /// Fraction of the randomization ranges the robot is drawn from (0: the nominal robot).
+    #[arg(long, default_value_t = 0.0)]
+    randomization_scale: f32,
+    /// Seed of the robot's draw and the noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// The MCAP recording to write (open it in Foxglove).
+    #[arg(long, default_value = "play.mcap")]
+    out: PathBuf,
+}
+
+pub fn play(a: Play) -> Result<()> {
+    let weights = load_weights(&a.weights)?;
+    let mut sim = run_sim_config(&a.weights, a.sim_config.as_deref())?;
+    if let Some(t) = a.terrain {
+        sim.terrain.kind = t;
+    }
+    let script = if a.commands.is_empty() {
+        vec!["0.5,0,0".parse().map_err(anyhow::Error::msg)?]
+    } else {
+        a.commands.clone()
+    };
+    let r = keyest_analysis::play::play(
+        &weights,
+        &sim,
+        &script,
+        a.seconds,
+        a.seed,
+        a.randomization_scale,
+        &a.out,
+    )?;
+    println!(
+        "{} v{}: {} policy steps ({:.0} s), {} falls, planar velocity RMS error {:.3} m/s; \
+         recorded to {}",
+        weights.model.variant,
+        weights.policy_version,
+        r.policy_steps,
+        r.seconds,
+        r.falls,
+        r.rms_planar_error_m_s,
+        a.out.display()
+    );
+    Ok(())
+}

@@ -2,10 +2,10 @@
 //!
 //! `up` runs the whole cluster on one machine; `learner`, `worker` and `agent` run its roles as
 //! separate processes or containers; `train` trains in one process; `metrics` reads a running
-//! learner; `sim` runs the simulator alone; `eval`, `saliency` and `compare` are the paper's
-//! analysis; `keygen` makes the key that signs weights. Every flag is defined once (`args`)
-//! and the same precedence holds everywhere: flag, then `KEYEST_*` variable, then config
-//! file, then default.
+//! learner; `sim` runs the simulator alone; `play` records a policy for Foxglove; `eval`,
+//! `saliency` and `compare` are the paper's analysis; `keygen` makes the key that signs
+//! weights. Every flag is defined once (`args`) and the same precedence holds everywhere:
+//! flag, then `KEYEST_*` variable, then config file, then default.
 
 mod analysis;
 mod args;
@@ -49,6 +49,8 @@ enum Command {
     Sim(sim::Sim),
     /// The paper's evaluation protocol for one weights file.
     Eval(analysis::Eval),
+    /// One robot driven by a weights file through a command script, recorded to MCAP (Foxglove).
+    Play(analysis::Play),
     /// Integrated-gradients saliency of one weights file.
     Saliency(analysis::Saliency),
     /// Train, evaluate and tabulate the six variants over several seeds (resumable).
@@ -68,6 +70,7 @@ fn main() -> Result<()> {
         Command::Metrics(a) => metrics::metrics(a),
         Command::Sim(a) => sim::sim(a),
         Command::Eval(a) => analysis::eval(a),
+        Command::Play(a) => analysis::play(a),
         Command::Saliency(a) => analysis::saliency(a),
         Command::Compare(a) => analysis::compare(a),
         Command::Keygen(a) => keys::keygen(a),

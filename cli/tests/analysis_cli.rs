@@ -1,4 +1,4 @@
-//! `keyest eval` and `keyest saliency` on a real weights file, and what bad input gets.
+//! `keyest eval`, `keyest saliency` and `keyest play` on a real weights file, and what bad input gets.
 
 use candle_core::Device;
 use keyest_policy::{ActorCritic, NetworkConfig, PolicyWeights, RunningNorm, Variant};
@@ -135,4 +135,80 @@ fn bad_input_gets_a_clear_error() {
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(err.contains("policy.safetensors"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `keyest play` writes an MCAP that reads back with the simulator's channels, the command
+/// script and the estimates beside their truth, stamped in Unix-epoch time; a bad script entry
+/// is refused naming the format.
+#[test]
+fn play_records_a_command_script_to_mcap() {
+    let dir = scratch("play");
+    let w = write_weights(&dir);
+    let mcap_path = dir.join("play.mcap");
+    let o = keyest(&[
+        "play",
+        "--weights",
+        w.to_str().unwrap(),
+        "--command",
+        "0.4,0,0",
+        "--command",
+        "0,0,0.3@0.5",
+        "--seconds",
+        "1",
+        "--out",
+        mcap_path.to_str().unwrap(),
+    ]);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let bytes = std::fs::read(&mcap_path).unwrap();
+    let mut count = std::collections::BTreeMap::<String, usize>::new();
+    let mut yaw_late = None;
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        assert!(m.log_time > 1_700_000_000_000_000_000, "epoch ns");
+        *count.entry(m.channel.topic.clone()).or_default() += 1;
+        let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
+        if m.channel.topic == "/estimates" {
+            let e = &v["estimates"]["base_lin_vel"];
+            assert_eq!(e["estimate"].as_array().map(Vec::len), Some(3), "{v}");
+            assert_eq!(e["truth"].as_array().map(Vec::len), Some(3), "{v}");
+        }
+        if m.channel.topic == "/command" {
+            yaw_late = v["yaw_rate_rad_s"].as_f64();
+        }
+        if m.channel.topic == "/command" || m.channel.topic == "/estimates" {
+            let schema = m
+                .channel
+                .schema
+                .as_ref()
+                .map(|s| s.data.to_vec())
+                .unwrap_or_default();
+            assert!(
+                String::from_utf8_lossy(&schema).contains("properties"),
+                "a schema with its fields"
+            );
+        }
+    }
+    for topic in [
+        "/tf",
+        "/joint_states",
+        "/rewards",
+        "/base",
+        "/command",
+        "/estimates",
+    ] {
+        assert_eq!(count.get(topic), Some(&100), "{topic}: {count:?}");
+    }
+    assert!(
+        yaw_late.is_some_and(|y| (y - 0.3).abs() < 1e-6),
+        "the script's second segment is the last command: {yaw_late:?}"
+    );
+    let o = keyest(&[
+        "play",
+        "--weights",
+        w.to_str().unwrap(),
+        "--command",
+        "fast",
+    ]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success() && err.contains("VX,VY,YAW"), "{err}");
 }

@@ -5,9 +5,9 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-const SUBCOMMANDS: [&str; 11] = [
-    "up", "train", "learner", "worker", "agent", "metrics", "sim", "eval", "saliency", "compare",
-    "keygen",
+const SUBCOMMANDS: [&str; 12] = [
+    "up", "train", "learner", "worker", "agent", "metrics", "sim", "play", "eval", "saliency",
+    "compare", "keygen",
 ];
 
 /// `keyest` with none of the caller's KEYEST_* variables.

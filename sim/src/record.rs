@@ -5,6 +5,9 @@
 //! - `/joint_states`: joint names, positions, velocities, torques and targets;
 //! - `/rewards`: the step's reward terms and total;
 //! - `/base`: base height, velocity in the base frame, and the command.
+//!
+//! Log times and stamps are Unix-epoch nanoseconds: the wall clock when the recording began
+//! plus the simulated time, so recordings line up with the cluster's other MCAP files.
 
 use crate::env::{Env, StepResult};
 use crate::rewards::TERM_NAMES;
@@ -111,30 +114,59 @@ impl JsonMcap {
 /// Writes one env's steps to an MCAP file.
 pub struct Recorder {
     mcap: JsonMcap,
+    start_unix_ns: u64,
 }
+
+/// The channels every recording has.
+pub const CHANNELS: [&str; 4] = ["/tf", "/joint_states", "/rewards", "/base"];
 
 impl Recorder {
     /// Creates the file and declares the channels.
     pub fn create(path: &Path) -> Result<Self, RecordError> {
-        let mcap = JsonMcap::create(
-            path,
-            &[
-                ("/tf", "foxglove.FrameTransforms", FRAME_TRANSFORMS_SCHEMA),
-                ("/joint_states", "keyest.JointStates", OBJECT_SCHEMA),
-                ("/rewards", "keyest.RewardTerms", OBJECT_SCHEMA),
-                ("/base", "keyest.BaseState", OBJECT_SCHEMA),
-            ],
-        )?;
-        Ok(Self { mcap })
+        Self::create_with(path, &[])
     }
 
-    fn write(
+    /// Creates the file with `extra` channels `(topic, schema name, JSON schema)` beside the
+    /// standard ones, written with [`Recorder::write`].
+    pub fn create_with(path: &Path, extra: &[(&str, &str, &str)]) -> Result<Self, RecordError> {
+        let mut channels = vec![
+            ("/tf", "foxglove.FrameTransforms", FRAME_TRANSFORMS_SCHEMA),
+            ("/joint_states", "keyest.JointStates", OBJECT_SCHEMA),
+            ("/rewards", "keyest.RewardTerms", OBJECT_SCHEMA),
+            ("/base", "keyest.BaseState", OBJECT_SCHEMA),
+        ];
+        channels.extend_from_slice(extra);
+        let mcap = JsonMcap::create(path, &channels)?;
+        let start_unix_ns = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_nanos() as u64)
+            .unwrap_or(0);
+        Ok(Self {
+            mcap,
+            start_unix_ns,
+        })
+    }
+
+    /// The log time of simulated time `t_s`, Unix-epoch ns.
+    pub fn log_time_ns(&self, t_s: f64) -> u64 {
+        self.start_unix_ns + (t_s * 1e9).round() as u64
+    }
+
+    /// Writes `value` on a declared channel at simulated time `t_s`.
+    pub fn write(
         &mut self,
-        topic: &'static str,
-        t_ns: u64,
+        topic: &str,
+        t_s: f64,
         value: &serde_json::Value,
     ) -> Result<(), RecordError> {
+        let t_ns = self.log_time_ns(t_s);
         self.mcap.write(topic, t_ns, value)
+    }
+
+    /// A Foxglove `timestamp` of simulated time `t_s`.
+    pub fn stamp(&self, t_s: f64) -> serde_json::Value {
+        let t_ns = self.log_time_ns(t_s);
+        json!({"sec": t_ns / 1_000_000_000, "nsec": t_ns % 1_000_000_000})
     }
 
     /// Records the env's state after a step at simulated time `t_s`.
@@ -144,8 +176,7 @@ impl Recorder {
         t_s: f64,
         step: Option<&StepResult>,
     ) -> Result<(), RecordError> {
-        let t_ns = (t_s * 1e9).round() as u64;
-        let stamp = json!({"sec": t_ns / 1_000_000_000, "nsec": t_ns % 1_000_000_000});
+        let stamp = self.stamp(t_s);
         let transforms: Vec<_> = env
             .link_poses()
             .into_iter()
@@ -159,11 +190,11 @@ impl Recorder {
                 })
             })
             .collect();
-        self.write("/tf", t_ns, &json!({ "transforms": transforms }))?;
+        self.write("/tf", t_s, &json!({ "transforms": transforms }))?;
         let js = env.robot().joint_state(env.world());
         self.write(
             "/joint_states",
-            t_ns,
+            t_s,
             &json!({
                 "timestamp": stamp,
                 "name": JOINT_NAMES,
@@ -180,7 +211,7 @@ impl Recorder {
             .collect();
         self.write(
             "/rewards",
-            t_ns,
+            t_s,
             &json!({"timestamp": stamp, "terms": terms, "total": step.map(|s| s.reward)}),
         )?;
         let (pose, linvel, _) = env.base_state();
@@ -191,7 +222,7 @@ impl Recorder {
             .height_at(pose.translation.x, pose.translation.y);
         self.write(
             "/base",
-            t_ns,
+            t_s,
             &json!({
                 "timestamp": stamp,
                 "height_m": pose.translation.z - ground,

@@ -380,6 +380,8 @@ fn an_episode_recording_reads_back_with_the_mcap_crate() {
     for m in mcap::MessageStream::new(&bytes).expect("mcap") {
         let m = m.expect("message");
         *per_topic.entry(m.channel.topic.clone()).or_default() += 1;
+        // Unix-epoch log times (after 2023-11), not time since the start.
+        assert!(m.log_time > 1_700_000_000_000_000_000, "{}", m.log_time);
         let v: serde_json::Value = serde_json::from_slice(&m.data).expect("json");
         if m.channel.topic == "/tf" {
             assert_eq!(
