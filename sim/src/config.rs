@@ -476,13 +476,60 @@ pub fn parse_toml<T: serde::de::DeserializeOwned>(
     })
 }
 
-/// Reads a TOML file into `T`.
+/// Reads a TOML file into `T`. A file may start from another one: `extends = "base.toml"`
+/// (relative to the file) takes every value of the base and overrides those the file sets,
+/// table by table, so a recipe states only how it differs from its preset.
 pub fn read_toml<T: serde::de::DeserializeOwned>(path: &Path) -> Result<T, ConfigError> {
+    let table = read_overlaid(path, 0)?;
+    toml::Value::Table(table)
+        .try_into()
+        .map_err(|e: toml::de::Error| ConfigError::Parse {
+            origin: path.display().to_string(),
+            message: e.to_string(),
+        })
+}
+
+/// Longest chain of `extends` (a longer one is taken for a cycle).
+const MAX_EXTENDS: usize = 8;
+
+fn read_overlaid(path: &Path, depth: usize) -> Result<toml::Table, ConfigError> {
+    let origin = path.display().to_string();
+    if depth > MAX_EXTENDS {
+        return Err(ConfigError::Parse {
+            origin,
+            message: format!("`extends` chains more than {MAX_EXTENDS} files (a cycle?)"),
+        });
+    }
     let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Io {
-        path: path.display().to_string(),
+        path: origin.clone(),
         source,
     })?;
-    parse_toml(&text, &path.display().to_string())
+    let mut table: toml::Table = parse_toml(&text, &origin)?;
+    let Some(base) = table.remove("extends") else {
+        return Ok(table);
+    };
+    let Some(base) = base.as_str() else {
+        return Err(ConfigError::Parse {
+            origin,
+            message: "`extends` must be the path of the config this one starts from".into(),
+        });
+    };
+    let base_path = path.parent().unwrap_or(Path::new(".")).join(base);
+    let mut merged = read_overlaid(&base_path, depth + 1)?;
+    overlay(&mut merged, table);
+    Ok(merged)
+}
+
+/// Sets `over`'s values on `base`: tables merge key by key, anything else is replaced.
+fn overlay(base: &mut toml::Table, over: toml::Table) {
+    for (k, v) in over {
+        match (base.get_mut(&k), v) {
+            (Some(toml::Value::Table(b)), toml::Value::Table(o)) => overlay(b, o),
+            (_, v) => {
+                base.insert(k, v);
+            }
+        }
+    }
 }
 
 impl SimConfig {

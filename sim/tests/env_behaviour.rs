@@ -554,3 +554,42 @@ fn an_episode_reports_the_randomization_scale_it_was_drawn_at() {
     // The next episode is drawn at the new scale.
     assert_eq!(env.params().randomization_scale, 0.8);
 }
+
+/// A config that extends another takes the base's values and overrides its own, table by
+/// table; a cycle and a missing base are errors naming the file.
+#[test]
+fn a_config_extends_its_base_and_overrides_only_what_it_sets() {
+    let dir = std::env::temp_dir().join(format!("keyest-sim-extends-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(dir.join("sub")).expect("tmp dir");
+    std::fs::write(
+        dir.join("base.toml"),
+        "[physics]\ndt_s = 0.002\nsubsteps = 5\n[episode]\nlength_s = 7.0\n",
+    )
+    .expect("write");
+    std::fs::write(
+        dir.join("sub/recipe.toml"),
+        "extends = \"../base.toml\"\n[physics]\nsubsteps = 4\n",
+    )
+    .expect("write");
+    let c = SimConfig::from_file(&dir.join("sub/recipe.toml")).expect("overlay");
+    assert_eq!(c.physics.substeps, 4, "the recipe's own value");
+    assert_eq!(c.physics.dt_s, 0.002, "the base's value in the same table");
+    assert_eq!(c.episode.length_s, 7.0, "the base's table");
+    assert_eq!(
+        c.terrain,
+        SimConfig::default().terrain,
+        "defaults below both"
+    );
+    std::fs::write(dir.join("a.toml"), "extends = \"b.toml\"\n").expect("write");
+    std::fs::write(dir.join("b.toml"), "extends = \"a.toml\"\n").expect("write");
+    let e = SimConfig::from_file(&dir.join("a.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("cycle"), "{e}");
+    std::fs::write(dir.join("orphan.toml"), "extends = \"gone.toml\"\n").expect("write");
+    let e = SimConfig::from_file(&dir.join("orphan.toml"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("gone.toml"), "{e}");
+}
