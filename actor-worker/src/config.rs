@@ -46,6 +46,7 @@ impl Default for WorkerConfig {
             net: NetConfig {
                 listen: vec![],
                 connect: vec![keyest_net::DEFAULT_LEARNER_ENDPOINT.into()],
+                zenoh_config: None,
             },
             num_envs: 32,
             steps_per_chunk: 48,

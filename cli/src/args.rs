@@ -113,11 +113,19 @@ pub struct NetArgs {
     /// [config: net.connect].
     #[arg(long, env = "KEYEST_ZENOH_CONNECT", value_delimiter = ',')]
     pub connect: Vec<String>,
+    /// Zenoh config file (JSON5) the session starts from: TLS certificates, access control,
+    /// anything Zenoh offers; the endpoints above are set over it [config: net.zenoh_config].
+    #[arg(long, env = "ZENOH_CONFIG")]
+    pub zenoh_config: Option<PathBuf>,
 }
 
 impl NetArgs {
-    /// Replaces the config's endpoint lists that a flag or variable gave.
+    /// Replaces the config's endpoint lists (and Zenoh config file) that a flag or variable
+    /// gave.
     pub fn apply(&self, net: &mut NetConfig) {
+        if self.zenoh_config.is_some() {
+            net.zenoh_config = self.zenoh_config.clone();
+        }
         if !self.listen.is_empty() {
             net.listen = self.listen.clone();
         }

@@ -1,5 +1,6 @@
 //! `keyest keygen`: the learner's Ed25519 key pair for signed weights, and the throwaway pair
-//! `keyest up` makes for each run.
+//! `keyest up` makes for each run. `keyest certs`: a CA and a certificate per role, with each
+//! role's Zenoh config for mutual TLS.
 
 use anyhow::{Context, Result};
 use clap::Args;
@@ -39,6 +40,112 @@ pub fn keygen(a: Keygen) -> Result<()> {
         "{} (secret) and {} (public {public})",
         a.out.with_extension("key").display(),
         a.out.with_extension("pub").display()
+    );
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct Certs {
+    /// Directory for the files: `ca.pem` (and its key `ca.key`), then per role `<role>.pem`,
+    /// `<role>.key` and `<role>.json5`, a Zenoh config for mutual TLS to give to that role's
+    /// `--zenoh-config`. Existing files are never replaced.
+    #[arg(long)]
+    out: PathBuf,
+    /// One certificate per role (comma-separated).
+    #[arg(long, value_delimiter = ',', default_value = "learner,worker,agent")]
+    roles: Vec<String>,
+    /// Host names and IP addresses every certificate is valid for, beside `localhost`,
+    /// `127.0.0.1` and the role's own name (comma-separated; e.g. the hosts of a deployment).
+    #[arg(long, value_delimiter = ',')]
+    san: Vec<String>,
+}
+
+/// Writes `text` to a new file (mode 0600 for secrets); an existing file is an error.
+fn write_new(path: &Path, text: &str, secret: bool) -> Result<()> {
+    let mut opts = std::fs::OpenOptions::new();
+    opts.write(true).create_new(true);
+    #[cfg(unix)]
+    if secret {
+        use std::os::unix::fs::OpenOptionsExt;
+        opts.mode(0o600);
+    }
+    #[cfg(not(unix))]
+    let _ = secret;
+    let mut f = opts
+        .open(path)
+        .with_context(|| format!("creating {} (existing files are kept)", path.display()))?;
+    std::io::Write::write_all(&mut f, text.as_bytes())
+        .with_context(|| format!("writing {}", path.display()))
+}
+
+/// A Zenoh config for mutual TLS with the certificates in `dir`.
+fn zenoh_tls_config(dir: &Path, role: &str) -> String {
+    let p = |name: String| dir.join(name).display().to_string();
+    format!(
+        "// Mutual TLS for the keyest {role}: it presents {role}.pem and accepts only peers\n\
+         // whose certificate the keyest CA signed. Endpoints come from keyest (tls/HOST:PORT).\n\
+         {{\n  transport: {{\n    link: {{\n      tls: {{\n\
+         \x20       root_ca_certificate: {ca:?},\n\
+         \x20       listen_certificate: {cert:?},\n\
+         \x20       listen_private_key: {key:?},\n\
+         \x20       connect_certificate: {cert:?},\n\
+         \x20       connect_private_key: {key:?},\n\
+         \x20       enable_mtls: true,\n\
+         \x20       verify_name_on_connect: true,\n\
+         \x20     }},\n    }},\n  }},\n}}\n",
+        ca = p("ca.pem".into()),
+        cert = p(format!("{role}.pem")),
+        key = p(format!("{role}.key")),
+    )
+}
+
+pub fn certs(a: Certs) -> Result<()> {
+    use rcgen::{
+        BasicConstraints, CertificateParams, DnType, ExtendedKeyUsagePurpose, IsCa, KeyPair,
+        KeyUsagePurpose,
+    };
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    // Absolute paths in the Zenoh configs: a role may start in any directory.
+    let dir = std::fs::canonicalize(&a.out)?;
+    for r in &a.roles {
+        keyest_proto::keys::check_chunk("role", r).map_err(anyhow::Error::msg)?;
+    }
+    let mut ca = CertificateParams::new(Vec::<String>::new())?;
+    ca.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
+    ca.distinguished_name
+        .push(DnType::CommonName, "keyest cluster CA");
+    ca.key_usages = vec![KeyUsagePurpose::KeyCertSign, KeyUsagePurpose::CrlSign];
+    let ca_key = KeyPair::generate()?;
+    let ca_cert = ca.self_signed(&ca_key)?;
+    write_new(&dir.join("ca.pem"), &ca_cert.pem(), false)?;
+    write_new(&dir.join("ca.key"), &ca_key.serialize_pem(), true)?;
+    for role in &a.roles {
+        let mut names = vec!["localhost".to_string(), "127.0.0.1".into(), role.clone()];
+        names.extend(a.san.iter().cloned());
+        let mut p = CertificateParams::new(names)?;
+        p.distinguished_name
+            .push(DnType::CommonName, format!("keyest {role}"));
+        p.extended_key_usages = vec![
+            ExtendedKeyUsagePurpose::ServerAuth,
+            ExtendedKeyUsagePurpose::ClientAuth,
+        ];
+        let key = KeyPair::generate()?;
+        let cert = p.signed_by(&key, &ca_cert, &ca_key)?;
+        write_new(&dir.join(format!("{role}.pem")), &cert.pem(), false)?;
+        write_new(&dir.join(format!("{role}.key")), &key.serialize_pem(), true)?;
+        write_new(
+            &dir.join(format!("{role}.json5")),
+            &zenoh_tls_config(&dir, role),
+            false,
+        )?;
+        println!(
+            "{role}: {0}/{role}.pem, {0}/{role}.key, --zenoh-config {0}/{role}.json5",
+            dir.display()
+        );
+    }
+    println!(
+        "CA: {0}/ca.pem (its key {0}/ca.key: keep it off the cluster)",
+        dir.display()
     );
     Ok(())
 }

@@ -57,6 +57,8 @@ enum Command {
     Compare(analysis::Compare),
     /// An Ed25519 key pair: the learner signs weights, workers and agents trust its public key.
     Keygen(keys::Keygen),
+    /// A CA and one certificate per role, with each role's Zenoh config for mutual TLS.
+    Certs(keys::Certs),
 }
 
 fn main() -> Result<()> {
@@ -74,5 +76,6 @@ fn main() -> Result<()> {
         Command::Saliency(a) => analysis::saliency(a),
         Command::Compare(a) => analysis::compare(a),
         Command::Keygen(a) => keys::keygen(a),
+        Command::Certs(a) => keys::certs(a),
     }
 }

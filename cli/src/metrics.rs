@@ -58,6 +58,7 @@ pub fn metrics(a: Metrics) -> Result<()> {
     let session = keyest_net::open(&NetConfig {
         listen: vec![],
         connect: vec![a.connect.clone()],
+        zenoh_config: None,
     })?;
     let key = match a.item {
         Item::All => keys::metrics_query(&run),

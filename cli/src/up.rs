@@ -62,6 +62,7 @@ fn service_config(a: &Up, endpoint: &str, cores: usize) -> Result<ServiceConfig>
         net: NetConfig {
             listen: vec![endpoint.to_string()],
             connect: vec![],
+            zenoh_config: None,
         },
         train,
         runs_dir,
@@ -91,6 +92,7 @@ fn worker_config(
         net: NetConfig {
             listen: vec![],
             connect: vec![endpoint.to_string()],
+            zenoh_config: None,
         },
         num_envs: a.envs_per_worker,
         steps_per_chunk: cfg.train.ppo.steps_per_env,
@@ -127,6 +129,7 @@ pub fn up(a: Up) -> Result<()> {
         net: NetConfig {
             listen: vec![],
             connect: vec![endpoint.clone()],
+            zenoh_config: None,
         },
         sim_config: a.sim.sim_config.clone(),
         trusted_keys: vec![keys.public()],

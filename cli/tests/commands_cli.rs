@@ -5,9 +5,9 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-const SUBCOMMANDS: [&str; 12] = [
+const SUBCOMMANDS: [&str; 13] = [
     "up", "train", "learner", "worker", "agent", "metrics", "sim", "play", "eval", "saliency",
-    "compare", "keygen",
+    "compare", "keygen", "certs",
 ];
 
 /// `keyest` with none of the caller's KEYEST_* variables.

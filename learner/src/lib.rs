@@ -11,6 +11,7 @@
 //!
 //! Does not own the networks (`keyest-policy`) or the simulator (`keyest-sim`).
 
+pub mod admission;
 pub mod checkpoint;
 pub mod config;
 pub mod curriculum;

@@ -10,6 +10,7 @@
 //! previous session's weights are dropped (counted as `other_session`) instead of being
 //! mistaken for the resumed run's versions.
 
+use crate::admission::{self, DropReason, LearnerState};
 use crate::checkpoint::{self, Checkpoint};
 use crate::config::TrainConfig;
 use crate::env::EpisodeEnd;
@@ -19,7 +20,6 @@ use crate::ppo::Ppo;
 use anyhow::{Context, Result};
 use keyest_net::{zenoh, NetConfig, RateLimitedLog};
 use keyest_policy::{ActorCritic, PolicyWeights, RunningNorm};
-use keyest_proto::codec::DecodeError;
 use keyest_proto::keys;
 use keyest_proto::sign::WeightsSigner;
 use keyest_proto::wire::{TrajectoryChunk, WeightsMessage};
@@ -79,6 +79,7 @@ impl Default for ServiceConfig {
             net: NetConfig {
                 listen: vec![keyest_net::DEFAULT_LEARNER_ENDPOINT.into()],
                 connect: vec![],
+                zenoh_config: None,
             },
             train: TrainConfig::preset(crate::Preset::Cpu, keyest_policy::Variant::Key2),
             max_policy_lag: 1,
@@ -173,19 +174,6 @@ pub const METRICS_ITEMS: [&str; 4] = ["latest", "history", "workers", "dropped"]
 struct Incoming {
     worker: String,
     bytes: Vec<u8>,
-}
-
-/// Why a decoded chunk is not trained on.
-fn drop_reason(e: &DecodeError) -> &'static str {
-    match e {
-        DecodeError::Truncated { .. } => "truncated",
-        DecodeError::BadMagic(_) | DecodeError::WrongKind { .. } => "not_a_chunk",
-        DecodeError::UnknownVersion { .. } => "wrong_version",
-        DecodeError::NonFinite { .. } => "non_finite",
-        DecodeError::ShapeMismatch { .. } => "wrong_shape",
-        DecodeError::Implausible { .. } | DecodeError::TrailingBytes(_) => "implausible",
-        _ => "invalid",
-    }
 }
 
 /// A fresh session id (time and pid: distinct across restarts).
@@ -495,41 +483,26 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
             }
             Err(RecvTimeoutError::Disconnected) => break,
         };
-        let chunk = match TrajectoryChunk::decode(&msg.bytes) {
+        let has_behaviour = |v: u64| behaviour.contains_key(&v);
+        let learner = LearnerState {
+            session_id,
+            version,
+            max_policy_lag: cfg.max_policy_lag,
+            has_behaviour: &has_behaviour,
+            reward_terms: keyest_sim::rewards::TERM_NAMES.len(),
+        };
+        let chunk = match admission::admit(&msg.worker, &msg.bytes, &learner) {
             Ok(c) => c,
-            Err(e) => {
-                warn.warn(|| format!("chunk from {} refused: {e}", msg.worker));
+            Err(reason) => {
+                if let DropReason::Decode(e) = &reason {
+                    warn.warn(|| format!("chunk from {} refused: {e}", msg.worker));
+                }
                 live.lock()
                     .unwrap_or_else(|p| p.into_inner())
-                    .drop_chunk(&msg.worker, drop_reason(&e));
+                    .drop_chunk(&msg.worker, reason.as_str());
                 continue;
             }
         };
-        let reason = if chunk.worker_id != msg.worker {
-            Some("id_mismatch")
-        } else if chunk.learner_session != session_id {
-            Some("other_session")
-        } else if chunk.policy_version > version {
-            Some("future_version")
-        } else if version - chunk.policy_version > cfg.max_policy_lag
-            || !behaviour.contains_key(&chunk.policy_version)
-        {
-            Some("stale")
-        } else if chunk
-            .episodes
-            .iter()
-            .any(|e| e.term_sums.len() != keyest_sim::rewards::TERM_NAMES.len())
-        {
-            Some("wrong_shape")
-        } else {
-            None
-        };
-        if let Some(reason) = reason {
-            live.lock()
-                .unwrap_or_else(|p| p.into_inner())
-                .drop_chunk(&msg.worker, reason);
-            continue;
-        }
         {
             let mut l = live.lock().unwrap_or_else(|p| p.into_inner());
             let w = l.workers.entry(msg.worker.clone()).or_default();

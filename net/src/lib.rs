@@ -27,6 +27,10 @@ pub struct NetConfig {
     pub listen: Vec<String>,
     /// Endpoints to connect to (the learner or a router); retried until reachable.
     pub connect: Vec<String>,
+    /// A Zenoh config file (JSON5) the session starts from: TLS certificates
+    /// (`transport/link/tls`), access control and anything else Zenoh offers. keyest sets the
+    /// mode, scouting and the endpoints above over it.
+    pub zenoh_config: Option<std::path::PathBuf>,
 }
 
 /// The learner's default endpoint on one machine.
@@ -69,7 +73,13 @@ fn json_list(v: &[String]) -> String {
 /// worker started before its learner simply waits for it.
 pub fn open(cfg: &NetConfig) -> Result<zenoh::Session, NetError> {
     cfg.check()?;
-    let mut z = zenoh::Config::default();
+    let mut z = match &cfg.zenoh_config {
+        Some(p) => zenoh::Config::from_file(p).map_err(|e| NetError::Config {
+            key: "zenoh_config",
+            message: format!("{}: {e}", p.display()),
+        })?,
+        None => zenoh::Config::default(),
+    };
     let set = |z: &mut zenoh::Config, key: &'static str, value: &str| {
         z.insert_json5(key, value).map_err(|e| NetError::Config {
             key,

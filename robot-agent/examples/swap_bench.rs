@@ -39,6 +39,7 @@ fn main() -> Result<()> {
     let publisher_session = keyest_net::open(&NetConfig {
         listen: vec![endpoint.clone()],
         connect: vec![],
+        zenoh_config: None,
     })?;
     let run = "swapbench";
     let publisher = publisher_session
@@ -61,6 +62,7 @@ fn main() -> Result<()> {
         net: NetConfig {
             listen: vec![],
             connect: vec![endpoint],
+            zenoh_config: None,
         },
         ..Default::default()
     };

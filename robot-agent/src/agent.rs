@@ -71,6 +71,7 @@ impl Default for AgentConfig {
             net: NetConfig {
                 listen: vec![],
                 connect: vec![keyest_net::DEFAULT_LEARNER_ENDPOINT.into()],
+                zenoh_config: None,
             },
             interface: InterfaceKind::Sim,
             rate_hz: 100.0,

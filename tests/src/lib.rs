@@ -110,6 +110,7 @@ pub fn session(endpoint: &str) -> zenoh::Session {
     keyest_net::open(&NetConfig {
         listen: vec![],
         connect: vec![endpoint.to_string()],
+        zenoh_config: None,
     })
     .expect("open session")
 }
@@ -121,6 +122,7 @@ pub fn listening_session(endpoint: &str) -> zenoh::Session {
         // Port 0: Zenoh binds a free port itself, so nothing can take it in between.
         listen: vec!["tcp/127.0.0.1:0".to_string()],
         connect: vec![endpoint.to_string()],
+        zenoh_config: None,
     })
     .expect("open session")
 }

@@ -115,3 +115,79 @@ fn a_robot_runs_only_the_signed_newest_weights_of_its_learner() {
         robot_status(&s, "t1").filter(|st| st["policy_version"].as_u64() > Some(v))
     });
 }
+
+fn certs(dir: &std::path::Path, out: &str, roles: &str) {
+    let o = std::process::Command::new(bin("keyest"))
+        .args(["certs", "--out", out, "--roles", roles])
+        .current_dir(dir)
+        .output()
+        .expect("keyest certs");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+}
+
+fn tls_session(
+    endpoint: &str,
+    zenoh_config: Option<std::path::PathBuf>,
+) -> keyest_net::zenoh::Session {
+    keyest_net::open(&keyest_net::NetConfig {
+        listen: vec![],
+        connect: vec![endpoint.to_string()],
+        zenoh_config,
+    })
+    .expect("open session")
+}
+
+/// The cluster over mutual TLS with certificates from `keyest certs`: a learner and a worker
+/// train and a peer of the same CA reads the metrics; a peer with another CA's certificate,
+/// and one without TLS, get nothing.
+#[test]
+fn mutual_tls_admits_only_peers_certified_by_the_cluster_ca() {
+    let run = "mtls";
+    let dir = scratch(run);
+    certs(&dir, "certs", "learner,worker,observer");
+    certs(&dir, "other", "observer");
+    let port = free_port();
+    let endpoint = format!("tls/127.0.0.1:{port}");
+    let mut largs = learner_args(run, port, 1000, false);
+    largs.retain(|a| !a.starts_with("tcp/"));
+    let at = largs
+        .iter()
+        .position(|a| a == "--listen")
+        .expect("--listen");
+    largs.insert(at + 1, endpoint.clone());
+    largs.extend(["--zenoh-config", "certs/learner.json5"].map(String::from));
+    let learner = Proc::spawn("learner", "learner", &largs, &dir);
+    let mut wargs = worker_args(run, port, "w0", &dir);
+    let at = wargs
+        .iter()
+        .position(|a| a == "--connect")
+        .expect("--connect");
+    wargs[at + 1] = endpoint.clone();
+    wargs.extend(["--zenoh-config", "certs/worker.json5"].map(String::from));
+    let worker = Proc::spawn("w0", "worker", &wargs, &dir);
+
+    let observer = tls_session(&endpoint, Some(dir.join("certs/observer.json5")));
+    let v = wait_for(
+        "training over mutual TLS",
+        LONG,
+        &[&learner, &worker],
+        || policy_version(&observer, run).filter(|v| *v >= 2),
+    );
+    assert!(v >= 2);
+    let stranger = tls_session(&endpoint, Some(dir.join("other/observer.json5")));
+    let plain = tls_session(&format!("tcp/127.0.0.1:{port}"), None);
+    for _ in 0..4 {
+        assert_eq!(
+            policy_version(&stranger, run),
+            None,
+            "another CA's peer is refused"
+        );
+        assert_eq!(
+            policy_version(&plain, run),
+            None,
+            "a peer without TLS gets nothing"
+        );
+    }
+    // The cluster's own peer still reads on.
+    assert!(policy_version(&observer, run).is_some());
+}
