@@ -72,6 +72,7 @@ pub fn run(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> 
 fn work(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> {
     cfg.validate().map_err(anyhow::Error::msg)?;
     let sim = cfg.sim_config()?;
+    let control = sim.control_constants();
     let shared = EnvShared::wukong4(sim)?;
     let env = VecEnv::new(shared, cfg.num_envs, cfg.seed)?;
     let mut collector = Collector::new(env, &cfg);
@@ -92,7 +93,7 @@ fn work(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> {
             cfg.worker_id
         );
     }
-    let gate = Mutex::new(WeightsGate::new(trusted, None));
+    let gate = Mutex::new(WeightsGate::new(trusted, None).expect_control(control));
     let inbox = Arc::new(Mutex::new(Inbox::default()));
     let warn = Arc::new(Mutex::new(RateLimitedLog::new(Duration::from_secs(5))));
     let deliver = {

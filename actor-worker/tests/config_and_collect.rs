@@ -55,6 +55,7 @@ fn a_collected_chunk_round_trips_and_continues_the_last_one() {
             frame_norm: RunningNorm::new(frame::DIM),
             privileged_norm: RunningNorm::new(privileged::DIM),
             policy_version: 7,
+            control: None,
         },
         42,
     );

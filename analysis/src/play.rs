@@ -116,6 +116,11 @@ pub fn play(
             "seconds = {seconds}: must be > 0"
         )));
     }
+    keyest_policy::accept::check_control(weights, Some(&sim.control_constants())).map_err(|e| {
+        AnalysisError::Invalid(format!(
+            "the weights' control constants differ from the simulator config's: {e}"
+        ))
+    })?;
     let mut sim = sim.clone();
     sim.episode.length_s = sim.episode.length_s.max(seconds + 1.0);
     // The script, not the simulator's resampling, sets the commands.

@@ -20,6 +20,7 @@ fn untrained(variant: Variant) -> PolicyWeights {
         frame_norm: RunningNorm::new(frame::DIM),
         privileged_norm: RunningNorm::new(privileged::DIM),
         policy_version: 7,
+        control: None,
     }
 }
 

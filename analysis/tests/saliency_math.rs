@@ -146,6 +146,7 @@ fn nominal_baseline_puts_the_standing_height_on_the_base_height_estimate_only() 
         frame_norm: RunningNorm::new(frame::DIM),
         privileged_norm: RunningNorm::new(privileged::DIM),
         policy_version: 0,
+        control: None,
     };
     let full = weights(Variant::FullEst);
     let groups = policy_groups(&full);

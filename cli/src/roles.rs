@@ -22,6 +22,9 @@ pub struct Learner {
     net: NetArgs,
     #[command(flatten)]
     train: TrainArgs,
+    /// The workers' simulator: the control constants every weights version carries.
+    #[command(flatten)]
+    sim: SimArgs,
     /// Chunks older than this many weights versions are dropped [config: max_policy_lag].
     #[arg(long)]
     max_policy_lag: Option<u64>,
@@ -60,6 +63,12 @@ pub fn learner(a: Learner) -> Result<()> {
     }
     if a.signing_key.is_some() {
         cfg.signing_key = a.signing_key;
+    }
+    if a.sim.terrain.is_some() {
+        anyhow::bail!("keyest learner runs no simulator: --terrain is the workers' flag");
+    }
+    if a.sim.sim_config.is_some() {
+        cfg.sim_config = a.sim.sim_config;
     }
     if let Some(v) = a.train.minutes {
         cfg.minutes = v;

@@ -116,6 +116,7 @@ pub fn up(a: Up) -> Result<()> {
     // deployment does, and nothing secret outlives the command.
     let keys = ThrowawayKeys::new()?;
     cfg.signing_key = Some(keys.secret());
+    cfg.sim_config = a.sim.sim_config.clone();
     let worker_threads = (cores / a.workers.max(1)).max(1);
     let workers: Vec<WorkerConfig> = (0..a.workers)
         .map(|i| WorkerConfig {

@@ -19,6 +19,7 @@ fn write_weights(dir: &std::path::Path) -> PathBuf {
         frame_norm: RunningNorm::new(frame::DIM),
         privileged_norm: RunningNorm::new(privileged::DIM),
         policy_version: 3,
+        control: None,
     };
     let p = dir.join("policy.safetensors");
     w.save(&p).unwrap();
@@ -211,4 +212,20 @@ fn play_records_a_command_script_to_mcap() {
     ]);
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success() && err.contains("VX,VY,YAW"), "{err}");
+}
+
+/// `keyest play` refuses weights trained for other control constants, naming the field.
+#[test]
+fn play_refuses_weights_for_other_pd_gains() {
+    let dir = scratch("play-gains");
+    let p = write_weights(&dir);
+    let mut w = PolicyWeights::load(&p, &Device::Cpu, None).unwrap();
+    let mut control = keyest_sim::config::SimConfig::default().control_constants();
+    control.kp_nm_rad.iter_mut().for_each(|k| *k *= 2.0);
+    w.control = Some(control);
+    w.save(&p).unwrap();
+    let o = keyest(&["play", "--weights", p.to_str().unwrap(), "--seconds", "0.1"]);
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{err}");
+    assert!(err.contains("kp_nm_rad"), "{err}");
 }

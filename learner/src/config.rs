@@ -1,7 +1,7 @@
 //! Every learning hyperparameter, named, with its default and its source.
 //!
 //! Sources: "paper" = the paper's Appendix table II; "lab" = a lab configuration of Wukong-IV
-//! quoted in FACTS.md; "rsl_rl" = the convention of the rsl_rl PPO the paper's code base uses.
+//! quoted in docs/robot.md; "rsl_rl" = the convention of the rsl_rl PPO the paper's code base uses.
 
 use keyest_policy::{NetworkConfig, Variant};
 use serde::{Deserialize, Serialize};

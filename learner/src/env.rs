@@ -59,9 +59,17 @@ pub trait TrainEnv {
     /// Scales the velocity command ranges from the next resample on (0 stand, 1 full); an env
     /// without commands ignores it.
     fn set_command_scale(&mut self, _scale: f32) {}
+    /// How a policy trained here must be driven (written into its weights); `None` for an
+    /// env that is no robot.
+    fn control_constants(&self) -> Option<keyest_proto::control::ControlConstants> {
+        None
+    }
 }
 
 impl TrainEnv for keyest_sim::VecEnv {
+    fn control_constants(&self) -> Option<keyest_proto::control::ControlConstants> {
+        self.envs().first().map(|e| e.config().control_constants())
+    }
     fn num_envs(&self) -> usize {
         self.len()
     }

@@ -157,6 +157,7 @@ impl<E: TrainEnv> Runner<E> {
             frame_norm: self.frame_norm.clone(),
             privileged_norm: self.privileged_norm.clone(),
             policy_version: self.iteration as u64,
+            control: self.env.control_constants(),
         }
     }
 

@@ -20,6 +20,7 @@ use crate::ppo::Ppo;
 use anyhow::{Context, Result};
 use keyest_net::{zenoh, NetConfig, RateLimitedLog};
 use keyest_policy::{ActorCritic, PolicyWeights, RunningNorm};
+use keyest_proto::control::ControlConstants;
 use keyest_proto::keys;
 use keyest_proto::sign::WeightsSigner;
 use keyest_proto::wire::{TrajectoryChunk, WeightsMessage};
@@ -49,7 +50,7 @@ pub struct ServiceConfig {
     /// The training run (its own file, `--train-config`; written to `runs/<run>/train.toml`).
     #[serde(skip)]
     pub train: TrainConfig,
-    /// Chunks older than this many versions are dropped (DESIGN.md: 1).
+    /// Chunks older than this many versions are dropped (docs/cluster.md).
     pub max_policy_lag: u64,
     pub runs_dir: PathBuf,
     /// Continue from `runs/<run>/checkpoints/latest`.
@@ -63,6 +64,9 @@ pub struct ServiceConfig {
     /// Without a chunk for this long the learner says so, naming the workers it last saw
     /// (0: never), s.
     pub silence_warn_s: f64,
+    /// The workers' simulator config (TOML): the control constants every weights version
+    /// carries come from it (default: the built-in config).
+    pub sim_config: Option<PathBuf>,
     /// The learner's Ed25519 key (`*.key` of `keyest keygen`): every weights version is
     /// signed with it. Without one the weights go out unsigned, and receivers that trust
     /// keys refuse them.
@@ -89,6 +93,7 @@ impl Default for ServiceConfig {
             queue_chunks: 64,
             minutes: 0.0,
             silence_warn_s: 30.0,
+            sim_config: None,
             signing_key: None,
             threads: 0,
         }
@@ -383,6 +388,11 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
         .append(true)
         .open(run_dir.join("metrics.jsonl"))?;
 
+    let control = match &cfg.sim_config {
+        Some(p) => keyest_sim::config::SimConfig::from_file(p)?,
+        None => keyest_sim::config::SimConfig::default(),
+    }
+    .control_constants();
     let signer = match &cfg.signing_key {
         Some(p) => {
             let k = WeightsSigner::load(p)?;
@@ -401,12 +411,7 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
                    frame_norm: &RunningNorm,
                    privileged_norm: &RunningNorm|
      -> Result<()> {
-        let w = PolicyWeights {
-            model: ppo.model.clone(),
-            frame_norm: frame_norm.clone(),
-            privileged_norm: privileged_norm.clone(),
-            policy_version: version,
-        };
+        let w = weights_of(ppo, frame_norm, privileged_norm, version, &control);
         let mut msg = WeightsMessage::new(session_id, version, train.variant.name(), w.to_bytes()?);
         if let Some(k) = &signer {
             k.sign(&mut msg);
@@ -594,15 +599,14 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
         };
         if let Some(metrics) = history_for_ck {
             checkpointed_at = Some(iteration);
-            save_checkpoint(
-                &ck_dir,
+            let w = weights_of(
                 &ppo,
                 &frame_norm,
                 &privileged_norm,
-                iteration,
-                &train,
-                metrics,
-            )?;
+                iteration as u64,
+                &control,
+            );
+            save_checkpoint(&ck_dir, w, &ppo, &train, metrics)?;
         }
     }
     let (metrics, bytes, samples) = {
@@ -620,15 +624,14 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
     }
     // The loop checkpoints every `checkpoint_every`; only a stop in between needs one more.
     if checkpointed_at != Some(iteration) {
-        save_checkpoint(
-            &ck_dir,
+        let w = weights_of(
             &ppo,
             &frame_norm,
             &privileged_norm,
-            iteration,
-            &train,
-            metrics,
-        )?;
+            iteration as u64,
+            &control,
+        );
+        save_checkpoint(&ck_dir, w, &ppo, &train, metrics)?;
     }
     recorder.finish()?;
     Ok(ServiceSummary {
@@ -638,22 +641,33 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
     })
 }
 
-fn save_checkpoint(
-    dir: &std::path::Path,
+/// The policy as a weights file: the model, the normalizers and how to drive it.
+fn weights_of(
     ppo: &Ppo,
     frame_norm: &RunningNorm,
     privileged_norm: &RunningNorm,
-    iteration: usize,
+    version: u64,
+    control: &ControlConstants,
+) -> PolicyWeights {
+    PolicyWeights {
+        model: ppo.model.clone(),
+        frame_norm: frame_norm.clone(),
+        privileged_norm: privileged_norm.clone(),
+        policy_version: version,
+        control: Some(control.clone()),
+    }
+}
+
+fn save_checkpoint(
+    dir: &std::path::Path,
+    weights: PolicyWeights,
+    ppo: &Ppo,
     train: &TrainConfig,
     metrics: Vec<IterationMetrics>,
 ) -> Result<()> {
+    let iteration = weights.policy_version as usize;
     let ck = Checkpoint {
-        weights: PolicyWeights {
-            model: ppo.model.clone(),
-            frame_norm: frame_norm.clone(),
-            privileged_norm: privileged_norm.clone(),
-            policy_version: iteration as u64,
-        },
+        weights,
         first_moment: ppo.optimizer.first_moment.clone(),
         second_moment: ppo.optimizer.second_moment.clone(),
         adam_step: ppo.optimizer.step,

@@ -3,7 +3,7 @@
 //! Peer mode, multicast scouting off, explicit endpoints: on one machine the learner listens
 //! on a loopback port and everyone else connects to it; across hosts (Docker) everyone
 //! connects to a router or to the learner by name (`tcp/learner:7447`), because multicast
-//! scouting does not cross Docker bridges (`shared/notes/zenoh.md`).
+//! scouting does not cross Docker bridges (docs/cluster.md).
 //!
 //! Also owns the small pieces every role's process shares around the session: a rate-limited
 //! warning for dropped messages, so a flood of bad input cannot flood the log, and the stop

@@ -34,6 +34,7 @@ fn main() -> anyhow::Result<()> {
             frame_norm: RunningNorm::new(frame::DIM),
             privileged_norm: RunningNorm::new(privileged::DIM),
             policy_version: 1,
+            control: None,
         };
         let mut msg = WeightsMessage::new(1, 1, "Key2", w.to_bytes()?);
         let unsigned = msg.encode();

@@ -14,6 +14,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         frame_norm: RunningNorm::new(keyest_proto::frame::DIM),
         privileged_norm: RunningNorm::new(keyest_proto::privileged::DIM),
         policy_version: 1,
+        control: None,
     };
     w.save(std::path::Path::new(&path))?;
     println!("wrote {path}");

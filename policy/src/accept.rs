@@ -3,10 +3,12 @@
 //!
 //! In order: the message decodes, its file hashes to its sha256, a trusted key signed it
 //! (`keyest_proto::sign`), it is no replay (within a learner session a version must be newer
-//! than the one accepted; a session once left is never taken back), and the file loads with
-//! the variant the message names (and the receiver wants).
+//! than the one accepted; a session once left is never taken back), the file loads with the
+//! variant the message names (and the receiver wants), and its control constants are the
+//! receiver's.
 
 use crate::{PolicyWeights, Variant};
+use keyest_proto::control::ControlConstants;
 use keyest_proto::sign::{SignError, TrustedKeys};
 use keyest_proto::wire::WeightsMessage;
 use std::collections::VecDeque;
@@ -32,6 +34,8 @@ pub enum Refusal {
     File(String),
     #[error("{0}")]
     Variant(String),
+    #[error("control constants differ from this receiver's: {0}")]
+    Control(String),
 }
 
 impl Refusal {
@@ -44,6 +48,7 @@ impl Refusal {
             Refusal::Replayed { .. } | Refusal::OldSession(_) => "replayed",
             Refusal::File(_) => "bad_file",
             Refusal::Variant(_) => "variant",
+            Refusal::Control(_) => "control",
         }
     }
 }
@@ -57,6 +62,7 @@ const OLD_SESSIONS: usize = 64;
 pub struct WeightsGate {
     trusted: TrustedKeys,
     want: Option<Variant>,
+    control: Option<ControlConstants>,
     current: Option<(u64, u64)>,
     old_sessions: VecDeque<u64>,
 }
@@ -69,6 +75,13 @@ impl WeightsGate {
             want,
             ..Default::default()
         }
+    }
+
+    /// Refuse weights whose control constants differ from `mine` (naming the field); files
+    /// without constants pass.
+    pub fn expect_control(mut self, mine: ControlConstants) -> Self {
+        self.control = Some(mine);
+        self
     }
 
     pub fn authenticates(&self) -> bool {
@@ -113,6 +126,7 @@ impl WeightsGate {
                 msg.version, w.policy_version
             )));
         }
+        check_control(&w, self.control.as_ref()).map_err(Refusal::Control)?;
         if let Some(v) = self.want.filter(|v| *v != w.model.variant) {
             return Err(Refusal::Variant(format!(
                 "weights are {}, this receiver runs {v}",
@@ -151,5 +165,14 @@ impl WeightsGate {
             }
         }
         self.current = Some((msg.learner_session, msg.version));
+    }
+}
+
+/// `Err` naming the first differing field when `w` carries control constants other than
+/// `mine`; weights without constants (written before files carried them) pass.
+pub fn check_control(w: &PolicyWeights, mine: Option<&ControlConstants>) -> Result<(), String> {
+    match (&w.control, mine) {
+        (Some(theirs), Some(mine)) => theirs.difference(mine).map_or(Ok(()), Err),
+        _ => Ok(()),
     }
 }

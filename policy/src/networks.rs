@@ -550,7 +550,7 @@ mod tests {
             .filter(|(n, _)| n.starts_with("encoder") || n.starts_with("backbone"))
             .map(|(_, v)| v.as_tensor().elem_count())
             .sum();
-        // notes/candle-and-nn.md: encoder 2100→…→16 and backbone 105→…→12 total 3.76 M; ours
+        // encoder 2100→…→16 and backbone 105→…→12 total 3.76 M; ours
         // has the 2450-float history and 22 + 2·16 encoder outputs, so a little more.
         assert!((3_500_000..4_500_000).contains(&actor), "{actor}");
     }

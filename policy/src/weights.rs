@@ -13,6 +13,7 @@ use crate::networks::{ActorCritic, NetworkConfig};
 use crate::normalizer::RunningNorm;
 use crate::variant::Variant;
 use candle_core::{DType, Device, Tensor};
+use keyest_proto::control::ControlConstants;
 use keyest_proto::{frame, privileged};
 use std::collections::HashMap;
 use std::path::Path;
@@ -21,6 +22,8 @@ pub const FORMAT: &str = "keyest-policy";
 pub const FORMAT_VERSION: u32 = 1;
 /// Metadata key of the base-height field's centre (`keyest_proto::privileged`).
 pub const BASE_HEIGHT_REFERENCE_KEY: &str = "base_height_reference_m";
+/// Metadata key of the control constants (JSON of `keyest_proto::control::ControlConstants`).
+pub const CONTROL_KEY: &str = "control";
 
 /// Does a weights file say it was trained on the centred base-height field?
 pub fn has_centred_base_height(bytes: &[u8]) -> bool {
@@ -70,6 +73,9 @@ pub struct PolicyWeights {
     pub privileged_norm: RunningNorm,
     /// Incremented by the learner at every update.
     pub policy_version: u64,
+    /// How the policy must be driven (metadata `control`); `None` in files written before
+    /// weights carried them.
+    pub control: Option<ControlConstants>,
 }
 
 fn norm_tensors(
@@ -120,6 +126,12 @@ impl PolicyWeights {
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
         .collect();
+        let mut meta = meta;
+        if let Some(c) = &self.control {
+            let json =
+                serde_json::to_string(c).map_err(|e| WeightsError::Metadata(e.to_string()))?;
+            meta.insert(CONTROL_KEY.into(), json);
+        }
         safetensors::serialize(tensors.iter().map(|(n, t)| (n.as_str(), t)), Some(meta))
             .map_err(|e| WeightsError::Safetensors(e.to_string()))
     }
@@ -187,6 +199,13 @@ impl PolicyWeights {
                 )));
             }
         }
+        let control = match meta.get(CONTROL_KEY) {
+            Some(j) => Some(
+                serde_json::from_str::<ControlConstants>(j)
+                    .map_err(|e| WeightsError::Metadata(format!("{CONTROL_KEY}: {e}")))?,
+            ),
+            None => None,
+        };
         if let Some((v, n)) = expect {
             if v != variant {
                 return Err(WeightsError::VariantMismatch {
@@ -286,6 +305,7 @@ impl PolicyWeights {
             frame_norm,
             privileged_norm,
             policy_version,
+            control,
         })
     }
 

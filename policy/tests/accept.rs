@@ -12,6 +12,7 @@ fn file(variant: Variant, version: u64) -> Vec<u8> {
         frame_norm: RunningNorm::new(frame::DIM),
         privileged_norm: RunningNorm::new(privileged::DIM),
         policy_version: version,
+        control: None,
     }
     .to_bytes()
     .unwrap()
@@ -81,4 +82,41 @@ fn without_trusted_keys_unsigned_weights_pass_and_replays_still_do_not() {
     assert_eq!(reason(&mut gate, &v2), "accepted");
     let v1 = WeightsMessage::new(3, 1, "Key2", file(Variant::Key2, 1)).encode();
     assert_eq!(reason(&mut gate, &v1), "replayed");
+}
+
+/// Weights carrying other control constants than the receiver's are refused, naming the field.
+#[test]
+fn weights_for_another_robot_configuration_are_refused() {
+    use keyest_proto::control::{layout_sha256, ControlConstants};
+    let mine = ControlConstants {
+        default_angle_rad: [0.0; 12],
+        action_scale: [0.25; 12],
+        kp_nm_rad: [100.0; 12],
+        kd_nms_rad: [3.0; 12],
+        action_clip: 10.0,
+        policy_hz: 100.0,
+        pd_hz: 1000.0,
+        gait_frequency_hz: [1.2, 1.6],
+        swing_ratio: [0.4, 0.4],
+        layout_sha256: layout_sha256(),
+    };
+    let with = |control: Option<ControlConstants>, version: u64| {
+        let mut w =
+            PolicyWeights::from_bytes(&file(Variant::Key2, version), &Device::Cpu, None).unwrap();
+        w.control = control;
+        WeightsMessage::new(1, version, "Key2", w.to_bytes().unwrap()).encode()
+    };
+    let mut gate = WeightsGate::new(TrustedKeys::default(), None).expect_control(mine.clone());
+    assert_eq!(reason(&mut gate, &with(Some(mine.clone()), 1)), "accepted");
+    let mut doubled = mine.clone();
+    doubled.kp_nm_rad = [200.0; 12];
+    match gate.accept(&with(Some(doubled), 2)) {
+        Err(e) => {
+            assert_eq!(e.reason(), "control");
+            assert!(e.to_string().contains("kp_nm_rad"), "{e}");
+        }
+        Ok(_) => panic!("accepted weights for doubled gains"),
+    }
+    // A file from before weights carried constants still runs.
+    assert_eq!(reason(&mut gate, &with(None, 3)), "accepted");
 }

@@ -20,6 +20,7 @@ fn batched_single_step_and_sampled_actions_agree() {
         frame_norm,
         privileged_norm: RunningNorm::new(privileged::DIM),
         policy_version: 3,
+        control: None,
     };
     let policy =
         Policy::new(PolicyWeights::from_bytes(&w.to_bytes().unwrap(), &Device::Cpu, None).unwrap());
@@ -78,6 +79,7 @@ fn single_step_actor_matches_the_batched_policy_for_every_variant() {
             frame_norm: frame_norm.clone(),
             privileged_norm: RunningNorm::new(privileged::DIM),
             policy_version: 1,
+            control: None,
         };
         let batch = Policy::new(w.clone()).act_mean_batch(&histories).unwrap();
         let mut single = SingleStepActor::new(&w).unwrap();

@@ -17,6 +17,7 @@ fn weights(variant: Variant) -> PolicyWeights {
         frame_norm,
         privileged_norm: RunningNorm::new(privileged::DIM),
         policy_version: 42,
+        control: None,
     }
 }
 

@@ -1,4 +1,4 @@
-//! Key expressions of the cluster (DESIGN.md's table). `run` and ids must be single chunks
+//! Key expressions of the cluster (docs/cluster.md's table). `run` and ids must be single chunks
 //! (no `/`, `*`, `$`, `?`, `#`); [`check_chunk`] says so.
 
 /// Trajectory chunks of one worker.

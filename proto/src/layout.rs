@@ -1,7 +1,7 @@
 //! Named layouts of the observation, command, privileged state and action.
 //!
 //! Sizes and scales are the paper's (section II-B) and a lab configuration of Wukong-IV
-//! (`shared/robots/wukong4/FACTS.md`). A scale multiplies the physical value before it enters a
+//! (`docs/robot.md`). A scale multiplies the physical value before it enters a
 //! network; the physical unit is in each field's doc.
 
 use std::ops::Range;
@@ -58,7 +58,7 @@ const fn total(fields: &[Field]) -> usize {
 pub const NUM_JOINTS: usize = 12;
 
 /// Leg joint names in action order: right leg then left leg, each Hip_Z, Hip_X, Hip_Y, Knee,
-/// Ankle_Y, Ankle_X (FACTS.md).
+/// Ankle_Y, Ankle_X (docs/robot.md).
 pub const JOINT_NAMES: [&str; NUM_JOINTS] = [
     "Hip_Z_R",
     "Hip_X_R",

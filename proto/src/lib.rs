@@ -13,6 +13,7 @@
 //! agent for hardware), nor the transport (Zenoh sessions are `keyest-net`'s).
 
 pub mod codec;
+pub mod control;
 pub mod keys;
 pub mod layout;
 pub mod observe;

@@ -1,4 +1,4 @@
-//! The cluster's binary messages (DESIGN.md's table): trajectory chunks, weights, and the
+//! The cluster's binary messages (docs/cluster.md's table): trajectory chunks, weights, and the
 //! robot agent's state, joint targets and velocity commands. Metrics, status and telemetry
 //! are JSON (`serde_json`), for people and Foxglove.
 //!

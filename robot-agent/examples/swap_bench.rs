@@ -54,6 +54,7 @@ fn main() -> Result<()> {
         frame_norm: RunningNorm::new(frame::DIM),
         privileged_norm: RunningNorm::new(privileged::DIM),
         policy_version: 0,
+        control: None,
     };
     let stop = AtomicBool::new(false);
     let cfg = AgentConfig {

@@ -263,6 +263,9 @@ pub fn run_with(
     stop: &AtomicBool,
 ) -> Result<AgentReport> {
     let z = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
+    // What this robot drives a policy with: the config's constants at the agent's own rate.
+    let mut control = sim.control_constants();
+    control.policy_hz = cfg.rate_hz as f32;
     let shared = Arc::new(Shared {
         report: Mutex::new(AgentReport {
             robot_id: cfg.robot_id.clone(),
@@ -302,7 +305,7 @@ pub fn run_with(
     let (retire, retired) = mpsc::channel::<SingleStepActor>();
     let validator = {
         let (ready, shared, done) = (ready.clone(), shared.clone(), validator_done.clone());
-        let mut gate = WeightsGate::new(trusted, cfg.variant);
+        let mut gate = WeightsGate::new(trusted, cfg.variant).expect_control(control.clone());
         std::thread::spawn(move || {
             while !done.load(Ordering::Relaxed) {
                 while retired.try_recv().is_ok() {}
@@ -333,6 +336,12 @@ pub fn run_with(
     };
     if let Some(p) = &cfg.weights_file {
         let w = PolicyWeights::load(p, &candle_core::Device::Cpu, None)?;
+        keyest_policy::accept::check_control(&w, Some(&control)).map_err(|e| {
+            anyhow::anyhow!(
+                "{}: control constants differ from this robot's: {e}",
+                p.display()
+            )
+        })?;
         let r = self::ready(&w, unix_ns()).map_err(anyhow::Error::msg)?;
         *ready.lock().unwrap_or_else(|p| p.into_inner()) = Some(r);
     } else if let Ok(replies) = session

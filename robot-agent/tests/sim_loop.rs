@@ -45,6 +45,7 @@ fn with_weights_the_loop_runs_the_policy() {
         frame_norm: RunningNorm::new(frame::DIM),
         privileged_norm: RunningNorm::new(privileged::DIM),
         policy_version: 11,
+        control: None,
     }
     .save(&path)
     .expect("save");

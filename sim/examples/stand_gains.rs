@@ -1,4 +1,4 @@
-//! How long ankle-pitch feedback holds the nominal robot at 1×, 2× and 3× FACTS.md's PD gains
+//! How long ankle-pitch feedback holds the nominal robot at 1×, 2× and 3× docs/robot.md's PD gains
 //! (docs/learning.md, the critic-rate runs): `cargo run --release -p keyest-sim --example stand_gains`.
 //!
 //! No randomization, no noise, flat ground, 10 s at most. The feedback is the stand-in's

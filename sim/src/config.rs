@@ -1,6 +1,6 @@
 //! Every parameter of the environment, in one TOML-backed type.
 //!
-//! Defaults come from the paper and `shared/robots/wukong4/FACTS.md`; each field's doc names
+//! Defaults come from the paper and `docs/robot.md`; each field's doc names
 //! its source. Unknown keys and wrong types are rejected by serde (the message names the key);
 //! out-of-range values by [`SimConfig::validate`], which names the field's dotted path.
 
@@ -49,10 +49,10 @@ pub struct PhysicsConfig {
     /// Physics steps per policy step. Paper: policy at 100 Hz = 10 × 1 ms.
     pub substeps: usize,
     /// rapier solver iterations per physics step. Each costs one multibody mass-matrix
-    /// factorization (notes/rapier.md); 1 holds the robot as 4 does at dt ≤ 2 ms.
+    /// factorization (docs/sim.md); 1 holds the robot as 4 does at dt ≤ 2 ms.
     pub solver_iterations: usize,
     /// Reflected rotor inertia added to every leg joint, kg·m². Removes ankle chatter under
-    /// explicit PD at 1 ms (notes/rapier.md).
+    /// explicit PD at 1 ms (docs/sim.md).
     pub armature_kg_m2: f32,
     /// Viscous damping of every leg joint, N·m·s/rad (rapier's default is 0.1; the URDF says 0).
     pub joint_damping_nms: f32,
@@ -73,18 +73,18 @@ pub struct PhysicsConfig {
     pub gravity_m_s2: f32,
 }
 
-/// Joint-level PD control; arrays are per joint type in FACTS.md order
+/// Joint-level PD control; arrays are per joint type in docs/robot.md order
 /// (Hip_Z, Hip_X, Hip_Y, Knee, Ankle_Y, Ankle_X), the same for both legs.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct ControlConfig {
-    /// Position gains, N·m/rad (FACTS.md).
+    /// Position gains, N·m/rad (docs/robot.md).
     pub kp_nm_rad: [f32; 6],
-    /// Velocity gains, N·m·s/rad (FACTS.md).
+    /// Velocity gains, N·m·s/rad (docs/robot.md).
     pub kd_nms_rad: [f32; 6],
-    /// Target = default + action_scale × action (FACTS.md).
+    /// Target = default + action_scale × action (docs/robot.md).
     pub action_scale: [f32; 6],
-    /// Default joint angles, rad (FACTS.md).
+    /// Default joint angles, rad (docs/robot.md).
     pub default_angle_rad: [f32; 6],
     /// Actions are clipped to ±action_clip before use.
     pub action_clip: f32,
@@ -94,17 +94,17 @@ pub struct ControlConfig {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct EpisodeConfig {
-    /// Episode time-out, s (FACTS.md: 20 s).
+    /// Episode time-out, s (docs/robot.md: 20 s).
     pub length_s: f32,
-    /// Base height above the terrain at reset, m (FACTS.md: 0.72).
+    /// Base height above the terrain at reset, m (docs/robot.md: 0.72).
     pub init_base_height_m: f32,
-    /// Base height target used by the height reward, m (FACTS.md: 0.71).
+    /// Base height target used by the height reward, m (docs/robot.md: 0.71).
     pub base_height_target_m: f32,
     /// A fall: base below this height above the terrain, m.
     pub fall_height_m: f32,
     /// A fall: base z axis tilted more than this from vertical, rad.
     pub fall_tilt_rad: f32,
-    /// URDF links whose contact with anything ends the episode (FACTS.md).
+    /// URDF links whose contact with anything ends the episode (docs/robot.md).
     pub forbidden_contact_links: Vec<String>,
     /// Random spawn offset from the tile centre, ±m.
     pub spawn_offset_m: f32,
@@ -114,13 +114,13 @@ pub struct EpisodeConfig {
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct CommandConfig {
-    /// Forward velocity range, m/s (FACTS.md).
+    /// Forward velocity range, m/s (docs/robot.md).
     pub lin_vel_x_m_s: [f32; 2],
-    /// Lateral velocity range, m/s (FACTS.md).
+    /// Lateral velocity range, m/s (docs/robot.md).
     pub lin_vel_y_m_s: [f32; 2],
-    /// Yaw rate range, rad/s (FACTS.md).
+    /// Yaw rate range, rad/s (docs/robot.md).
     pub yaw_rate_rad_s: [f32; 2],
-    /// Commands are resampled this often, s (FACTS.md: 10 s).
+    /// Commands are resampled this often, s (docs/robot.md: 10 s).
     pub resample_interval_s: f32,
 }
 
@@ -159,7 +159,7 @@ pub enum TerrainKind {
 #[serde(deny_unknown_fields, default)]
 pub struct TerrainConfig {
     pub kind: TerrainKind,
-    /// Side of a curriculum tile, m (FACTS.md: 8 m).
+    /// Side of a curriculum tile, m (docs/robot.md: 8 m).
     pub tile_size_m: f32,
     /// Difficulty levels (rows of the grid).
     pub levels: usize,
@@ -209,7 +209,7 @@ pub struct RandomizationConfig {
     pub latency_steps: [usize; 2],
 }
 
-/// Uniform observation noise, physical units, ± half-width (FACTS.md). FACTS.md's linear
+/// Uniform observation noise, physical units, ± half-width (docs/robot.md). docs/robot.md's linear
 /// velocity and height noise belong to quantities the actor does not observe (they are
 /// privileged truths here), so they have no field.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
@@ -271,7 +271,7 @@ pub struct RewardConfig {
     /// ‖v‖ in the q̇-smoothness and CoT denominators is floored here, m/s (standing still
     /// would divide by zero).
     pub speed_floor_m_s: f32,
-    /// Foot forces in rewards are clipped here, N (a wedged foot reads 10⁴ N; notes/rapier.md).
+    /// Foot forces in rewards are clipped here, N (a wedged foot reads 10⁴ N; docs/sim.md).
     pub contact_force_clip_n: f32,
 }
 
@@ -550,6 +550,25 @@ impl SimConfig {
     /// The configuration as TOML (every field, defaults included).
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// The control constants a policy trained in this configuration must be driven with
+    /// (per joint: the six of a leg, for both legs).
+    pub fn control_constants(&self) -> keyest_proto::control::ControlConstants {
+        let legs = |v: &[f32; 6]| std::array::from_fn(|k| v[k % 6]);
+        let c = &self.control;
+        keyest_proto::control::ControlConstants {
+            default_angle_rad: legs(&c.default_angle_rad),
+            action_scale: legs(&c.action_scale),
+            kp_nm_rad: legs(&c.kp_nm_rad),
+            kd_nms_rad: legs(&c.kd_nms_rad),
+            action_clip: c.action_clip,
+            policy_hz: 1.0 / self.policy_dt_s(),
+            pd_hz: 1.0 / self.physics.dt_s,
+            gait_frequency_hz: self.gait.frequency_hz,
+            swing_ratio: self.gait.swing_ratio,
+            layout_sha256: keyest_proto::control::layout_sha256(),
+        }
     }
 
     /// Policy step, s.

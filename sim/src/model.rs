@@ -1,7 +1,7 @@
 //! The robot description: a URDF reader and the fixed-link merge.
 //!
 //! rapier3d-urdf keeps every fixed link as its own body and can weld the upper body to the
-//! world (notes/rapier.md), so keyest reads the URDF itself and folds each fixed link into its
+//! world (docs/sim.md), so keyest reads the URDF itself and folds each fixed link into its
 //! parent before anything reaches rapier: the joint origin is composed into the child's
 //! collisions and child joints, and the masses are summed with the parallel-axis theorem
 //! (parry's `MassProperties` addition). What is left is a tree of bodies joined by revolute

@@ -1,7 +1,7 @@
 //! Rewards of the paper's section II-C: bell-shaped kernels over tracking, gait and smoothness
 //! errors. Every term is positive, so surviving pays; the total is clipped at zero.
 //!
-//! The printed Gaussian drops its minus sign; FACTS.md's G(α, σ)(x) = α·exp(−(x/σ)²) is used.
+//! The printed Gaussian drops its minus sign; docs/robot.md's G(α, σ)(x) = α·exp(−(x/σ)²) is used.
 
 use crate::config::{CauchyTerm, GaussianTerm, RewardConfig};
 

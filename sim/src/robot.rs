@@ -1,6 +1,6 @@
 //! The Wukong-IV as a rapier multibody, and its joint-level PD control.
 //!
-//! Physics choices (measured in notes/rapier.md):
+//! Physics choices (measured in docs/sim.md):
 //! - **Multibody (reduced-coordinate) joints.** Impulse joints are cheaper but let this robot
 //!   sag and fall at gains where MuJoCo stands.
 //! - **Explicit PD torques**, applied as an equal and opposite body-torque pair on the joint's

@@ -2,7 +2,7 @@
 //!
 //! Pure PD does not hold Wukong-IV's default pose in rapier or MuJoCo (the toe-down foot
 //! flattens and the robot tips back); adding `kp·pitch + kd·pitch rate` to both Ankle_Y targets
-//! at 100 Hz, with the PD gains ×3, makes it stand (notes/rapier.md). Tests, the demo binary
+//! at 100 Hz, with the PD gains ×3, makes it stand (docs/sim.md). Tests, the demo binary
 //! and the benchmark use it to exercise a standing robot before any policy exists.
 
 use crate::config::SimConfig;

@@ -2,7 +2,7 @@
 //!
 //! Ground is one rapier heightfield built from a regular height grid (world x, y; z up). A
 //! heightfield is rapier's cheapest non-flat ground and contacts on it cost nothing extra for a
-//! multibody (notes/rapier.md). Rapier's heightfield is Y-up with rows along its local z, so
+//! multibody (docs/sim.md). Rapier's heightfield is Y-up with rows along its local z, so
 //! the collider is turned +90° about x (local y → world z, local z → world −y) and the grid's
 //! rows are flipped to match.
 //!
@@ -443,7 +443,7 @@ fn eval_height(kind: TerrainKind, x: Real, y: Real, bars: &[Real], phases: &[Rea
     }
 }
 
-/// The terrain curriculum rule (FACTS.md): walked farther than half a tile → one level up (past
+/// The terrain curriculum rule (docs/robot.md): walked farther than half a tile → one level up (past
 /// the top → a random level); walked less than half the commanded distance → one level down.
 pub fn next_level(
     level: usize,

@@ -26,7 +26,7 @@ fn merged_model_has_the_urdf_mass_and_thirteen_bodies() {
         "{}",
         m.total_mass_kg()
     );
-    // MuJoCo's own fusion gives these (notes/rapier.md).
+    // MuJoCo's own fusion gives these (docs/sim.md).
     assert!((m.bodies[0].mass_properties.mass() - 26.08).abs() < 0.01);
     let foot = m.body_of_link("TIPTOE_R").expect("tiptoe merged");
     assert_eq!(m.bodies[foot].name, "FOOT_R");
@@ -50,7 +50,7 @@ fn merged_model_has_the_urdf_mass_and_thirteen_bodies() {
 #[test]
 fn joint_limits_match_facts() {
     let m = model();
-    // (lower, upper, effort, velocity) per joint type, FACTS.md.
+    // (lower, upper, effort, velocity) per joint type, docs/robot.md.
     let facts = [
         (-0.174, 0.174, 84.0, 7.85),
         (-0.349, 0.349, 84.0, 7.85),
