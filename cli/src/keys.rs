@@ -58,6 +58,10 @@ pub struct Certs {
     /// `127.0.0.1` and the role's own name (comma-separated; e.g. the hosts of a deployment).
     #[arg(long, value_delimiter = ',')]
     san: Vec<String>,
+    /// Where the roles will find these files, as the Zenoh configs name them (e.g. a
+    /// container's mount point) [default: the absolute path of --out].
+    #[arg(long)]
+    config_dir: Option<PathBuf>,
 }
 
 /// Writes `text` to a new file (mode 0600 for secrets); an existing file is an error.
@@ -107,6 +111,7 @@ pub fn certs(a: Certs) -> Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     // Absolute paths in the Zenoh configs: a role may start in any directory.
     let dir = std::fs::canonicalize(&a.out)?;
+    let named = a.config_dir.clone().unwrap_or_else(|| dir.clone());
     for r in &a.roles {
         keyest_proto::keys::check_chunk("role", r).map_err(anyhow::Error::msg)?;
     }
@@ -135,12 +140,13 @@ pub fn certs(a: Certs) -> Result<()> {
         write_new(&dir.join(format!("{role}.key")), &key.serialize_pem(), true)?;
         write_new(
             &dir.join(format!("{role}.json5")),
-            &zenoh_tls_config(&dir, role),
+            &zenoh_tls_config(&named, role),
             false,
         )?;
         println!(
-            "{role}: {0}/{role}.pem, {0}/{role}.key, --zenoh-config {0}/{role}.json5",
-            dir.display()
+            "{role}: {0}/{role}.pem, {0}/{role}.key, {0}/{role}.json5 (naming the files in {1})",
+            dir.display(),
+            named.display()
         );
     }
     println!(

@@ -47,6 +47,10 @@ pub struct Metrics {
     /// Which metrics.
     #[arg(long, value_enum, default_value = "all")]
     item: Item,
+    /// Zenoh config file (JSON5) for the session, e.g. a role's mutual-TLS config from
+    /// `keyest certs`.
+    #[arg(long, env = "ZENOH_CONFIG")]
+    zenoh_config: Option<std::path::PathBuf>,
     /// Print the raw JSON instead of tables.
     #[arg(long)]
     json: bool,
@@ -58,7 +62,7 @@ pub fn metrics(a: Metrics) -> Result<()> {
     let session = keyest_net::open(&NetConfig {
         listen: vec![],
         connect: vec![a.connect.clone()],
-        zenoh_config: None,
+        zenoh_config: a.zenoh_config.clone(),
     })?;
     let key = match a.item {
         Item::All => keys::metrics_query(&run),

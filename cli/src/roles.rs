@@ -108,6 +108,10 @@ pub struct Worker {
     /// This worker's id, unique in the run (`[A-Za-z0-9_-]`) [config: worker_id].
     #[arg(long, env = "KEYEST_WORKER_ID")]
     id: Option<String>,
+    /// Take the id from the host name (a scaled container's), and the seed from the id unless
+    /// --seed is given.
+    #[arg(long, conflicts_with = "id")]
+    id_from_hostname: bool,
     #[command(flatten)]
     net: NetArgs,
     /// Parallel environments [config: num_envs].
@@ -139,6 +143,17 @@ pub fn worker(a: Worker) -> Result<()> {
     }
     if let Some(v) = a.id {
         cfg.worker_id = v;
+    }
+    if a.id_from_hostname {
+        cfg.worker_id = hostname_id()?;
+        if a.seed.is_none() {
+            cfg.seed = cfg
+                .worker_id
+                .bytes()
+                .fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+                    (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
+                });
+        }
     }
     a.net.apply(&mut cfg.net);
     if let Some(v) = a.num_envs {
@@ -246,4 +261,26 @@ pub fn agent(a: Agent) -> Result<()> {
     let report = keyest_robot_agent::run(cfg, &stop)?;
     println!("{}", serde_json::to_string_pretty(&report)?);
     Ok(())
+}
+
+/// This host's name as a worker id (`[A-Za-z0-9_-]`, other characters become `-`).
+fn hostname_id() -> Result<String> {
+    let raw = std::env::var("HOSTNAME")
+        .ok()
+        .or_else(|| std::fs::read_to_string("/etc/hostname").ok())
+        .map(|h| h.trim().to_string())
+        .filter(|h| !h.is_empty())
+        .ok_or_else(|| anyhow::anyhow!("--id-from-hostname: no HOSTNAME and no /etc/hostname"))?;
+    let id: String = raw
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '_' {
+                c
+            } else {
+                '-'
+            }
+        })
+        .take(keyest_proto::wire::MAX_ID_LEN)
+        .collect();
+    Ok(id)
 }

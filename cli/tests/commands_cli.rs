@@ -166,3 +166,24 @@ fn a_broken_config_file_is_named_with_what_is_wrong() {
     assert!(!out.status.success());
     assert!(err.contains("ice") && err.contains("eval_stairs"), "{err}");
 }
+
+/// A scaled container's worker takes its id from the host name and a seed from the id, so
+/// replicas of one service differ; a given --seed still wins.
+#[test]
+fn a_worker_takes_its_id_and_seed_from_the_host_name() {
+    let print = |host: &str, extra: &[&str]| -> toml::Table {
+        let out = keyest()
+            .args(["worker", "--id-from-hostname", "--print-config"])
+            .args(extra)
+            .env("HOSTNAME", host)
+            .output()
+            .unwrap();
+        toml::from_str(&stdout(&out)).unwrap()
+    };
+    let a = print("58cc903e5004", &[]);
+    let b = print("host.with.dots", &[]);
+    assert_eq!(a["worker_id"].as_str(), Some("58cc903e5004"));
+    assert_eq!(b["worker_id"].as_str(), Some("host-with-dots"));
+    assert_ne!(a["seed"], b["seed"]);
+    assert_eq!(print("x", &["--seed", "3"])["seed"].as_integer(), Some(3));
+}
