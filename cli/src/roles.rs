@@ -152,7 +152,8 @@ pub fn worker(a: Worker) -> Result<()> {
                 .bytes()
                 .fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
                     (h ^ b as u64).wrapping_mul(0x100_0000_01b3)
-                });
+                })
+                >> 1; // FNV-1a, kept below 2^63 so that TOML can hold it
         }
     }
     a.net.apply(&mut cfg.net);
