@@ -365,3 +365,67 @@ pub fn play(a: Play) -> Result<()> {
     );
     Ok(())
 }
+
+#[derive(Args, Debug)]
+pub struct Export {
+    /// Weights file (policy.safetensors of a run).
+    #[arg(long)]
+    weights: PathBuf,
+    /// Write the actor (history → action means and estimates) as an ONNX model here.
+    #[arg(long)]
+    onnx: PathBuf,
+    /// Also write random raw histories and keyest's own outputs for them as JSON here (what
+    /// `tools/check_onnx.py` compares an ONNX runtime against).
+    #[arg(long)]
+    reference: Option<PathBuf>,
+    /// Histories in the reference.
+    #[arg(long, default_value_t = 16)]
+    reference_samples: usize,
+}
+
+pub fn export(a: Export) -> Result<()> {
+    use rand::{Rng, SeedableRng};
+    let weights = load_weights(&a.weights)?;
+    let bytes = keyest_policy::onnx::export_actor(&weights)?;
+    std::fs::write(&a.onnx, &bytes).with_context(|| format!("writing {}", a.onnx.display()))?;
+    println!(
+        "{} v{}: actor written to {} ({} bytes; input history [N, {}], outputs action_mean{})",
+        weights.model.variant,
+        weights.policy_version,
+        a.onnx.display(),
+        bytes.len(),
+        keyest_policy::networks::HISTORY_DIM,
+        if weights.model.variant.estimate_dim() > 0 {
+            ", estimates"
+        } else {
+            ""
+        }
+    );
+    if let Some(path) = &a.reference {
+        // Histories around the file's own statistics, wide enough that the clip acts too.
+        let mean: Vec<f32> = weights.frame_norm.mean.iter().map(|&m| m as f32).collect();
+        let std: Vec<f32> = weights
+            .frame_norm
+            .inv_std()
+            .iter()
+            .map(|s| 1.0 / s)
+            .collect();
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(11);
+        let d = keyest_policy::networks::HISTORY_DIM;
+        let histories: Vec<f32> = (0..a.reference_samples * d)
+            .map(|i| {
+                let k = i % keyest_proto::frame::DIM;
+                mean[k] + std[k] * rng.gen_range(-8.0f32..8.0)
+            })
+            .collect();
+        let (actions, estimates) = keyest_policy::onnx::reference(&weights, &histories)?;
+        let doc = serde_json::json!({
+            "samples": a.reference_samples,
+            "history": histories,
+            "action_mean": actions,
+            "estimates": estimates,
+        });
+        write_out(Some(path), &doc)?;
+    }
+    Ok(())
+}

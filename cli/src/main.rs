@@ -2,9 +2,9 @@
 //!
 //! `up` runs the whole cluster on one machine; `learner`, `worker` and `agent` run its roles as
 //! separate processes or containers; `train` trains in one process; `metrics` reads a running
-//! learner; `sim` runs the simulator alone; `play` records a policy for Foxglove; `eval`,
-//! `saliency` and `compare` are the paper's analysis; `keygen` makes the key that signs
-//! weights. Every flag is defined once (`args`) and the same precedence holds everywhere:
+//! learner; `sim` runs the simulator alone; `play` records a policy for Foxglove; `export`
+//! writes it as ONNX; `eval`, `saliency` and `compare` are the paper's analysis; `keygen` and
+//! `certs` make the keys that sign weights and the certificates of mutual TLS. Every flag is defined once (`args`) and the same precedence holds everywhere:
 //! flag, then `KEYEST_*` variable, then config file, then default.
 
 mod analysis;
@@ -51,6 +51,8 @@ enum Command {
     Eval(analysis::Eval),
     /// One robot driven by a weights file through a command script, recorded to MCAP (Foxglove).
     Play(analysis::Play),
+    /// The actor of a weights file as an ONNX model, to run it outside keyest.
+    Export(analysis::Export),
     /// Integrated-gradients saliency of one weights file.
     Saliency(analysis::Saliency),
     /// Train, evaluate and tabulate the six variants over several seeds (resumable).
@@ -73,6 +75,7 @@ fn main() -> Result<()> {
         Command::Sim(a) => sim::sim(a),
         Command::Eval(a) => analysis::eval(a),
         Command::Play(a) => analysis::play(a),
+        Command::Export(a) => analysis::export(a),
         Command::Saliency(a) => analysis::saliency(a),
         Command::Compare(a) => analysis::compare(a),
         Command::Keygen(a) => keys::keygen(a),

@@ -5,9 +5,9 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-const SUBCOMMANDS: [&str; 13] = [
-    "up", "train", "learner", "worker", "agent", "metrics", "sim", "play", "eval", "saliency",
-    "compare", "keygen", "certs",
+const SUBCOMMANDS: [&str; 14] = [
+    "up", "train", "learner", "worker", "agent", "metrics", "sim", "play", "export", "eval",
+    "saliency", "compare", "keygen", "certs",
 ];
 
 /// `keyest` with none of the caller's KEYEST_* variables.

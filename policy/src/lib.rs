@@ -3,7 +3,7 @@
 //! Owns the networks (encoder μ, decoder η, backbone ψ, critic; [`networks`]), the six
 //! estimation variants ([`variant`]), running observation normalization ([`normalizer`]), the
 //! safetensors weights file ([`weights`]), acting ([`inference`]) and whether a weights message
-//! from the network may run ([`accept`]).
+//! from the network may run ([`accept`]); the actor as ONNX ([`onnx`]).
 //!
 //! Does not own: how the networks are trained (`keyest-learner`), nor the observation layout
 //! (`keyest-proto`). CPU by default; the `cuda` feature builds candle with CUDA.
@@ -13,6 +13,7 @@ pub mod history;
 pub mod inference;
 pub mod networks;
 pub mod normalizer;
+pub mod onnx;
 pub mod variant;
 pub mod weights;
 
