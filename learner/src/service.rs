@@ -59,6 +59,13 @@ pub struct ServiceConfig {
     pub policy_dt_s: f64,
     /// Chunks waiting to be validated before the queue drops (each is a few MB).
     pub queue_chunks: usize,
+    /// Chunks of one worker waiting in that queue at most: beyond, its chunks are dropped
+    /// (`flood`), so one peer sending as fast as it can cannot fill the queue the others need
+    /// (an honest worker has one or two in flight).
+    pub max_queued_per_worker: usize,
+    /// Workers the learner keeps books on at most; chunks from further ids are counted
+    /// unattributed (`too_many_workers`), so invented ids cannot grow its memory.
+    pub max_workers: usize,
     /// Stop after this many minutes (0: no limit).
     pub minutes: f64,
     /// Without a chunk for this long the learner says so, naming the workers it last saw
@@ -91,6 +98,8 @@ impl Default for ServiceConfig {
             resume: false,
             policy_dt_s: 0.01,
             queue_chunks: 64,
+            max_queued_per_worker: 8,
+            max_workers: 256,
             minutes: 0.0,
             silence_warn_s: 30.0,
             sim_config: None,
@@ -135,10 +144,19 @@ pub struct Live {
     /// Messages refused before a worker could be named (bad key), by reason.
     pub dropped_unattributed: BTreeMap<String, u64>,
     pub pending_samples: usize,
+    #[serde(skip)]
+    max_workers: usize,
 }
 
 impl Live {
     fn drop_chunk(&mut self, worker: &str, reason: &str) {
+        if !self.workers.contains_key(worker) && self.workers.len() >= self.max_workers {
+            *self
+                .dropped_unattributed
+                .entry("too_many_workers".into())
+                .or_default() += 1;
+            return;
+        }
         *self
             .workers
             .entry(worker.to_string())
@@ -179,6 +197,14 @@ pub const METRICS_ITEMS: [&str; 4] = ["latest", "history", "workers", "dropped"]
 struct Incoming {
     worker: String,
     bytes: Vec<u8>,
+}
+
+/// One chunk of `worker` left the queue.
+fn dequeued(queued: &Mutex<std::collections::HashMap<String, usize>>, worker: &str) {
+    let mut q = queued.lock().unwrap_or_else(|p| p.into_inner());
+    if let Some(n) = q.get_mut(worker) {
+        *n = n.saturating_sub(1);
+    }
 }
 
 /// A fresh session id (time and pid: distinct across restarts).
@@ -256,6 +282,7 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
         learner_session: session_id,
         policy_version: iteration as u64,
         history,
+        max_workers: cfg.max_workers,
         ..Default::default()
     }));
 
@@ -266,6 +293,10 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
     let (tx, rx): (SyncSender<Incoming>, Receiver<Incoming>) = sync_channel(cfg.queue_chunks);
     let traj_prefix = format!("keyest/{}/traj/", cfg.run);
     let live_cb = live.clone();
+    // Chunks of each worker in the queue now (taken off by the loop as it validates them).
+    let queued: Arc<Mutex<std::collections::HashMap<String, usize>>> = Arc::default();
+    let queued_cb = queued.clone();
+    let (per_worker, max_workers) = (cfg.max_queued_per_worker, cfg.max_workers);
     let _traj_sub = session
         .declare_subscriber(keys::traj_all(&cfg.run))
         .callback(move |sample| {
@@ -276,10 +307,33 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
                 *l.dropped_unattributed.entry("bad_key".into()).or_default() += 1;
                 return;
             }
+            {
+                let mut q = queued_cb.lock().unwrap_or_else(|p| p.into_inner());
+                if !q.contains_key(&worker) && q.len() >= max_workers {
+                    // Forget ids with nothing queued before refusing a new one.
+                    q.retain(|_, n| *n > 0);
+                }
+                if !q.contains_key(&worker) && q.len() >= max_workers {
+                    let mut l = live_cb.lock().unwrap_or_else(|p| p.into_inner());
+                    *l.dropped_unattributed
+                        .entry("too_many_workers".into())
+                        .or_default() += 1;
+                    return;
+                }
+                let n = q.entry(worker.clone()).or_default();
+                if *n >= per_worker {
+                    drop(q);
+                    let mut l = live_cb.lock().unwrap_or_else(|p| p.into_inner());
+                    l.drop_chunk(&worker, "flood");
+                    return;
+                }
+                *n += 1;
+            }
             let bytes = sample.payload().to_bytes().into_owned();
             if let Err(TrySendError::Full(m) | TrySendError::Disconnected(m)) =
                 tx.try_send(Incoming { worker, bytes })
             {
+                dequeued(&queued_cb, &m.worker);
                 let mut l = live_cb.lock().unwrap_or_else(|p| p.into_inner());
                 l.drop_chunk(&m.worker, "queue_full");
             }
@@ -459,6 +513,7 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
         let msg = match rx.recv_timeout(Duration::from_millis(100)) {
             Ok(m) => {
                 last_chunk = Instant::now();
+                dequeued(&queued, &m.worker);
                 m
             }
             Err(RecvTimeoutError::Timeout) => {

@@ -144,18 +144,18 @@ fn malformed_and_stale_messages_are_counted_and_nothing_crashes() {
     let other_session = valid_chunk(w.learner_session ^ 1, w.version).encode();
     let stale = valid_chunk(w.learner_session, 0).encode();
     let future = valid_chunk(w.learner_session, w.version + 100).encode();
-    for bytes in [
-        good[..good.len() / 2].to_vec(),
-        wrong_version,
-        nan.encode(),
-        oversized,
-        other_session,
-        stale,
-        future,
-        b"not a chunk at all".to_vec(),
-    ] {
-        evil.put(bytes).wait().expect("put");
-    }
+    // Each bad message with the reason it must be counted under; one is sent again while its
+    // count is missing (a worker's chunks beyond a few queued count as a flood instead).
+    let bad: Vec<(&str, Vec<u8>)> = vec![
+        ("truncated", good[..good.len() / 2].to_vec()),
+        ("wrong_version", wrong_version),
+        ("non_finite", nan.encode()),
+        ("implausible", oversized),
+        ("other_session", other_session),
+        ("stale", stale),
+        ("future_version", future),
+        ("not_a_chunk", b"not a chunk at all".to_vec()),
+    ];
     // Garbage on the weights key: every worker must refuse it and keep going.
     let weights_pub = s
         .declare_publisher(keys::weights(run))
@@ -178,16 +178,15 @@ fn malformed_and_stale_messages_are_counted_and_nothing_crashes() {
     let dropped = wait_for("every bad chunk counted", LONG, &[&c.learner], || {
         let d = query(s, run, "dropped")?;
         let e = d["by_worker"]["evil"].clone();
-        let n = |k: &str| e[k].as_u64().unwrap_or(0);
-        (n("truncated") >= 1
-            && n("wrong_version") >= 1
-            && n("non_finite") >= 1
-            && n("implausible") >= 1
-            && n("other_session") >= 1
-            && n("stale") >= 1
-            && n("future_version") >= 1
-            && n("not_a_chunk") >= 1)
-            .then_some(d)
+        let missing: Vec<&(&str, Vec<u8>)> = bad
+            .iter()
+            .filter(|(reason, _)| e[*reason].as_u64().unwrap_or(0) == 0)
+            .collect();
+        for (_, bytes) in &missing {
+            evil.put(bytes.clone()).wait().expect("put");
+            std::thread::sleep(Duration::from_millis(50));
+        }
+        missing.is_empty().then_some(d)
     });
     let after = policy_version(s, run).expect("learner still answers");
     c.wait_version(after + 2);
@@ -286,4 +285,58 @@ fn a_learner_without_chunks_says_so() {
             && log.contains("workers seen: none"))
         .then_some(())
     });
+}
+
+/// A peer sending chunks as fast as it can, under its own id and under hundreds of invented
+/// ones, does not starve an honest worker: the learner keeps training on the honest chunks,
+/// counts the flood (`flood`, `too_many_workers`) and keeps its books bounded.
+#[test]
+fn a_flooding_peer_does_not_starve_an_honest_worker() {
+    let c = Cluster::start("flood", &["w0"]);
+    let (run, s) = (c.run.clone(), &c.session);
+    let v0 = c.wait_version(1);
+    let before = c.accepted("w0");
+    let flooding = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let flooder = {
+        let (flooding, endpoint, run) = (flooding.clone(), c.endpoint.clone(), run.clone());
+        std::thread::spawn(move || {
+            let s = session(&endpoint);
+            let junk = vec![0u8; 256 * 1024];
+            let mut k = 0u64;
+            while flooding.load(std::sync::atomic::Ordering::Relaxed) {
+                // Mostly one id as fast as possible, and a stream of invented ones.
+                let id = if k.is_multiple_of(4) {
+                    format!("ghost{k}")
+                } else {
+                    "evil".to_string()
+                };
+                let _ = s.put(keys::traj(&run, &id), junk.as_slice()).wait();
+                k += 1;
+            }
+            k
+        })
+    };
+    let v = wait_for(
+        "training goes on under the flood",
+        LONG,
+        &[&c.learner],
+        || policy_version(s, &run).filter(|v| *v >= v0 + 3),
+    );
+    flooding.store(false, std::sync::atomic::Ordering::Relaxed);
+    let sent = flooder.join().expect("flooder");
+    assert!(
+        c.accepted("w0") > before,
+        "the honest worker's chunks are accepted"
+    );
+    let d = query(s, &run, "dropped").expect("dropped answers");
+    let workers = query(s, &run, "workers").expect("workers answer");
+    let n = workers.as_object().map_or(0, |w| w.len());
+    assert!(n <= 256 + 2, "bounded books: {n} workers");
+    let flood = d["by_worker"]["evil"]["flood"].as_u64().unwrap_or(0);
+    let unattributed = d["unattributed"]["too_many_workers"].as_u64().unwrap_or(0);
+    assert!(sent > 300, "the flooder sent {sent}");
+    assert!(
+        flood > 0 && unattributed > 0,
+        "the flood is counted: {d} (sent {sent}, reached v{v})"
+    );
 }
