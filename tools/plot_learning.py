@@ -21,7 +21,7 @@ ax[0, 1].plot(it, [20 * r["timeout_fraction"] for r in rows], label="time-out fr
 ax[0, 1].set_title("episode length (20 s = time-out)")
 ax[0, 1].legend()
 ax[1, 0].plot(it, [r["rms_lin_vel_error_m_s"] for r in rows])
-ax[1, 0].axhline(0.35, color="gray", linestyle="--", label="issue bar 0.35 m/s")
+ax[1, 0].axhline(0.35, color="gray", linestyle="--", label="target 0.35 m/s (the paper's robot, flat)")
 ax[1, 0].set_title("RMS planar velocity tracking error, m/s")
 ax[1, 0].legend()
 names = [n for n, _ in rows[-1]["estimate_rms"]]
