@@ -98,10 +98,7 @@ impl WorkerConfig {
 
     /// The simulator config this worker runs.
     pub fn sim_config(&self) -> anyhow::Result<SimConfig> {
-        let mut sim = match &self.sim_config {
-            Some(p) => SimConfig::from_file(p)?,
-            None => SimConfig::default(),
-        };
+        let mut sim = SimConfig::from_file_or_default(self.sim_config.as_deref())?;
         if let Some(kind) = self.terrain {
             sim.terrain.kind = kind;
         }

@@ -60,10 +60,7 @@ impl EvalArgs {
 }
 
 fn sim_config(path: Option<&Path>) -> Result<SimConfig> {
-    Ok(match path {
-        Some(p) => SimConfig::from_file(p)?,
-        None => SimConfig::default(),
-    })
+    Ok(SimConfig::from_file_or_default(path)?)
 }
 
 /// The sim config of a weights file's run: `--sim-config`, else `sim.toml` beside the weights.

@@ -170,10 +170,7 @@ pub struct SimArgs {
 
 impl SimArgs {
     pub fn load(&self) -> Result<SimConfig> {
-        let mut sim = match &self.sim_config {
-            Some(p) => SimConfig::from_file(p)?,
-            None => SimConfig::default(),
-        };
+        let mut sim = SimConfig::from_file_or_default(self.sim_config.as_deref())?;
         if let Some(t) = self.terrain {
             sim.terrain.kind = t;
         }

@@ -53,10 +53,7 @@ pub fn sim(args: Sim) -> Result<()> {
         print!("{}", SimConfig::default().to_toml());
         return Ok(());
     }
-    let mut cfg = match &args.config {
-        Some(p) => SimConfig::from_file(p)?,
-        None => SimConfig::default(),
-    };
+    let mut cfg = SimConfig::from_file_or_default(args.config.as_deref())?;
     cfg.episode.length_s = args.seconds;
     if let Some(kind) = args.terrain {
         cfg.terrain.kind = kind;

@@ -442,11 +442,8 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
         .append(true)
         .open(run_dir.join("metrics.jsonl"))?;
 
-    let control = match &cfg.sim_config {
-        Some(p) => keyest_sim::config::SimConfig::from_file(p)?,
-        None => keyest_sim::config::SimConfig::default(),
-    }
-    .control_constants();
+    let control = keyest_sim::config::SimConfig::from_file_or_default(cfg.sim_config.as_deref())?
+        .control_constants();
     let signer = match &cfg.signing_key {
         Some(p) => {
             let k = WeightsSigner::load(p)?;

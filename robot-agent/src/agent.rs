@@ -238,10 +238,7 @@ pub fn run(cfg: AgentConfig, stop: &AtomicBool) -> Result<AgentReport> {
     if !(cfg.rate_hz.is_finite() && cfg.rate_hz > 0.0 && cfg.rate_hz <= 1000.0) {
         anyhow::bail!("rate_hz = {} must be in (0, 1000]", cfg.rate_hz);
     }
-    let sim = match &cfg.sim_config {
-        Some(p) => SimConfig::from_file(p)?,
-        None => SimConfig::default(),
-    };
+    let sim = SimConfig::from_file_or_default(cfg.sim_config.as_deref())?;
     let session = keyest_net::open(&cfg.net)?;
     let robot: Box<dyn RobotInterface> = match cfg.interface {
         InterfaceKind::Sim => Box::new(SimRobot::new(sim.clone(), cfg.seed)?),

@@ -540,6 +540,11 @@ impl SimConfig {
         Ok(cfg)
     }
 
+    /// The config file's, or the built-in defaults without one.
+    pub fn from_file_or_default(path: Option<&Path>) -> Result<Self, ConfigError> {
+        path.map_or_else(|| Ok(Self::default()), Self::from_file)
+    }
+
     /// Reads and validates a TOML file.
     pub fn from_file(path: &Path) -> Result<Self, ConfigError> {
         let cfg: SimConfig = read_toml(path)?;
