@@ -1,9 +1,10 @@
 //! The `ppo_bench` example (`cargo run --release -p keyest-learner --example ppo_bench -- cpu|paper`): PPO update throughput (samples per second through forward, backward and the
-//! optimizer step) for the CPU and paper presets, on a synthetic rollout. Prints JSON lines;
+//! optimizer step) for the CPU and paper presets, on a synthetic rollout, with the gradients
+//! derived by hand and by candle's autograd, in the same run. Prints JSON lines;
 //! `bench/ppo_bench.sh` runs JAX on the same networks beside it.
 
 use anyhow::Result;
-use keyest_learner::ppo::Ppo;
+use keyest_learner::ppo::{Gradients, Ppo};
 use keyest_learner::storage::Rollout;
 use keyest_learner::{Preset, TrainConfig};
 use keyest_policy::networks::HISTORY_DIM;
@@ -14,17 +15,33 @@ use std::time::Instant;
 
 fn main() -> Result<()> {
     let cuda = std::env::args().any(|a| a == "--cuda");
-    // `ppo_bench cpu` or `ppo_bench paper` runs one preset; both by default.
-    let only: Vec<String> = std::env::args()
-        .skip(1)
-        .filter(|a| !a.starts_with("--"))
-        .collect();
+    // `ppo_bench cpu` or `ppo_bench paper` runs one preset; both by default. `--by-hand` or
+    // `--autograd` runs one way of differentiating; both by default.
+    let args: Vec<String> = std::env::args().skip(1).collect();
+    let only: Vec<&String> = args.iter().filter(|a| !a.starts_with("--")).collect();
+    let ways: Vec<Gradients> = [
+        ("--by-hand", Gradients::ByHand),
+        ("--autograd", Gradients::Autograd),
+    ]
+    .into_iter()
+    .filter(|(flag, _)| args.iter().any(|a| a == flag))
+    .map(|(_, g)| g)
+    .collect();
     let device = keyest_learner::ppo::device(cuda)?;
-    for (name, preset, batch) in [
+    let both = if ways.is_empty() {
+        vec![Gradients::ByHand, Gradients::Autograd]
+    } else {
+        ways
+    };
+    let cases = [
         ("cpu", Preset::Cpu, 768usize),
         ("paper", Preset::Paper, 4096),
-    ] {
-        if !only.is_empty() && !only.iter().any(|o| o == name) {
+    ];
+    for ((name, preset, batch), gradients) in cases
+        .into_iter()
+        .flat_map(|c| both.iter().map(move |&g| (c, g)))
+    {
+        if !only.is_empty() && !only.iter().any(|o| o.as_str() == name) {
             continue;
         }
         let cfg = TrainConfig::preset(preset, Variant::Key2);
@@ -52,6 +69,7 @@ fn main() -> Result<()> {
         let model = ActorCritic::new(Variant::Key2, cfg.network.clone(), 0, &device)?;
         let params = model.num_parameters();
         let mut ppo = Ppo::new(model, ppo_cfg)?;
+        ppo.gradients = gradients;
         // Warm-up pass, then the timed ones (best of `repeats`).
         ppo.update(&rollout, &mut rng.clone())?;
         let repeats = if name == "cpu" { 5 } else { 1 };
@@ -62,7 +80,11 @@ fn main() -> Result<()> {
             secs = secs.min(t0.elapsed().as_secs_f64());
         }
         println!(
-            "{{\"engine\":\"keyest-candle\",\"preset\":\"{name}\",\"device\":\"{}\",\"parameters\":{params},\"batch\":{batch},\"steps\":3,\"seconds_per_step\":{:.4},\"samples_per_s\":{:.0}}}",
+            "{{\"engine\":\"{}\",\"preset\":\"{name}\",\"device\":\"{}\",\"parameters\":{params},\"batch\":{batch},\"steps\":3,\"seconds_per_step\":{:.4},\"samples_per_s\":{:.0}}}",
+            match (gradients, cuda) {
+                (_, true) | (Gradients::Autograd, _) => "keyest-autograd",
+                (Gradients::ByHand, false) => "keyest-by-hand",
+            },
             if cuda { "cuda" } else { "cpu" },
             secs / 3.0,
             n as f64 / secs

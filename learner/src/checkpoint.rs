@@ -229,8 +229,8 @@ impl Checkpoint {
         {
             dst.set(src.as_tensor())?;
         }
-        ppo.optimizer.first_moment = self.first_moment.clone();
-        ppo.optimizer.second_moment = self.second_moment.clone();
+        ppo.optimizer
+            .set_moments(&self.first_moment, &self.second_moment)?;
         ppo.optimizer.step = self.adam_step;
         ppo.learning_rate = self.learning_rate;
         Ok(())

@@ -1,9 +1,10 @@
 //! keyest-learner: PPO with the key-estimation losses, and the one-process trainer.
 //!
-//! rsl_rl's split: [`ppo`] (the algorithm, one file), [`storage`] (rollouts and GAE),
+//! rsl_rl's split: [`ppo`] (the algorithm, one file; [`backprop`] its losses differentiated by
+//! hand for the CPU), [`storage`] (rollouts and GAE),
 //! [`runner`] (the collect–update loop, metrics, checkpoint boundaries), [`env`] (the
-//! environment interface the runner drives), plus [`optimizer`] (Adam with checkpointable
-//! state), [`checkpoint`] (and `--resume auto`), [`metrics`], [`curriculum`] (the randomization
+//! environment interface the runner drives), plus [`optimizer`] (Adam over one flat buffer,
+//! checkpointable), [`checkpoint`] (and `--resume auto`), [`metrics`], [`curriculum`] (the randomization
 //! and command curricula), [`config`] (every hyperparameter, with sources), [`train`] (one
 //! run written under its run directory), [`ingest`] (trajectory chunks into rollouts) and
 //! [`service`] (the cluster's learner over Zenoh: chunk admission, PPO, weight broadcast, live
@@ -12,6 +13,8 @@
 //! Does not own the networks (`keyest-policy`) or the simulator (`keyest-sim`).
 
 pub mod admission;
+pub mod backprop;
+pub mod backprop;
 pub mod checkpoint;
 pub mod config;
 pub mod curriculum;

@@ -12,10 +12,11 @@
 //! paper), depart from that for the CPU budget (docs/learning.md): a fixed critic rate, an
 //! encoder rate scaled from the actor's, and a fixed actor rate.
 
+use crate::backprop::{self, FlatNetworks, HostBatch, LossValues};
 use crate::config::PpoConfig;
-use crate::optimizer::Adam;
+use crate::optimizer::{self, Adam};
 use crate::storage::Rollout;
-use candle_core::{DType, Device, Result, Tensor, D};
+use candle_core::{Device, Result, Tensor, D};
 use keyest_policy::networks::{CRITIC_PREFIX, DECODER_PREFIX, ENCODER_PREFIX, HISTORY_DIM};
 use keyest_policy::{ActorCritic, Estimate};
 use keyest_proto::{frame, obs, privileged, NUM_JOINTS};
@@ -40,6 +41,30 @@ pub struct MiniBatch {
     pub old_log_std: Tensor,
     /// Standard normal draws for the decoder's latent sample, `[B, latent]`.
     pub latent_noise: Option<Tensor>,
+}
+
+impl MiniBatch {
+    /// The tensors of a host mini-batch, on the model's device.
+    pub fn from_host(h: HostBatch, model: &ActorCritic) -> Result<Self> {
+        let dev = &model.device;
+        let b = h.len;
+        let t2 = |v: Vec<f32>, w: usize| Tensor::from_vec(v, (b, w), dev);
+        let t1 = |v: Vec<f32>| Tensor::from_vec(v, b, dev);
+        let latent = h.latent_noise.as_ref().map_or(0, |n| n.len() / b.max(1));
+        Ok(Self {
+            histories: t2(h.histories, HISTORY_DIM)?,
+            privileged: t2(h.privileged, privileged::DIM)?,
+            privileged_raw: t2(h.privileged_raw, privileged::DIM)?,
+            actions: t2(h.actions, NUM_JOINTS)?,
+            old_log_probs: t1(h.old_log_probs)?,
+            old_values: t1(h.old_values)?,
+            returns: t1(h.returns)?,
+            advantages: t1(h.advantages)?,
+            old_means: t2(h.old_means, NUM_JOINTS)?,
+            old_log_std: Tensor::from_vec(h.old_log_std, NUM_JOINTS, dev)?,
+            latent_noise: h.latent_noise.map(|n| t2(n, latent)).transpose()?,
+        })
+    }
 }
 
 /// Every loss term of one mini-batch (scalars), and the total to differentiate.
@@ -178,6 +203,27 @@ pub fn losses(model: &ActorCritic, cfg: &PpoConfig, mb: &MiniBatch) -> Result<Lo
     })
 }
 
+impl Losses {
+    /// The terms as numbers.
+    pub fn values(&self) -> Result<LossValues> {
+        let f = |t: &Tensor| -> Result<f64> { Ok(t.to_scalar::<f32>()? as f64) };
+        Ok(LossValues {
+            total: f(&self.total)?,
+            surrogate: f(&self.surrogate)?,
+            value: f(&self.value)?,
+            entropy: f(&self.entropy)?,
+            estimation: self
+                .estimation
+                .iter()
+                .map(|(e, t)| Ok((*e, f(t)?)))
+                .collect::<Result<_>>()?,
+            reconstruction: self.reconstruction.as_ref().map(f).transpose()?,
+            vae_kl: self.vae_kl.as_ref().map(f).transpose()?,
+            approx_kl: f(&self.approx_kl)?,
+        })
+    }
+}
+
 /// Means of the update's losses and diagnostics.
 #[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
 pub struct UpdateStats {
@@ -213,6 +259,18 @@ pub struct Ppo {
     pub optimizer: Adam,
     pub learning_rate: f64,
     pub cfg: PpoConfig,
+    /// How the update differentiates its losses (by hand on the CPU unless told otherwise).
+    pub gradients: Gradients,
+}
+
+/// How an update gets its gradients: the same losses, two ways.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Gradients {
+    /// [`backprop::loss_and_gradient`]: derived by hand, on the CPU (other devices fall back
+    /// to autograd).
+    ByHand,
+    /// candle's autograd over [`losses`]: the reference, and the path for accelerators.
+    Autograd,
 }
 
 impl Ppo {
@@ -223,10 +281,45 @@ impl Ppo {
             model,
             optimizer,
             cfg,
+            gradients: Gradients::ByHand,
         })
     }
 
-    /// The rows `idx` of a rollout as a mini-batch, with advantages `adv`.
+    /// The rows `idx` of a rollout in host memory, with advantages `adv` (and the decoder's
+    /// latent draws from `rng`).
+    pub fn host_batch(
+        &self,
+        r: &Rollout,
+        idx: &[usize],
+        adv: &[f32],
+        rng: &mut Pcg64,
+    ) -> HostBatch {
+        let b = idx.len();
+        let pick = |v: &[f32]| idx.iter().map(|&i| v[i]).collect::<Vec<f32>>();
+        let latent = if self.model.variant.has_latent() {
+            self.model.config.latent_dim
+        } else {
+            0
+        };
+        let latent_noise =
+            (latent > 0).then(|| (0..b * latent).map(|_| standard_normal(rng)).collect());
+        HostBatch {
+            len: b,
+            histories: gather(&r.histories, HISTORY_DIM, idx),
+            privileged: gather(&r.privileged, privileged::DIM, idx),
+            privileged_raw: gather(&r.privileged_raw, privileged::DIM, idx),
+            actions: gather(&r.actions, NUM_JOINTS, idx),
+            old_log_probs: pick(&r.log_probs),
+            old_values: pick(&r.values),
+            returns: pick(&r.returns),
+            advantages: pick(adv),
+            old_means: gather(&r.action_means, NUM_JOINTS, idx),
+            old_log_std: r.log_std.clone(),
+            latent_noise,
+        }
+    }
+
+    /// The rows `idx` of a rollout as a mini-batch of tensors, with advantages `adv`.
     pub fn minibatch(
         &self,
         r: &Rollout,
@@ -234,38 +327,7 @@ impl Ppo {
         adv: &[f32],
         rng: &mut Pcg64,
     ) -> Result<MiniBatch> {
-        let dev = &self.model.device;
-        let b = idx.len();
-        let t2 = |v: Vec<f32>, w: usize| Tensor::from_vec(v, (b, w), dev);
-        let t1 = |v: Vec<f32>| Tensor::from_vec(v, b, dev);
-        let pick = |v: &[f32]| idx.iter().map(|&i| v[i]).collect::<Vec<f32>>();
-        let latent = if self.model.variant.has_latent() {
-            self.model.config.latent_dim
-        } else {
-            0
-        };
-        let latent_noise = (latent > 0)
-            .then(|| {
-                let n: Vec<f32> = (0..b * latent).map(|_| standard_normal(rng)).collect();
-                Tensor::from_vec(n, (b, latent), dev)
-            })
-            .transpose()?;
-        Ok(MiniBatch {
-            histories: t2(gather(&r.histories, HISTORY_DIM, idx), HISTORY_DIM)?,
-            privileged: t2(gather(&r.privileged, privileged::DIM, idx), privileged::DIM)?,
-            privileged_raw: t2(
-                gather(&r.privileged_raw, privileged::DIM, idx),
-                privileged::DIM,
-            )?,
-            actions: t2(gather(&r.actions, NUM_JOINTS, idx), NUM_JOINTS)?,
-            old_log_probs: t1(pick(&r.log_probs))?,
-            old_values: t1(pick(&r.values))?,
-            returns: t1(pick(&r.returns))?,
-            advantages: t1(pick(adv))?,
-            old_means: t2(gather(&r.action_means, NUM_JOINTS, idx), NUM_JOINTS)?,
-            old_log_std: Tensor::from_vec(r.log_std.clone(), NUM_JOINTS, dev)?,
-            latent_noise,
-        })
+        MiniBatch::from_host(self.host_batch(r, idx, adv, rng), &self.model)
     }
 
     /// Epochs × mini-batches of updates over one rollout.
@@ -296,55 +358,63 @@ impl Ppo {
         let mut count = 0.0;
         let mut lr_sum = 0.0;
         let params = self.model.named_parameters();
+        let by_hand = self.gradients == Gradients::ByHand && self.model.device.is_cpu();
+        let net = FlatNetworks::new(&self.model, &self.optimizer.segments);
+        let mut flat = optimizer::flatten(&params)?;
+        let mut grad = vec![0.0f32; flat.len()];
         for _ in 0..self.cfg.learning_epochs {
             let mut order: Vec<usize> = (0..n).collect();
             order.shuffle(rng);
             for chunk in order.chunks(mb_size).take(self.cfg.mini_batches) {
-                let mb = self.minibatch(r, chunk, &adv, rng)?;
-                let l = losses(&self.model, &self.cfg, &mb)?;
-                let kl = l.approx_kl.to_scalar::<f32>()? as f64;
+                let host = self.host_batch(r, chunk, &adv, rng);
+                let l = if by_hand {
+                    backprop::loss_and_gradient(&net, &flat, &self.cfg, &host, &mut grad)
+                } else {
+                    let mb = MiniBatch::from_host(host, &self.model)?;
+                    let l = losses(&self.model, &self.cfg, &mb)?;
+                    let grads = l.total.backward()?;
+                    grad.clear();
+                    for (_, v) in &params {
+                        match grads.get(v.as_tensor()) {
+                            Some(t) => grad.extend(t.flatten_all()?.to_vec1::<f32>()?),
+                            None => {
+                                grad.extend(std::iter::repeat_n(0.0, v.as_tensor().elem_count()))
+                            }
+                        }
+                    }
+                    l.values()?
+                };
+                let kl = l.approx_kl;
                 self.learning_rate = adapt_learning_rate(self.learning_rate, kl, &self.cfg);
                 lr_sum += self.learning_rate;
-                let grads = l.total.backward()?;
-                let mut g: Vec<Tensor> = params
-                    .iter()
-                    .map(|(_, v)| match grads.get(v.as_tensor()) {
-                        Some(t) => Ok(t.clone()),
-                        None => v.as_tensor().zeros_like(),
-                    })
-                    .collect::<Result<_>>()?;
-                let squares = g
-                    .iter()
-                    .map(|t| t.sqr()?.sum_all()?.to_dtype(DType::F64))
-                    .collect::<Result<Vec<_>>>()?;
-                let norm = Tensor::stack(&squares, 0)?
-                    .sum_all()?
-                    .to_scalar::<f64>()?
-                    .sqrt();
-                if norm > self.cfg.max_grad_norm {
-                    let s = self.cfg.max_grad_norm / (norm + 1e-6);
-                    g = g.iter().map(|t| t * s).collect::<Result<_>>()?;
-                }
+                let norm = backprop::sum_of_squares(&grad).sqrt();
+                let scale = if norm > self.cfg.max_grad_norm {
+                    self.cfg.max_grad_norm / (norm + 1e-6)
+                } else {
+                    1.0
+                };
                 let (cfg, actor_lr) = (&self.cfg, self.learning_rate);
-                self.optimizer
-                    .step_per_parameter(&g, |name| learning_rate_of(name, actor_lr, cfg))?;
-                let f = |t: &Tensor| -> Result<f64> { Ok(t.to_scalar::<f32>()? as f64) };
-                stats.surrogate += f(&l.surrogate)?;
-                stats.value += f(&l.value)?;
-                stats.entropy += f(&l.entropy)?;
+                self.optimizer.step_flat(&mut flat, &grad, scale, |name| {
+                    learning_rate_of(name, actor_lr, cfg)
+                });
+                if !by_hand {
+                    optimizer::unflatten_into(&params, &flat)?;
+                }
+                stats.surrogate += l.surrogate;
+                stats.value += l.value;
+                stats.entropy += l.entropy;
                 stats.approx_kl += kl;
                 stats.grad_norm += norm;
-                if let Some(t) = &l.reconstruction {
-                    stats.reconstruction += f(t)?;
-                }
-                if let Some(t) = &l.vae_kl {
-                    stats.vae_kl += f(t)?;
-                }
-                for (k, (_, t)) in l.estimation.iter().enumerate() {
-                    est_sums[k].1 += f(t)?;
+                stats.reconstruction += l.reconstruction.unwrap_or(0.0);
+                stats.vae_kl += l.vae_kl.unwrap_or(0.0);
+                for (k, (_, v)) in l.estimation.iter().enumerate() {
+                    est_sums[k].1 += v;
                 }
                 count += 1.0;
             }
+        }
+        if by_hand {
+            optimizer::unflatten_into(&params, &flat)?;
         }
         for v in [
             &mut stats.surrogate,

@@ -337,10 +337,11 @@ impl<E: TrainEnv> Runner<E> {
 
     /// Writes a checkpoint of the current state under `dir` and points `latest` at it.
     pub fn save_checkpoint(&self, dir: &Path) -> Result<std::path::PathBuf, CheckpointError> {
+        let (first_moment, second_moment) = self.ppo.optimizer.moments()?;
         let ck = Checkpoint {
             weights: self.weights(),
-            first_moment: self.ppo.optimizer.first_moment.clone(),
-            second_moment: self.ppo.optimizer.second_moment.clone(),
+            first_moment,
+            second_moment,
             adam_step: self.ppo.optimizer.step,
             learning_rate: self.ppo.learning_rate,
             iteration: self.iteration,

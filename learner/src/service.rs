@@ -718,10 +718,11 @@ fn save_checkpoint(
     metrics: Vec<IterationMetrics>,
 ) -> Result<()> {
     let iteration = weights.policy_version as usize;
+    let (first_moment, second_moment) = ppo.optimizer.moments()?;
     let ck = Checkpoint {
         weights,
-        first_moment: ppo.optimizer.first_moment.clone(),
-        second_moment: ppo.optimizer.second_moment.clone(),
+        first_moment,
+        second_moment,
         adam_step: ppo.optimizer.step,
         learning_rate: ppo.learning_rate,
         iteration,

@@ -1,0 +1,618 @@
+//! The losses of [`crate::ppo`] and their gradient, derived by hand, on the CPU.
+//!
+//! The same networks, losses and numbers as candle's autograd over [`crate::ppo::losses`]
+//! (the test `hand_derived_gradients_match_autograd` holds the two within float tolerance),
+//! without a graph: each layer's forward keeps its activated output, the backward runs the
+//! three matrix products of a dense layer on gemm and every element-wise step (bias, ELU and
+//! its derivative, the Gaussian log-probability, the clipped surrogate and value losses, the
+//! estimation, reconstruction and KL terms) as one loop. candle spends most of a CPU update
+//! outside its matrix products: one pass and one allocation per op, a zeroed accumulator per
+//! node, a thread pool woken for every small op.
+//!
+//! ELU's derivative is read off its output: `h > 0 ⇔ x > 0`, and `elu'(x) = h + 1` below zero.
+
+use crate::config::PpoConfig;
+use crate::optimizer::Segment;
+use keyest_policy::networks::{Mlp, HISTORY_DIM};
+use keyest_policy::{ActorCritic, Estimate};
+use keyest_proto::{frame, obs, privileged, NUM_JOINTS};
+
+const LN_2PI: f32 = 1.837_877_1;
+
+/// A mini-batch in host memory, row-major.
+#[derive(Debug, Clone)]
+pub struct HostBatch {
+    pub len: usize,
+    /// `B × 2450`, normalized.
+    pub histories: Vec<f32>,
+    /// `B × 103`, normalized (the critic's input).
+    pub privileged: Vec<f32>,
+    /// `B × 103`, raw (the estimates' truths).
+    pub privileged_raw: Vec<f32>,
+    pub actions: Vec<f32>,
+    pub old_log_probs: Vec<f32>,
+    pub old_values: Vec<f32>,
+    pub returns: Vec<f32>,
+    pub advantages: Vec<f32>,
+    pub old_means: Vec<f32>,
+    pub old_log_std: Vec<f32>,
+    /// `B × latent` standard normal draws for the decoder's sample (variants with a latent).
+    pub latent_noise: Option<Vec<f32>>,
+}
+
+/// The loss terms of one mini-batch, as numbers.
+#[derive(Debug, Clone, Default)]
+pub struct LossValues {
+    pub total: f64,
+    pub surrogate: f64,
+    pub value: f64,
+    pub entropy: f64,
+    pub estimation: Vec<(Estimate, f64)>,
+    pub reconstruction: Option<f64>,
+    pub vae_kl: Option<f64>,
+    pub approx_kl: f64,
+}
+
+/// One dense layer's place in the flat parameter buffer.
+#[derive(Debug, Clone)]
+struct Dense {
+    weight: usize,
+    bias: usize,
+    inp: usize,
+    out: usize,
+}
+
+/// An MLP (ELU between layers, linear output) over the flat buffer.
+#[derive(Debug, Clone)]
+struct DenseMlp {
+    layers: Vec<Dense>,
+}
+
+/// The actor-critic's networks as offsets into the flat parameter buffer of
+/// [`ActorCritic::named_parameters`] order.
+#[derive(Debug, Clone)]
+pub struct FlatNetworks {
+    encoder: DenseMlp,
+    decoder: Option<DenseMlp>,
+    backbone: DenseMlp,
+    critic: DenseMlp,
+    log_std: usize,
+    estimates: Vec<Estimate>,
+    estimate_dim: usize,
+    latent_dim: usize,
+    pub num_parameters: usize,
+}
+
+impl FlatNetworks {
+    pub fn new(model: &ActorCritic, segments: &[Segment]) -> Self {
+        let offset = |name: String| {
+            segments
+                .iter()
+                .find(|s| s.name == name)
+                .map(|s| s.offset)
+                .expect("the segments are the model's own parameters")
+        };
+        let mlp = |prefix: &str, m: &Mlp| DenseMlp {
+            layers: m
+                .layers
+                .iter()
+                .enumerate()
+                .map(|(i, l)| {
+                    let d = l.weight.as_tensor().dims();
+                    Dense {
+                        weight: offset(format!("{prefix}.{i}.weight")),
+                        bias: offset(format!("{prefix}.{i}.bias")),
+                        inp: d[1],
+                        out: d[0],
+                    }
+                })
+                .collect(),
+        };
+        use keyest_policy::networks::{
+            BACKBONE_PREFIX, CRITIC_PREFIX, DECODER_PREFIX, ENCODER_PREFIX,
+        };
+        Self {
+            encoder: mlp(ENCODER_PREFIX, &model.encoder),
+            decoder: model.decoder.as_ref().map(|d| mlp(DECODER_PREFIX, d)),
+            backbone: mlp(BACKBONE_PREFIX, &model.backbone),
+            critic: mlp(CRITIC_PREFIX, &model.critic),
+            log_std: offset("log_std".to_string()),
+            estimates: model.variant.estimates().to_vec(),
+            estimate_dim: model.variant.estimate_dim(),
+            latent_dim: if model.variant.has_latent() {
+                model.config.latent_dim
+            } else {
+                0
+            },
+            num_parameters: segments.iter().map(|s| s.len()).sum(),
+        }
+    }
+}
+
+/// `dst (m×n) = a (m×k) · b (k×n)`, each operand given by its row and column strides;
+/// `accumulate` adds to `dst` instead of overwriting it.
+#[allow(clippy::too_many_arguments)]
+fn matmul(
+    (m, n, k): (usize, usize, usize),
+    dst: &mut [f32],
+    a: &[f32],
+    (a_rs, a_cs): (usize, usize),
+    b: &[f32],
+    (b_rs, b_cs): (usize, usize),
+    accumulate: bool,
+) {
+    if m == 0 || n == 0 || k == 0 {
+        return;
+    }
+    // Bounds: the last element each operand is read or written at.
+    assert!(dst.len() >= m * n, "matmul destination too small");
+    assert!(
+        (m - 1) * a_rs + (k - 1) * a_cs < a.len(),
+        "matmul lhs too small"
+    );
+    assert!(
+        (k - 1) * b_rs + (n - 1) * b_cs < b.len(),
+        "matmul rhs too small"
+    );
+    // SAFETY: every index gemm touches is within the slices (checked above); `dst` does not
+    // alias `a` or `b` (it is borrowed mutably).
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            1,
+            n as isize,
+            accumulate,
+            a.as_ptr(),
+            a_cs as isize,
+            a_rs as isize,
+            b.as_ptr(),
+            b_cs as isize,
+            b_rs as isize,
+            1.0,
+            1.0,
+            false,
+            false,
+            false,
+            gemm::Parallelism::Rayon(0),
+        );
+    }
+}
+
+impl DenseMlp {
+    fn out_dim(&self) -> usize {
+        self.layers.last().map(|l| l.out).unwrap_or(0)
+    }
+
+    /// Forward over `b` rows of `x`; returns every layer's output (ELU applied but the last).
+    fn forward(&self, p: &[f32], x: &[f32], b: usize) -> Vec<Vec<f32>> {
+        let mut acts: Vec<Vec<f32>> = Vec::with_capacity(self.layers.len());
+        for (i, l) in self.layers.iter().enumerate() {
+            let inp: &[f32] = if i == 0 { x } else { &acts[i - 1] };
+            let mut y = vec![0.0f32; b * l.out];
+            // y = x · Wᵀ, W row-major [out, in].
+            matmul(
+                (b, l.out, l.inp),
+                &mut y,
+                inp,
+                (l.inp, 1),
+                &p[l.weight..l.weight + l.out * l.inp],
+                (1, l.inp),
+                false,
+            );
+            let bias = &p[l.bias..l.bias + l.out];
+            let last = i + 1 == self.layers.len();
+            for row in y.chunks_exact_mut(l.out) {
+                if last {
+                    row.iter_mut().zip(bias).for_each(|(v, &bb)| *v += bb);
+                } else {
+                    row.iter_mut()
+                        .zip(bias)
+                        .for_each(|(v, &bb)| *v = elu(*v + bb));
+                }
+            }
+            acts.push(y);
+        }
+        acts
+    }
+
+    /// Backward from `d_out` (the loss's gradient at the last layer's output) through the
+    /// forward pass of input `x` that gave `acts`: adds every layer's weight and bias
+    /// gradients into `g` and returns the input's gradient if asked.
+    fn backward(
+        &self,
+        p: &[f32],
+        g: &mut [f32],
+        (x, acts): (&[f32], &[Vec<f32>]),
+        d_out: Vec<f32>,
+        want_input_grad: bool,
+    ) -> Option<Vec<f32>> {
+        let b = d_out.len() / self.out_dim().max(1);
+        let mut dy = d_out;
+        for i in (0..self.layers.len()).rev() {
+            let l = &self.layers[i];
+            let inp: &[f32] = if i == 0 { x } else { &acts[i - 1] };
+            // dW += dyᵀ · x
+            matmul(
+                (l.out, l.inp, b),
+                &mut g[l.weight..l.weight + l.out * l.inp],
+                &dy,
+                (1, l.out),
+                inp,
+                (l.inp, 1),
+                true,
+            );
+            let db = &mut g[l.bias..l.bias + l.out];
+            for row in dy.chunks_exact(l.out) {
+                for (d, &v) in db.iter_mut().zip(row) {
+                    *d += v;
+                }
+            }
+            if i == 0 && !want_input_grad {
+                return None;
+            }
+            // dx = dy · W, then through the previous layer's ELU.
+            let mut dx = vec![0.0f32; b * l.inp];
+            matmul(
+                (b, l.inp, l.out),
+                &mut dx,
+                &dy,
+                (l.out, 1),
+                &p[l.weight..l.weight + l.out * l.inp],
+                (l.inp, 1),
+                false,
+            );
+            if i > 0 {
+                for (d, &h) in dx.iter_mut().zip(&acts[i - 1]) {
+                    *d *= if h > 0.0 { 1.0 } else { h + 1.0 };
+                }
+            }
+            dy = dx;
+        }
+        Some(dy)
+    }
+}
+
+/// ELU (α = 1) without a branch or a libm call, so a row of it vectorizes: `e^x − 1` below
+/// zero from [`exp_neg`].
+#[inline(always)]
+fn elu(x: f32) -> f32 {
+    let e = exp_neg(x.min(0.0)) - 1.0;
+    if x > 0.0 {
+        x
+    } else {
+        e
+    }
+}
+
+/// `e^x` for `x ≤ 0` (to 2 ulp; flushes to 0 below −87): `x = k ln 2 + r` with |r| ≤ ln 2 / 2,
+/// a degree-6 Taylor polynomial for `e^r` and `2^k` built in the exponent bits. Integer work
+/// by bit operations only (a float-to-int `as` saturates, which is a scalar branch).
+#[inline(always)]
+fn exp_neg(x: f32) -> f32 {
+    const LOG2_E: f32 = std::f32::consts::LOG2_E;
+    const LN2_HI: f32 = 0.693_145_75;
+    const LN2_LO: f32 = 1.428_606_8e-6;
+    // Adding 1.5·2²³ rounds to the nearest integer, which then sits in the low mantissa bits.
+    const ROUND: f32 = 12_582_912.0;
+    let x = x.max(-87.0);
+    let shifted = x * LOG2_E + ROUND;
+    let k = shifted - ROUND;
+    let k_int = shifted.to_bits().wrapping_sub(ROUND.to_bits()) as i32;
+    let r = (x - k * LN2_HI) - k * LN2_LO;
+    let p = 1.0
+        + r * (1.0
+            + r * (0.5
+                + r * (1.0 / 6.0 + r * (1.0 / 24.0 + r * (1.0 / 120.0 + r * (1.0 / 720.0))))));
+    f32::from_bits(((k_int + 127) as u32) << 23) * p
+}
+
+/// Σ x² in f64, with eight partial sums so the loop vectorizes (float additions are not
+/// reassociated by the compiler).
+pub fn sum_of_squares(x: &[f32]) -> f64 {
+    let chunks = x.chunks_exact(8);
+    let tail: f64 = chunks
+        .remainder()
+        .iter()
+        .map(|&v| (v as f64) * (v as f64))
+        .sum();
+    let mut acc = [0.0f64; 8];
+    for c in chunks {
+        for k in 0..8 {
+            acc[k] += (c[k] as f64) * (c[k] as f64);
+        }
+    }
+    acc.iter().sum::<f64>() + tail
+}
+
+/// Rows `[B, a]` and `[B, b]` side by side as `[B, a + b]`.
+fn concat_rows(parts: &[(&[f32], usize, usize)], b: usize) -> Vec<f32> {
+    // Each part: (data, row stride, width); the first `width` values of each row are taken.
+    let width: usize = parts.iter().map(|p| p.2).sum();
+    let mut out = Vec::with_capacity(b * width);
+    for r in 0..b {
+        for &(data, stride, w) in parts {
+            out.extend_from_slice(&data[r * stride..r * stride + w]);
+        }
+    }
+    out
+}
+
+/// The mini-batch's losses, with their gradient by every parameter written into `grad`
+/// (zeroed here first; flat, in [`ActorCritic::named_parameters`] order).
+pub fn loss_and_gradient(
+    net: &FlatNetworks,
+    p: &[f32],
+    cfg: &PpoConfig,
+    mb: &HostBatch,
+    grad: &mut [f32],
+) -> LossValues {
+    grad.iter_mut().for_each(|g| *g = 0.0);
+    let b = mb.len;
+    let bf = b as f32;
+    let (est_dim, lat) = (net.estimate_dim, net.latent_dim);
+    let enc_out = net.encoder.out_dim();
+    let cur_off = HISTORY_DIM - frame::DIM;
+    let current = concat_rows(&[(&mb.histories[cur_off..], HISTORY_DIM, frame::DIM)], b);
+    let eps = cfg.clip_param as f32;
+
+    // Encoder: [ê | μ_z | log σ²_z] per row.
+    let enc_acts = net.encoder.forward(p, &mb.histories, b);
+    let enc = enc_acts.last().expect("the encoder has layers");
+    let mut d_enc = vec![0.0f32; b * enc_out];
+
+    // Backbone on (o_t, command, μ_z, ê).
+    let tail_parts: Vec<(&[f32], usize, usize)> = [
+        (lat > 0).then(|| (&enc[est_dim..], enc_out, lat)),
+        (est_dim > 0).then(|| (&enc[..], enc_out, est_dim)),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    let mut bb_parts = vec![(&current[..], frame::DIM, frame::DIM)];
+    bb_parts.extend(tail_parts.iter().copied());
+    let bb_in = concat_rows(&bb_parts, b);
+    let bb_acts = net.backbone.forward(p, &bb_in, b);
+    let mean = bb_acts.last().expect("the backbone has layers");
+    let log_std = &p[net.log_std..net.log_std + NUM_JOINTS];
+    let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
+
+    // Clipped surrogate and the Gaussian log-probability, with d/dμ and d/dlog σ.
+    let mut d_mean = vec![0.0f32; b * NUM_JOINTS];
+    let mut d_log_std = [0.0f32; NUM_JOINTS];
+    let mut surrogate = 0.0f64;
+    for r in 0..b {
+        let row = r * NUM_JOINTS..(r + 1) * NUM_JOINTS;
+        let (a, m) = (&mb.actions[row.clone()], &mean[row.clone()]);
+        let mut lp = -0.5 * LN_2PI * NUM_JOINTS as f32;
+        for j in 0..NUM_JOINTS {
+            let z = (a[j] - m[j]) / std[j];
+            lp += -0.5 * z * z - log_std[j];
+        }
+        let ratio = (lp - mb.old_log_probs[r]).exp();
+        let adv = mb.advantages[r];
+        let surr = -ratio * adv;
+        let surr_clipped = -ratio.clamp(1.0 - eps, 1.0 + eps) * adv;
+        surrogate += surr.max(surr_clipped) as f64;
+        // The unclipped branch carries the gradient where it is the larger (inside the clip
+        // range the two are equal); the clipped branch's is zero outside the range.
+        if surr >= surr_clipped {
+            let d_lp = -adv * ratio / bf;
+            for j in 0..NUM_JOINTS {
+                let z = (a[j] - m[j]) / std[j];
+                d_mean[r * NUM_JOINTS + j] = d_lp * z / std[j];
+                d_log_std[j] += d_lp * (z * z - 1.0);
+            }
+        }
+    }
+    surrogate /= b as f64;
+    let entropy =
+        log_std.iter().map(|&l| l as f64).sum::<f64>() + 0.5 * (1.0 + LN_2PI as f64) * 12.0;
+    let ent_coef = cfg.entropy_coef as f32;
+    for (d, g) in d_log_std
+        .iter()
+        .zip(&mut grad[net.log_std..net.log_std + NUM_JOINTS])
+    {
+        *g = d - ent_coef;
+    }
+    // Backbone backward into (μ_z, ê) unless the policy's gradient stops at the estimates.
+    let d_bb_in = net.backbone.backward(
+        p,
+        grad,
+        (&bb_in, &bb_acts),
+        d_mean,
+        !cfg.detach_estimates_from_policy && !tail_parts.is_empty(),
+    );
+    if let Some(d_in) = d_bb_in {
+        let w = frame::DIM + lat + est_dim;
+        for r in 0..b {
+            let row = &d_in[r * w..(r + 1) * w];
+            let de = &mut d_enc[r * enc_out..(r + 1) * enc_out];
+            for k in 0..lat {
+                de[est_dim + k] += row[frame::DIM + k];
+            }
+            for k in 0..est_dim {
+                de[k] += row[frame::DIM + lat + k];
+            }
+        }
+    }
+    // Critic and the clipped value loss.
+    let cr_in = concat_rows(
+        &[
+            (&current[..], frame::DIM, frame::DIM),
+            (&mb.privileged[..], privileged::DIM, privileged::DIM),
+        ],
+        b,
+    );
+    let cr_acts = net.critic.forward(p, &cr_in, b);
+    let values = cr_acts.last().expect("the critic has layers");
+    let mut d_value = vec![0.0f32; b];
+    let mut value_loss = 0.0f64;
+    let cv = cfg.value_loss_coef as f32;
+    for r in 0..b {
+        let (v, ret, old) = (values[r], mb.returns[r], mb.old_values[r]);
+        let unclipped = (v - ret) * (v - ret);
+        let (loss, d) = if cfg.clip_value_loss {
+            let delta = v - old;
+            let v_clipped = old + delta.clamp(-eps, eps);
+            let clipped = (v_clipped - ret) * (v_clipped - ret);
+            if unclipped >= clipped {
+                (unclipped, 2.0 * (v - ret))
+            } else if delta.abs() < eps {
+                (clipped, 2.0 * (v_clipped - ret))
+            } else {
+                (clipped, 0.0)
+            }
+        } else {
+            (unclipped, 2.0 * (v - ret))
+        };
+        value_loss += loss as f64;
+        d_value[r] = cv * d / bf;
+    }
+    value_loss /= b as f64;
+    net.critic
+        .backward(p, grad, (&cr_in, &cr_acts), d_value, false);
+    let mut total = surrogate + cfg.value_loss_coef * value_loss - cfg.entropy_coef * entropy;
+
+    // Explicit estimates against their privileged truths.
+    let mut estimation = Vec::new();
+    let mut offset = 0;
+    for &e in &net.estimates {
+        let f = e.field();
+        let coef = match e {
+            Estimate::BaseLinVel => cfg.base_lin_vel_coef,
+            Estimate::FootHeightmap => cfg.foot_heightmap_coef,
+            Estimate::BaseHeight => cfg.base_height_coef,
+        };
+        let n = (b * f.len) as f32;
+        let mut mse = 0.0f64;
+        for r in 0..b {
+            for k in 0..f.len {
+                let diff = enc[r * enc_out + offset + k]
+                    - mb.privileged_raw[r * privileged::DIM + f.offset + k];
+                mse += (diff * diff) as f64;
+                d_enc[r * enc_out + offset + k] += coef as f32 * 2.0 * diff / n;
+            }
+        }
+        mse /= n as f64;
+        total += coef * mse;
+        estimation.push((e, mse));
+        offset += f.len;
+    }
+
+    // Decoder reconstruction from a reparameterized sample, and the VAE's KL.
+    let (mut reconstruction, mut vae_kl) = (None, None);
+    if let (Some(dec), Some(noise)) = (&net.decoder, &mb.latent_noise) {
+        let mut z = vec![0.0f32; b * lat];
+        for r in 0..b {
+            for k in 0..lat {
+                let (mu, lv) = (
+                    enc[r * enc_out + est_dim + k],
+                    enc[r * enc_out + est_dim + lat + k],
+                );
+                z[r * lat + k] = mu + (0.5 * lv).exp() * noise[r * lat + k];
+            }
+        }
+        let dec_in = concat_rows(&[(&z[..], lat, lat), (&enc[..], enc_out, est_dim)], b);
+        let dec_acts = dec.forward(p, &dec_in, b);
+        let rec = dec_acts.last().expect("the decoder has layers");
+        let n = (b * obs::DIM) as f32;
+        let c = cfg.reconstruction_coef as f32;
+        let mut r_loss = 0.0f64;
+        let mut d_rec = vec![0.0f32; b * obs::DIM];
+        for r in 0..b {
+            for k in 0..obs::DIM {
+                let diff = rec[r * obs::DIM + k] - current[r * frame::DIM + k];
+                r_loss += (diff * diff) as f64;
+                d_rec[r * obs::DIM + k] = c * 2.0 * diff / n;
+            }
+        }
+        r_loss /= n as f64;
+        total += cfg.reconstruction_coef * r_loss;
+        reconstruction = Some(r_loss);
+        let d_dec_in = dec
+            .backward(p, grad, (&dec_in, &dec_acts), d_rec, true)
+            .expect("asked for");
+        let w = lat + est_dim;
+        let beta = cfg.vae_beta as f32;
+        let mut kl = 0.0f64;
+        for r in 0..b {
+            let de = &mut d_enc[r * enc_out..(r + 1) * enc_out];
+            let e = &enc[r * enc_out..(r + 1) * enc_out];
+            let row = &d_dec_in[r * w..(r + 1) * w];
+            for k in 0..lat {
+                let (mu, lv) = (e[est_dim + k], e[est_dim + lat + k]);
+                let sd = (0.5 * lv).exp();
+                let dz = row[k];
+                de[est_dim + k] += dz + beta * mu / bf;
+                de[est_dim + lat + k] +=
+                    dz * noise[r * lat + k] * 0.5 * sd - beta * 0.5 * (1.0 - lv.exp()) / bf;
+                kl += (-0.5 * (1.0 + lv - mu * mu - lv.exp())) as f64;
+            }
+            for k in 0..est_dim {
+                de[k] += row[lat + k];
+            }
+        }
+        kl /= b as f64;
+        total += cfg.vae_beta * kl;
+        vae_kl = Some(kl);
+    }
+    net.encoder
+        .backward(p, grad, (&mb.histories, &enc_acts), d_enc, false);
+
+    // KL(behaviour ‖ current), for the learning-rate schedule (no gradient).
+    let mut approx_kl = 0.0f64;
+    for r in 0..b {
+        let mut s = -0.5 * NUM_JOINTS as f32;
+        for j in 0..NUM_JOINTS {
+            let (ls0, ls1) = (mb.old_log_std[j], log_std[j]);
+            let diff = mb.old_means[r * NUM_JOINTS + j] - mean[r * NUM_JOINTS + j];
+            s += (diff * diff + (2.0 * ls0).exp()) / (2.0 * (2.0 * ls1).exp()) + ls1 - ls0;
+        }
+        approx_kl += s as f64;
+    }
+    approx_kl /= b as f64;
+
+    LossValues {
+        total,
+        surrogate,
+        value: value_loss,
+        entropy,
+        estimation,
+        reconstruction,
+        vae_kl,
+        approx_kl,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn exp_neg_is_within_a_few_ulp_of_libm() {
+        let mut worst = 0.0f32;
+        for i in 0..=200_000 {
+            let x = -90.0 * i as f32 / 200_000.0;
+            let (got, want) = (exp_neg(x), x.exp());
+            if x >= -87.0 {
+                worst = worst.max((got - want).abs() / want);
+            } else {
+                assert!(got < 1e-37, "{x}: {got}");
+            }
+        }
+        assert!(worst < 4.0 * f32::EPSILON, "relative error {worst}");
+        assert_eq!(elu(2.5), 2.5);
+        assert!((elu(-1.0) - (-1.0f32).exp_m1()).abs() < 1e-7);
+        assert_eq!(exp_neg(0.0), 1.0);
+    }
+
+    #[test]
+    fn sum_of_squares_matches_a_plain_sum() {
+        let x: Vec<f32> = (0..1003).map(|i| (i as f32 * 0.37).sin()).collect();
+        let plain: f64 = x.iter().map(|&v| (v as f64).powi(2)).sum();
+        assert!((sum_of_squares(&x) - plain).abs() < 1e-9 * plain);
+    }
+}
