@@ -14,7 +14,6 @@
 
 pub mod admission;
 pub mod backprop;
-pub mod backprop;
 pub mod checkpoint;
 pub mod config;
 pub mod curriculum;
