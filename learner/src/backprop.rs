@@ -340,8 +340,32 @@ fn concat_rows(parts: &[(&[f32], usize, usize)], b: usize) -> Vec<f32> {
     out
 }
 
+/// The encoder's output split by meaning: `[ê | μ_z | log σ²_z]` per row.
+struct Encoded<'a> {
+    out: &'a [f32],
+    width: usize,
+    estimate_dim: usize,
+    latent_dim: usize,
+}
+
+impl Encoded<'_> {
+    fn estimate(&self, r: usize) -> &[f32] {
+        &self.out[r * self.width..r * self.width + self.estimate_dim]
+    }
+    fn latent_mean(&self, r: usize) -> &[f32] {
+        let o = r * self.width + self.estimate_dim;
+        &self.out[o..o + self.latent_dim]
+    }
+    fn latent_log_var(&self, r: usize) -> &[f32] {
+        let o = r * self.width + self.estimate_dim + self.latent_dim;
+        &self.out[o..o + self.latent_dim]
+    }
+}
+
 /// The mini-batch's losses, with their gradient by every parameter written into `grad`
-/// (zeroed here first; flat, in [`ActorCritic::named_parameters`] order).
+/// (zeroed here first; flat, in [`ActorCritic::named_parameters`] order). The steps follow
+/// the data: encoder, policy (backbone and surrogate), value (critic), estimates, latent
+/// (decoder and KL), back through the encoder.
 pub fn loss_and_gradient(
     net: &FlatNetworks,
     p: &[f32],
@@ -351,65 +375,113 @@ pub fn loss_and_gradient(
 ) -> LossValues {
     grad.iter_mut().for_each(|g| *g = 0.0);
     let b = mb.len;
-    let bf = b as f32;
-    let (est_dim, lat) = (net.estimate_dim, net.latent_dim);
-    let enc_out = net.encoder.out_dim();
     let cur_off = HISTORY_DIM - frame::DIM;
     let current = concat_rows(&[(&mb.histories[cur_off..], HISTORY_DIM, frame::DIM)], b);
-    let eps = cfg.clip_param as f32;
 
-    // Encoder: [ê | μ_z | log σ²_z] per row.
     let enc_acts = net.encoder.forward(p, &mb.histories, b);
-    let enc = enc_acts.last().expect("the encoder has layers");
-    let mut d_enc = vec![0.0f32; b * enc_out];
+    let enc = Encoded {
+        out: enc_acts.last().expect("the encoder has layers"),
+        width: net.encoder.out_dim(),
+        estimate_dim: net.estimate_dim,
+        latent_dim: net.latent_dim,
+    };
+    // The loss's gradient at the encoder's output, gathered from every head.
+    let mut d_enc = vec![0.0f32; b * enc.width];
 
-    // Backbone on (o_t, command, μ_z, ê).
-    let tail_parts: Vec<(&[f32], usize, usize)> = [
-        (lat > 0).then(|| (&enc[est_dim..], enc_out, lat)),
-        (est_dim > 0).then(|| (&enc[..], enc_out, est_dim)),
-    ]
-    .into_iter()
-    .flatten()
-    .collect();
-    let mut bb_parts = vec![(&current[..], frame::DIM, frame::DIM)];
-    bb_parts.extend(tail_parts.iter().copied());
-    let bb_in = concat_rows(&bb_parts, b);
-    let bb_acts = net.backbone.forward(p, &bb_in, b);
-    let mean = bb_acts.last().expect("the backbone has layers");
+    let (surrogate, entropy, mean) = policy_step(net, p, cfg, mb, &current, &enc, grad, &mut d_enc);
+    let value = value_step(net, p, cfg, mb, &current, grad);
+    let estimation = estimation_step(net, cfg, mb, &enc, &mut d_enc);
+    let (reconstruction, vae_kl) = latent_step(net, p, cfg, mb, &current, &enc, grad, &mut d_enc);
+    net.encoder
+        .backward(p, grad, (&mb.histories, &enc_acts), d_enc, false);
+
+    let mut total = surrogate + cfg.value_loss_coef * value - cfg.entropy_coef * entropy;
+    for &(e, mse) in &estimation {
+        total += estimate_coef(cfg, e) * mse;
+    }
+    total += cfg.reconstruction_coef * reconstruction.unwrap_or(0.0);
+    total += cfg.vae_beta * vae_kl.unwrap_or(0.0);
+    LossValues {
+        total,
+        surrogate,
+        value,
+        entropy,
+        estimation,
+        reconstruction,
+        vae_kl,
+        approx_kl: behaviour_kl(mb, &mean, &p[net.log_std..net.log_std + NUM_JOINTS]),
+    }
+}
+
+fn estimate_coef(cfg: &PpoConfig, e: Estimate) -> f64 {
+    match e {
+        Estimate::BaseLinVel => cfg.base_lin_vel_coef,
+        Estimate::FootHeightmap => cfg.foot_heightmap_coef,
+        Estimate::BaseHeight => cfg.base_height_coef,
+    }
+}
+
+/// Backbone on (o_t, command, μ_z, ê), the clipped surrogate over the Gaussian
+/// log-probability, and the entropy; back through the backbone into `d_enc` unless the
+/// policy's gradient stops at the estimates. Returns (surrogate, entropy, action means).
+#[allow(clippy::too_many_arguments)]
+fn policy_step(
+    net: &FlatNetworks,
+    p: &[f32],
+    cfg: &PpoConfig,
+    mb: &HostBatch,
+    current: &[f32],
+    enc: &Encoded,
+    grad: &mut [f32],
+    d_enc: &mut [f32],
+) -> (f64, f64, Vec<f32>) {
+    let b = mb.len;
+    let (bf, eps) = (b as f32, cfg.clip_param as f32);
+    let (est_dim, lat) = (enc.estimate_dim, enc.latent_dim);
+    let bb_in = concat_rows(
+        &[
+            (current, frame::DIM, frame::DIM),
+            (&enc.out[est_dim..], enc.width, lat),
+            (enc.out, enc.width, est_dim),
+        ],
+        b,
+    );
+    let mut bb_acts = net.backbone.forward(p, &bb_in, b);
     let log_std = &p[net.log_std..net.log_std + NUM_JOINTS];
     let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
-
-    // Clipped surrogate and the Gaussian log-probability, with d/dμ and d/dlog σ.
     let mut d_mean = vec![0.0f32; b * NUM_JOINTS];
     let mut d_log_std = [0.0f32; NUM_JOINTS];
     let mut surrogate = 0.0f64;
-    for r in 0..b {
-        let row = r * NUM_JOINTS..(r + 1) * NUM_JOINTS;
-        let (a, m) = (&mb.actions[row.clone()], &mean[row.clone()]);
-        let mut lp = -0.5 * LN_2PI * NUM_JOINTS as f32;
-        for j in 0..NUM_JOINTS {
-            let z = (a[j] - m[j]) / std[j];
-            lp += -0.5 * z * z - log_std[j];
-        }
-        let ratio = (lp - mb.old_log_probs[r]).exp();
-        let adv = mb.advantages[r];
-        let surr = -ratio * adv;
-        let surr_clipped = -ratio.clamp(1.0 - eps, 1.0 + eps) * adv;
-        surrogate += surr.max(surr_clipped) as f64;
-        // The unclipped branch carries the gradient where it is the larger (inside the clip
-        // range the two are equal); the clipped branch's is zero outside the range.
-        if surr >= surr_clipped {
-            let d_lp = -adv * ratio / bf;
+    {
+        let mean = bb_acts.last().expect("the backbone has layers");
+        for r in 0..b {
+            let row = r * NUM_JOINTS..(r + 1) * NUM_JOINTS;
+            let (a, m) = (&mb.actions[row.clone()], &mean[row.clone()]);
+            let mut lp = -0.5 * LN_2PI * NUM_JOINTS as f32;
             for j in 0..NUM_JOINTS {
                 let z = (a[j] - m[j]) / std[j];
-                d_mean[r * NUM_JOINTS + j] = d_lp * z / std[j];
-                d_log_std[j] += d_lp * (z * z - 1.0);
+                lp += -0.5 * z * z - log_std[j];
+            }
+            let ratio = (lp - mb.old_log_probs[r]).exp();
+            let adv = mb.advantages[r];
+            let surr = -ratio * adv;
+            let surr_clipped = -ratio.clamp(1.0 - eps, 1.0 + eps) * adv;
+            surrogate += surr.max(surr_clipped) as f64;
+            // The unclipped branch carries the gradient where it is the larger (inside the
+            // clip range the two are equal); the clipped branch's is zero outside the range.
+            if surr >= surr_clipped {
+                let d_lp = -adv * ratio / bf;
+                for j in 0..NUM_JOINTS {
+                    let z = (a[j] - m[j]) / std[j];
+                    d_mean[r * NUM_JOINTS + j] = d_lp * z / std[j];
+                    d_log_std[j] += d_lp * (z * z - 1.0);
+                }
             }
         }
     }
     surrogate /= b as f64;
-    let entropy =
-        log_std.iter().map(|&l| l as f64).sum::<f64>() + 0.5 * (1.0 + LN_2PI as f64) * 12.0;
+    let entropy = log_std.iter().map(|&l| l as f64).sum::<f64>()
+        + 0.5 * (1.0 + LN_2PI as f64) * NUM_JOINTS as f64;
     let ent_coef = cfg.entropy_coef as f32;
     for (d, g) in d_log_std
         .iter()
@@ -417,19 +489,13 @@ pub fn loss_and_gradient(
     {
         *g = d - ent_coef;
     }
-    // Backbone backward into (μ_z, ê) unless the policy's gradient stops at the estimates.
-    let d_bb_in = net.backbone.backward(
-        p,
-        grad,
-        (&bb_in, &bb_acts),
-        d_mean,
-        !cfg.detach_estimates_from_policy && !tail_parts.is_empty(),
-    );
-    if let Some(d_in) = d_bb_in {
+    let into_encoder = !cfg.detach_estimates_from_policy && lat + est_dim > 0;
+    let d_in = net
+        .backbone
+        .backward(p, grad, (&bb_in, &bb_acts), d_mean, into_encoder);
+    if let Some(d_in) = d_in {
         let w = frame::DIM + lat + est_dim;
-        for r in 0..b {
-            let row = &d_in[r * w..(r + 1) * w];
-            let de = &mut d_enc[r * enc_out..(r + 1) * enc_out];
+        for (row, de) in d_in.chunks_exact(w).zip(d_enc.chunks_exact_mut(enc.width)) {
             for k in 0..lat {
                 de[est_dim + k] += row[frame::DIM + k];
             }
@@ -438,18 +504,32 @@ pub fn loss_and_gradient(
             }
         }
     }
-    // Critic and the clipped value loss.
+    let mean = bb_acts.pop().expect("the backbone has layers");
+    (surrogate, entropy, mean)
+}
+
+/// Critic on (o_t, command, privileged) and the (clipped) value loss, back through the critic.
+fn value_step(
+    net: &FlatNetworks,
+    p: &[f32],
+    cfg: &PpoConfig,
+    mb: &HostBatch,
+    current: &[f32],
+    grad: &mut [f32],
+) -> f64 {
+    let b = mb.len;
+    let (bf, eps) = (b as f32, cfg.clip_param as f32);
     let cr_in = concat_rows(
         &[
-            (&current[..], frame::DIM, frame::DIM),
-            (&mb.privileged[..], privileged::DIM, privileged::DIM),
+            (current, frame::DIM, frame::DIM),
+            (&mb.privileged, privileged::DIM, privileged::DIM),
         ],
         b,
     );
     let cr_acts = net.critic.forward(p, &cr_in, b);
     let values = cr_acts.last().expect("the critic has layers");
     let mut d_value = vec![0.0f32; b];
-    let mut value_loss = 0.0f64;
+    let mut loss_sum = 0.0f64;
     let cv = cfg.value_loss_coef as f32;
     for r in 0..b {
         let (v, ret, old) = (values[r], mb.returns[r], mb.old_values[r]);
@@ -468,123 +548,126 @@ pub fn loss_and_gradient(
         } else {
             (unclipped, 2.0 * (v - ret))
         };
-        value_loss += loss as f64;
+        loss_sum += loss as f64;
         d_value[r] = cv * d / bf;
     }
-    value_loss /= b as f64;
     net.critic
         .backward(p, grad, (&cr_in, &cr_acts), d_value, false);
-    let mut total = surrogate + cfg.value_loss_coef * value_loss - cfg.entropy_coef * entropy;
+    loss_sum / b as f64
+}
 
-    // Explicit estimates against their privileged truths.
-    let mut estimation = Vec::new();
+/// Each explicit estimate's MSE against its privileged truth, into `d_enc`.
+fn estimation_step(
+    net: &FlatNetworks,
+    cfg: &PpoConfig,
+    mb: &HostBatch,
+    enc: &Encoded,
+    d_enc: &mut [f32],
+) -> Vec<(Estimate, f64)> {
+    let b = mb.len;
+    let mut out = Vec::new();
     let mut offset = 0;
     for &e in &net.estimates {
         let f = e.field();
-        let coef = match e {
-            Estimate::BaseLinVel => cfg.base_lin_vel_coef,
-            Estimate::FootHeightmap => cfg.foot_heightmap_coef,
-            Estimate::BaseHeight => cfg.base_height_coef,
-        };
+        let coef = estimate_coef(cfg, e) as f32;
         let n = (b * f.len) as f32;
         let mut mse = 0.0f64;
         for r in 0..b {
+            let est = &enc.estimate(r)[offset..offset + f.len];
+            let truth = &mb.privileged_raw[r * privileged::DIM + f.offset..][..f.len];
+            let de = &mut d_enc[r * enc.width + offset..][..f.len];
             for k in 0..f.len {
-                let diff = enc[r * enc_out + offset + k]
-                    - mb.privileged_raw[r * privileged::DIM + f.offset + k];
+                let diff = est[k] - truth[k];
                 mse += (diff * diff) as f64;
-                d_enc[r * enc_out + offset + k] += coef as f32 * 2.0 * diff / n;
+                de[k] += coef * 2.0 * diff / n;
             }
         }
-        mse /= n as f64;
-        total += coef * mse;
-        estimation.push((e, mse));
+        out.push((e, mse / n as f64));
         offset += f.len;
     }
+    out
+}
 
-    // Decoder reconstruction from a reparameterized sample, and the VAE's KL.
-    let (mut reconstruction, mut vae_kl) = (None, None);
-    if let (Some(dec), Some(noise)) = (&net.decoder, &mb.latent_noise) {
-        let mut z = vec![0.0f32; b * lat];
-        for r in 0..b {
-            for k in 0..lat {
-                let (mu, lv) = (
-                    enc[r * enc_out + est_dim + k],
-                    enc[r * enc_out + est_dim + lat + k],
-                );
-                z[r * lat + k] = mu + (0.5 * lv).exp() * noise[r * lat + k];
-            }
-        }
-        let dec_in = concat_rows(&[(&z[..], lat, lat), (&enc[..], enc_out, est_dim)], b);
-        let dec_acts = dec.forward(p, &dec_in, b);
-        let rec = dec_acts.last().expect("the decoder has layers");
-        let n = (b * obs::DIM) as f32;
-        let c = cfg.reconstruction_coef as f32;
-        let mut r_loss = 0.0f64;
-        let mut d_rec = vec![0.0f32; b * obs::DIM];
-        for r in 0..b {
-            for k in 0..obs::DIM {
-                let diff = rec[r * obs::DIM + k] - current[r * frame::DIM + k];
-                r_loss += (diff * diff) as f64;
-                d_rec[r * obs::DIM + k] = c * 2.0 * diff / n;
-            }
-        }
-        r_loss /= n as f64;
-        total += cfg.reconstruction_coef * r_loss;
-        reconstruction = Some(r_loss);
-        let d_dec_in = dec
-            .backward(p, grad, (&dec_in, &dec_acts), d_rec, true)
-            .expect("asked for");
-        let w = lat + est_dim;
-        let beta = cfg.vae_beta as f32;
-        let mut kl = 0.0f64;
-        for r in 0..b {
-            let de = &mut d_enc[r * enc_out..(r + 1) * enc_out];
-            let e = &enc[r * enc_out..(r + 1) * enc_out];
-            let row = &d_dec_in[r * w..(r + 1) * w];
-            for k in 0..lat {
-                let (mu, lv) = (e[est_dim + k], e[est_dim + lat + k]);
-                let sd = (0.5 * lv).exp();
-                let dz = row[k];
-                de[est_dim + k] += dz + beta * mu / bf;
-                de[est_dim + lat + k] +=
-                    dz * noise[r * lat + k] * 0.5 * sd - beta * 0.5 * (1.0 - lv.exp()) / bf;
-                kl += (-0.5 * (1.0 + lv - mu * mu - lv.exp())) as f64;
-            }
-            for k in 0..est_dim {
-                de[k] += row[lat + k];
-            }
-        }
-        kl /= b as f64;
-        total += cfg.vae_beta * kl;
-        vae_kl = Some(kl);
-    }
-    net.encoder
-        .backward(p, grad, (&mb.histories, &enc_acts), d_enc, false);
-
-    // KL(behaviour ‖ current), for the learning-rate schedule (no gradient).
-    let mut approx_kl = 0.0f64;
+/// The decoder's reconstruction of o_t from a reparameterized latent sample and ê, and the
+/// VAE's KL, into `d_enc`. Returns (reconstruction MSE, KL); both None without a latent.
+#[allow(clippy::too_many_arguments)]
+fn latent_step(
+    net: &FlatNetworks,
+    p: &[f32],
+    cfg: &PpoConfig,
+    mb: &HostBatch,
+    current: &[f32],
+    enc: &Encoded,
+    grad: &mut [f32],
+    d_enc: &mut [f32],
+) -> (Option<f64>, Option<f64>) {
+    let (Some(dec), Some(noise)) = (&net.decoder, &mb.latent_noise) else {
+        return (None, None);
+    };
+    let b = mb.len;
+    let bf = b as f32;
+    let (est_dim, lat) = (enc.estimate_dim, enc.latent_dim);
+    let mut z = vec![0.0f32; b * lat];
     for r in 0..b {
+        let (mu, lv) = (enc.latent_mean(r), enc.latent_log_var(r));
+        for k in 0..lat {
+            z[r * lat + k] = mu[k] + (0.5 * lv[k]).exp() * noise[r * lat + k];
+        }
+    }
+    let dec_in = concat_rows(&[(&z, lat, lat), (enc.out, enc.width, est_dim)], b);
+    let dec_acts = dec.forward(p, &dec_in, b);
+    let rec = dec_acts.last().expect("the decoder has layers");
+    let n = (b * obs::DIM) as f32;
+    let c = cfg.reconstruction_coef as f32;
+    let mut rec_sum = 0.0f64;
+    let mut d_rec = vec![0.0f32; b * obs::DIM];
+    for r in 0..b {
+        for k in 0..obs::DIM {
+            let diff = rec[r * obs::DIM + k] - current[r * frame::DIM + k];
+            rec_sum += (diff * diff) as f64;
+            d_rec[r * obs::DIM + k] = c * 2.0 * diff / n;
+        }
+    }
+    let d_dec_in = dec
+        .backward(p, grad, (&dec_in, &dec_acts), d_rec, true)
+        .expect("asked for");
+    let w = lat + est_dim;
+    let beta = cfg.vae_beta as f32;
+    let mut kl_sum = 0.0f64;
+    for r in 0..b {
+        let (mu, lv) = (enc.latent_mean(r), enc.latent_log_var(r));
+        let row = &d_dec_in[r * w..(r + 1) * w];
+        let de = &mut d_enc[r * enc.width..(r + 1) * enc.width];
+        for k in 0..lat {
+            let sd = (0.5 * lv[k]).exp();
+            let dz = row[k];
+            // z = μ + σ·ε; KL = −½ Σ (1 + log σ² − μ² − σ²), mean over the batch.
+            de[est_dim + k] += dz + beta * mu[k] / bf;
+            de[est_dim + lat + k] +=
+                dz * noise[r * lat + k] * 0.5 * sd - beta * 0.5 * (1.0 - lv[k].exp()) / bf;
+            kl_sum += (-0.5 * (1.0 + lv[k] - mu[k] * mu[k] - lv[k].exp())) as f64;
+        }
+        for k in 0..est_dim {
+            de[k] += row[lat + k];
+        }
+    }
+    (Some(rec_sum / n as f64), Some(kl_sum / b as f64))
+}
+
+/// KL(behaviour ‖ current) of the action distributions, mean over the batch (for the
+/// learning-rate schedule; no gradient).
+fn behaviour_kl(mb: &HostBatch, mean: &[f32], log_std: &[f32]) -> f64 {
+    let mut sum = 0.0f64;
+    for r in 0..mb.len {
         let mut s = -0.5 * NUM_JOINTS as f32;
         for j in 0..NUM_JOINTS {
             let (ls0, ls1) = (mb.old_log_std[j], log_std[j]);
             let diff = mb.old_means[r * NUM_JOINTS + j] - mean[r * NUM_JOINTS + j];
             s += (diff * diff + (2.0 * ls0).exp()) / (2.0 * (2.0 * ls1).exp()) + ls1 - ls0;
         }
-        approx_kl += s as f64;
+        sum += s as f64;
     }
-    approx_kl /= b as f64;
-
-    LossValues {
-        total,
-        surrogate,
-        value: value_loss,
-        entropy,
-        estimation,
-        reconstruction,
-        vae_kl,
-        approx_kl,
-    }
+    sum / mb.len as f64
 }
 
 #[cfg(test)]
