@@ -234,77 +234,573 @@ pub fn run(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
         .install(|| serve(cfg, stop))
 }
 
+/// The service's loop: take a chunk, admit it, and once a batch is full train, publish and
+/// persist one iteration.
 fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
-    keyest_proto::keys::check_chunk("run name", &cfg.run).map_err(anyhow::Error::msg)?;
-    cfg.train.validate()?;
-    if cfg.train.randomization_curriculum.enabled || cfg.train.command_curriculum.enabled {
-        anyhow::bail!(
-            "randomization_curriculum.enabled / command_curriculum.enabled: the cluster's actor \
-             workers sample the full randomization and command ranges; the curricula run in \
-             keyest train only"
-        );
+    let mut learner = Learner::start(cfg)?;
+    let links = Links::declare(&learner)?;
+    learner.publish(&links)?;
+    links.announce(&learner.cfg.run)?;
+    let started = Instant::now();
+    while learner.iteration < learner.cfg.train.iterations && !stop.load(Ordering::Relaxed) {
+        let minutes = learner.cfg.minutes;
+        if minutes > 0.0 && started.elapsed().as_secs_f64() > minutes * 60.0 {
+            tracing::info!("learner: wall-time budget reached");
+            break;
+        }
+        let msg = match links.next_chunk(&learner) {
+            Next::Chunk(m) => m,
+            Next::Quiet => continue,
+            Next::Closed => break,
+        };
+        if !learner.admit(msg) {
+            continue;
+        }
+        let m = learner.train_iteration()?;
+        learner.publish(&links)?;
+        learner.persist(&links, m)?;
     }
-    let train = cfg.train.clone();
-    let run_dir = cfg.runs_dir.join(&cfg.run);
-    let ck_dir = run_dir.join("checkpoints");
-    std::fs::create_dir_all(&run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
-    std::fs::write(
-        run_dir.join("learner.toml"),
-        toml::to_string(&cfg).context("serializing the config")?,
-    )?;
-    std::fs::write(run_dir.join("train.toml"), train.to_toml())?;
-    let device = candle_core::Device::Cpu;
-    let model = ActorCritic::new(train.variant, train.network.clone(), train.seed, &device)?;
-    let mut ppo = Ppo::new(model, train.ppo.clone())?;
-    let mut frame_norm = RunningNorm::new(frame::DIM);
-    let mut privileged_norm = RunningNorm::new(privileged::DIM);
-    let mut iteration = 0usize;
-    let mut history = Vec::new();
-    if cfg.resume {
-        let ck = Checkpoint::load(&ck_dir, &device, train.variant, &train.network)
-            .context("resuming (start without --resume for a fresh run)")?;
-        ck.restore_optimization(&mut ppo)?;
-        frame_norm = ck.weights.frame_norm.clone();
-        privileged_norm = ck.weights.privileged_norm.clone();
-        iteration = ck.iteration;
-        history = ck.metrics;
+    learner.finish()
+}
+
+/// The learner's state: the model and optimizer, the normalizers, the behaviour statistics of
+/// the versions still accepted, the chunks of the iteration being assembled, and the run's
+/// files.
+struct Learner {
+    cfg: ServiceConfig,
+    session_id: u64,
+    ppo: Ppo,
+    frame_norm: RunningNorm,
+    privileged_norm: RunningNorm,
+    iteration: usize,
+    first_iteration: usize,
+    checkpointed_at: Option<usize>,
+    /// Normalizers each accepted version acted with, by version.
+    behaviour: BTreeMap<u64, (RunningNorm, RunningNorm)>,
+    pending: Vec<TrajectoryChunk>,
+    pending_samples: usize,
+    recent: VecDeque<EpisodeEnd>,
+    episodes_this_iteration: usize,
+    rng: Pcg64,
+    collect_started: Instant,
+    control: ControlConstants,
+    signer: Option<WeightsSigner>,
+    live: Arc<Mutex<Live>>,
+    run_dir: PathBuf,
+    recorder: keyest_sim::record::JsonMcap,
+    jsonl: std::fs::File,
+    warn: RateLimitedLog,
+}
+
+impl Learner {
+    /// Checks the config, writes the run's files, builds (or resumes) the model.
+    fn start(cfg: ServiceConfig) -> Result<Self> {
+        keys::check_chunk("run name", &cfg.run).map_err(anyhow::Error::msg)?;
+        cfg.train.validate()?;
+        if cfg.train.randomization_curriculum.enabled || cfg.train.command_curriculum.enabled {
+            anyhow::bail!(
+                "randomization_curriculum.enabled / command_curriculum.enabled: the cluster's \
+                 actor workers sample the full randomization and command ranges; the curricula \
+                 run in keyest train only"
+            );
+        }
+        let train = &cfg.train;
+        let run_dir = cfg.runs_dir.join(&cfg.run);
+        std::fs::create_dir_all(&run_dir)
+            .with_context(|| format!("creating {}", run_dir.display()))?;
+        std::fs::write(
+            run_dir.join("learner.toml"),
+            toml::to_string(&cfg).context("serializing the config")?,
+        )?;
+        std::fs::write(run_dir.join("train.toml"), train.to_toml())?;
+        let device = candle_core::Device::Cpu;
+        let model = ActorCritic::new(train.variant, train.network.clone(), train.seed, &device)?;
+        let mut ppo = Ppo::new(model, train.ppo.clone())?;
+        let mut frame_norm = RunningNorm::new(frame::DIM);
+        let mut privileged_norm = RunningNorm::new(privileged::DIM);
+        let mut iteration = 0usize;
+        let mut history = Vec::new();
+        if cfg.resume {
+            let ck_dir = run_dir.join("checkpoints");
+            let ck = Checkpoint::load(&ck_dir, &device, train.variant, &train.network)
+                .context("resuming (start without --resume for a fresh run)")?;
+            ck.restore_optimization(&mut ppo)?;
+            frame_norm = ck.weights.frame_norm.clone();
+            privileged_norm = ck.weights.privileged_norm.clone();
+            iteration = ck.iteration;
+            history = ck.metrics;
+            tracing::info!(
+                "learner: resumed {} at iteration {iteration}",
+                ck_dir.display()
+            );
+        }
+        let session_id = new_session_id();
+        let live = Arc::new(Mutex::new(Live {
+            run: cfg.run.clone(),
+            learner_session: session_id,
+            policy_version: iteration as u64,
+            history,
+            max_workers: cfg.max_workers,
+            ..Default::default()
+        }));
+        // A resumed learner records beside the earlier file, never over it.
+        let mcap_name = if cfg.resume {
+            format!("metrics-from-{iteration:06}.mcap")
+        } else {
+            "metrics.mcap".to_string()
+        };
+        let recorder = keyest_sim::record::JsonMcap::create(
+            &run_dir.join(mcap_name),
+            &[(
+                "/metrics",
+                "keyest.IterationMetrics",
+                keyest_sim::record::OBJECT_SCHEMA_JSON,
+            )],
+        )?;
+        let jsonl = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(run_dir.join("metrics.jsonl"))?;
+        let control =
+            keyest_sim::config::SimConfig::from_file_or_default(cfg.sim_config.as_deref())?
+                .control_constants();
+        let signer = match &cfg.signing_key {
+            Some(p) => {
+                let k = WeightsSigner::load(p)?;
+                tracing::info!("learner: weights signed by {}", k.public_hex());
+                Some(k)
+            }
+            None => {
+                tracing::warn!("learner: no signing_key: weights go out unsigned");
+                None
+            }
+        };
+        let mut behaviour = BTreeMap::new();
+        behaviour.insert(
+            iteration as u64,
+            (frame_norm.clone(), privileged_norm.clone()),
+        );
+        let rng = Pcg64::seed_from_u64(keyest_sim::vec_env::seed_for(train.seed, iteration));
         tracing::info!(
-            "learner: resumed {} at iteration {iteration}",
-            ck_dir.display()
+            "learner: run {} session {session_id:016x}, {} {} parameters, {} samples per \
+             iteration",
+            cfg.run,
+            train.variant,
+            ppo.model.num_parameters(),
+            train.batch_size()
         );
+        Ok(Self {
+            session_id,
+            ppo,
+            frame_norm,
+            privileged_norm,
+            first_iteration: iteration,
+            // A resumed run starts on its checkpoint.
+            checkpointed_at: cfg.resume.then_some(iteration),
+            iteration,
+            behaviour,
+            pending: Vec::new(),
+            pending_samples: 0,
+            recent: VecDeque::new(),
+            episodes_this_iteration: 0,
+            rng,
+            collect_started: Instant::now(),
+            control,
+            signer,
+            live,
+            run_dir,
+            recorder,
+            jsonl,
+            warn: RateLimitedLog::new(Duration::from_secs(5)),
+            cfg,
+        })
     }
-    let first_iteration = iteration;
-    // A resumed run starts on its checkpoint.
-    let mut checkpointed_at = cfg.resume.then_some(iteration);
-    let session_id = new_session_id();
-    let live = Arc::new(Mutex::new(Live {
-        run: cfg.run.clone(),
-        learner_session: session_id,
-        policy_version: iteration as u64,
-        history,
-        max_workers: cfg.max_workers,
-        ..Default::default()
-    }));
 
-    let session = keyest_net::open(&cfg.net)?;
-    let z = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
+    fn version(&self) -> u64 {
+        self.iteration as u64
+    }
 
-    // Chunks: the callback queues, the loop validates.
-    let (tx, rx): (SyncSender<Incoming>, Receiver<Incoming>) = sync_channel(cfg.queue_chunks);
+    fn lock_live(&self) -> std::sync::MutexGuard<'_, Live> {
+        self.live.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// Validates one chunk and adds it to the iteration being assembled; a refused chunk is
+    /// counted by reason. True once the batch is full.
+    fn admit(&mut self, msg: Incoming) -> bool {
+        let has_behaviour = |v: u64| self.behaviour.contains_key(&v);
+        let state = LearnerState {
+            session_id: self.session_id,
+            version: self.version(),
+            max_policy_lag: self.cfg.max_policy_lag,
+            has_behaviour: &has_behaviour,
+            reward_terms: keyest_sim::rewards::TERM_NAMES.len(),
+        };
+        let chunk = match admission::admit(&msg.worker, &msg.bytes, &state) {
+            Ok(c) => c,
+            Err(reason) => {
+                if let DropReason::Decode(e) = &reason {
+                    self.warn
+                        .warn(|| format!("chunk from {} refused: {e}", msg.worker));
+                }
+                self.lock_live().drop_chunk(&msg.worker, reason.as_str());
+                return false;
+            }
+        };
+        self.pending_samples += chunk.samples();
+        {
+            let (version, pending_samples) = (self.version(), self.pending_samples);
+            let mut l = self.lock_live();
+            let w = l.workers.entry(msg.worker.clone()).or_default();
+            let first = *w.first_accepted.get_or_insert_with(Instant::now);
+            w.chunks_accepted += 1;
+            w.samples_accepted += chunk.samples() as u64;
+            w.lag_sum += version - chunk.policy_version;
+            w.mean_policy_lag = w.lag_sum as f64 / w.chunks_accepted as f64;
+            w.samples_per_s = w.samples_accepted as f64 / first.elapsed().as_secs_f64().max(1e-3);
+            w.last_sequence = Some(chunk.sequence);
+            w.bytes_accepted += msg.bytes.len() as u64;
+            l.pending_samples = pending_samples;
+        }
+        for e in &chunk.episodes {
+            self.recent.push_back(ingest::episode_end(e));
+            self.episodes_this_iteration += 1;
+            while self.recent.len() > EPISODE_WINDOW {
+                self.recent.pop_front();
+            }
+        }
+        self.pending.push(chunk);
+        self.pending_samples >= self.cfg.train.batch_size()
+    }
+
+    /// One PPO iteration over the pending chunks (each rebuilt with the normalizers its
+    /// version acted with), then the normalizers take the new data.
+    fn train_iteration(&mut self) -> Result<IterationMetrics> {
+        // The period between completed batches: the cluster's delivery rate, with chunks
+        // that arrived while the previous update ran.
+        let collect_s = self.collect_started.elapsed().as_secs_f64();
+        self.collect_started = Instant::now();
+        let t_learn = Instant::now();
+        let (gamma, lambda) = (
+            self.cfg.train.ppo.gamma as f32,
+            self.cfg.train.ppo.lambda as f32,
+        );
+        let mut parts = Vec::with_capacity(self.pending.len());
+        for c in &self.pending {
+            let (fnorm, pnorm) = &self.behaviour[&c.policy_version];
+            parts.push(ingest::chunk_rollout(
+                c,
+                &self.ppo.model,
+                fnorm,
+                pnorm,
+                gamma,
+                lambda,
+            )?);
+        }
+        for c in self.pending.drain(..) {
+            let n = c.num_envs;
+            self.frame_norm.update(&c.frames[n * frame::DIM..]);
+            self.privileged_norm
+                .update(&c.privileged[n * privileged::DIM..]);
+        }
+        let rollout = ingest::concat(parts);
+        let stats = self.ppo.update(&rollout, &mut self.rng)?;
+        self.iteration += 1;
+        let version = self.version();
+        self.behaviour.insert(
+            version,
+            (self.frame_norm.clone(), self.privileged_norm.clone()),
+        );
+        let lag = self.cfg.max_policy_lag;
+        self.behaviour.retain(|v, _| version - v <= lag);
+        let levels: Vec<usize> = self.recent.iter().map(|e| e.terrain_level).collect();
+        let m = IterationMetrics::new(IterationInputs {
+            iteration: self.iteration,
+            episodes: self.episodes_this_iteration,
+            recent: self.recent.make_contiguous(),
+            policy_dt_s: self.cfg.policy_dt_s,
+            terrain_levels: &levels,
+            stats,
+            samples: rollout.len(),
+            learning_epochs: self.cfg.train.ppo.learning_epochs,
+            collect_s,
+            learn_s: t_learn.elapsed().as_secs_f64(),
+        });
+        self.episodes_this_iteration = 0;
+        self.pending_samples = 0;
+        Ok(m)
+    }
+
+    fn weights(&self) -> PolicyWeights {
+        weights_of(
+            &self.ppo,
+            &self.frame_norm,
+            &self.privileged_norm,
+            self.version(),
+            &self.control,
+        )
+    }
+
+    /// Broadcasts the current version (signed when a key is set), caches it for late
+    /// joiners and writes it as the run's `policy.safetensors`.
+    fn publish(&self, links: &Links) -> Result<()> {
+        let w = self.weights();
+        let mut msg = WeightsMessage::new(
+            self.session_id,
+            self.version(),
+            self.cfg.train.variant.name(),
+            w.to_bytes()?,
+        );
+        if let Some(k) = &self.signer {
+            k.sign(&mut msg);
+        }
+        let bytes = Arc::new(msg.encode());
+        *links
+            .latest_weights
+            .lock()
+            .unwrap_or_else(|p| p.into_inner()) = Some(bytes.clone());
+        links
+            .weights_pub
+            .put(bytes.as_slice())
+            .wait()
+            .map_err(zenoh_error)?;
+        w.save(&self.run_dir.join("policy.safetensors"))?;
+        Ok(())
+    }
+
+    /// An iteration's metrics to the stream, `metrics.jsonl`, the MCAP, the terminal and the
+    /// live history; a checkpoint every `checkpoint_every`.
+    fn persist(&mut self, links: &Links, m: IterationMetrics) -> Result<()> {
+        let json = serde_json::to_value(&m)?;
+        let _ = links.metrics_pub.put(json.to_string()).wait();
+        use std::io::Write;
+        writeln!(self.jsonl, "{json}")?;
+        self.recorder
+            .write("/metrics", keyest_proto::wire::unix_ns(), &json)?;
+        self.recorder.flush()?;
+        if (self.iteration - self.first_iteration - 1).is_multiple_of(HEADER_EVERY) {
+            println!("{}", IterationMetrics::header());
+        }
+        println!("{}", m.row());
+        let (version, every) = (self.version(), self.cfg.train.checkpoint_every);
+        let history_for_ck = {
+            let mut l = self.lock_live();
+            l.history.push(m);
+            l.policy_version = version;
+            l.pending_samples = 0;
+            self.iteration
+                .is_multiple_of(every)
+                .then(|| l.history.clone())
+        };
+        if let Some(metrics) = history_for_ck {
+            self.checkpoint(metrics)?;
+        }
+        Ok(())
+    }
+
+    fn checkpoint(&mut self, metrics: Vec<IterationMetrics>) -> Result<()> {
+        self.checkpointed_at = Some(self.iteration);
+        save_checkpoint(
+            &self.run_dir.join("checkpoints"),
+            self.weights(),
+            &self.ppo,
+            &self.cfg.train,
+            metrics,
+        )
+    }
+
+    /// Logs what was accepted, checkpoints a stop between checkpoints, closes the MCAP.
+    fn finish(mut self) -> Result<ServiceSummary> {
+        let (metrics, bytes, samples) = {
+            let l = self.lock_live();
+            let bytes: u64 = l.workers.values().map(|w| w.bytes_accepted).sum();
+            let samples: u64 = l.workers.values().map(|w| w.samples_accepted).sum();
+            (l.history.clone(), bytes, samples)
+        };
+        if samples > 0 {
+            tracing::info!(
+                "learner: accepted {samples} samples in {bytes} bytes of chunks \
+                 ({:.0} bytes per sample)",
+                bytes as f64 / samples as f64
+            );
+        }
+        if self.checkpointed_at != Some(self.iteration) {
+            self.checkpoint(metrics)?;
+        }
+        let policy_version = self.version();
+        self.recorder.finish()?;
+        Ok(ServiceSummary {
+            iterations: self.iteration,
+            policy_version,
+            run_dir: self.run_dir,
+        })
+    }
+}
+
+fn zenoh_error(e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!("zenoh: {e}")
+}
+
+/// What waiting for a chunk gave.
+enum Next {
+    Chunk(Incoming),
+    /// Nothing within 100 ms.
+    Quiet,
+    /// The intake is gone (the session closed).
+    Closed,
+}
+
+/// The service's Zenoh side: chunk intake, worker membership, weights broadcast and cache,
+/// metrics stream and queries. Dropping it undeclares everything.
+struct Links {
+    session: zenoh::Session,
+    rx: Receiver<Incoming>,
+    /// Chunks of each worker in the queue now (taken off as the loop validates them).
+    queued: Arc<Mutex<std::collections::HashMap<String, usize>>>,
+    weights_pub: zenoh::pubsub::Publisher<'static>,
+    latest_weights: Arc<Mutex<Option<Arc<Vec<u8>>>>>,
+    metrics_pub: zenoh::pubsub::Publisher<'static>,
+    _traj_sub: zenoh::pubsub::Subscriber<()>,
+    _members: zenoh::pubsub::Subscriber<()>,
+    _weights_q: zenoh::query::Queryable<()>,
+    _metrics_q: zenoh::query::Queryable<()>,
+    token: Mutex<Option<zenoh::liveliness::LivelinessToken>>,
+    last_chunk: Mutex<Instant>,
+    silence: Mutex<RateLimitedLog>,
+}
+
+impl Links {
+    fn declare(learner: &Learner) -> Result<Self> {
+        let cfg = &learner.cfg;
+        let session = keyest_net::open(&cfg.net)?;
+        let (tx, rx) = sync_channel(cfg.queue_chunks);
+        let queued: Arc<Mutex<std::collections::HashMap<String, usize>>> = Arc::default();
+        let traj_sub = declare_chunk_intake(&session, cfg, &learner.live, &queued, tx)?;
+        let members = declare_membership(&session, &cfg.run, &learner.live)?;
+        // Weights: broadcast (Block: megabytes must not be dropped) and a queryable cache of
+        // the newest for late joiners.
+        let weights_pub = session
+            .declare_publisher(keys::weights(&cfg.run))
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(zenoh_error)?;
+        let latest_weights: Arc<Mutex<Option<Arc<Vec<u8>>>>> = Arc::new(Mutex::new(None));
+        let latest_cb = latest_weights.clone();
+        let latest_key = keys::weights_latest(&cfg.run);
+        let latest_key_cb = latest_key.clone();
+        let weights_q = session
+            .declare_queryable(&latest_key)
+            .callback(move |query| {
+                let bytes = latest_cb.lock().unwrap_or_else(|p| p.into_inner()).clone();
+                if let Some(b) = bytes {
+                    let _ = query.reply(&latest_key_cb, b.as_slice()).wait();
+                }
+            })
+            .wait()
+            .map_err(zenoh_error)?;
+        let metrics_pub = session
+            .declare_publisher(keys::metrics(&cfg.run))
+            .wait()
+            .map_err(zenoh_error)?;
+        let metrics_q = declare_metrics_queries(&session, &cfg.run, &learner.live)?;
+        Ok(Self {
+            session,
+            rx,
+            queued,
+            weights_pub,
+            latest_weights,
+            metrics_pub,
+            _traj_sub: traj_sub,
+            _members: members,
+            _weights_q: weights_q,
+            _metrics_q: metrics_q,
+            token: Mutex::new(None),
+            last_chunk: Mutex::new(Instant::now()),
+            silence: Mutex::new(RateLimitedLog::new(Duration::from_secs_f64(
+                cfg.silence_warn_s.max(1.0),
+            ))),
+        })
+    }
+
+    /// The learner's liveliness token, declared last: whoever sees it finds the weights
+    /// cache answering.
+    fn announce(&self, run: &str) -> Result<()> {
+        let token = self
+            .session
+            .liveliness()
+            .declare_token(keys::status(run, "learner", "0"))
+            .wait()
+            .map_err(zenoh_error)?;
+        *self.token.lock().unwrap_or_else(|p| p.into_inner()) = Some(token);
+        Ok(())
+    }
+
+    /// The next queued chunk within 100 ms; warns (rate-limited) when none came for
+    /// `silence_warn_s`, naming the workers seen.
+    fn next_chunk(&self, learner: &Learner) -> Next {
+        let mut last = self.last_chunk.lock().unwrap_or_else(|p| p.into_inner());
+        match self.rx.recv_timeout(Duration::from_millis(100)) {
+            Ok(m) => {
+                *last = Instant::now();
+                dequeued(&self.queued, &m.worker);
+                Next::Chunk(m)
+            }
+            Err(RecvTimeoutError::Timeout) => {
+                let quiet_s = last.elapsed().as_secs_f64();
+                let warn_s = learner.cfg.silence_warn_s;
+                if warn_s > 0.0 && quiet_s > warn_s {
+                    let seen: Vec<String> = learner
+                        .lock_live()
+                        .workers
+                        .iter()
+                        .map(|(id, w)| format!("{id} ({})", if w.alive { "alive" } else { "gone" }))
+                        .collect();
+                    let seen = if seen.is_empty() {
+                        "none".to_string()
+                    } else {
+                        seen.join(", ")
+                    };
+                    let iteration = learner.iteration;
+                    self.silence
+                        .lock()
+                        .unwrap_or_else(|p| p.into_inner())
+                        .warn(|| {
+                            format!(
+                                "learner: no chunk for {quiet_s:.0} s at iteration \
+                                 {iteration}; workers seen: {seen}"
+                            )
+                        });
+                }
+                Next::Quiet
+            }
+            Err(RecvTimeoutError::Disconnected) => Next::Closed,
+        }
+    }
+}
+
+/// Chunks: the callback only names the worker, bounds what each may queue and queues the
+/// bytes; the loop validates. A full queue, a flooding worker or one id too many drops and
+/// counts.
+fn declare_chunk_intake(
+    session: &zenoh::Session,
+    cfg: &ServiceConfig,
+    live: &Arc<Mutex<Live>>,
+    queued: &Arc<Mutex<std::collections::HashMap<String, usize>>>,
+    tx: SyncSender<Incoming>,
+) -> Result<zenoh::pubsub::Subscriber<()>> {
     let traj_prefix = format!("keyest/{}/traj/", cfg.run);
-    let live_cb = live.clone();
-    // Chunks of each worker in the queue now (taken off by the loop as it validates them).
-    let queued: Arc<Mutex<std::collections::HashMap<String, usize>>> = Arc::default();
-    let queued_cb = queued.clone();
+    let (live_cb, queued_cb) = (live.clone(), queued.clone());
     let (per_worker, max_workers) = (cfg.max_queued_per_worker, cfg.max_workers);
-    let _traj_sub = session
+    session
         .declare_subscriber(keys::traj_all(&cfg.run))
         .callback(move |sample| {
             let key = sample.key_expr().as_str();
             let worker = key.strip_prefix(&traj_prefix).unwrap_or("").to_string();
-            if keys::check_chunk("worker", &worker).is_err() {
+            let count_unattributed = |reason: &str| {
                 let mut l = live_cb.lock().unwrap_or_else(|p| p.into_inner());
-                *l.dropped_unattributed.entry("bad_key".into()).or_default() += 1;
+                *l.dropped_unattributed.entry(reason.into()).or_default() += 1;
+            };
+            if keys::check_chunk("worker", &worker).is_err() {
+                count_unattributed("bad_key");
                 return;
             }
             {
@@ -314,10 +810,8 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
                     q.retain(|_, n| *n > 0);
                 }
                 if !q.contains_key(&worker) && q.len() >= max_workers {
-                    let mut l = live_cb.lock().unwrap_or_else(|p| p.into_inner());
-                    *l.dropped_unattributed
-                        .entry("too_many_workers".into())
-                        .or_default() += 1;
+                    drop(q);
+                    count_unattributed("too_many_workers");
                     return;
                 }
                 let n = q.entry(worker.clone()).or_default();
@@ -339,14 +833,20 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
             }
         })
         .wait()
-        .map_err(z)?;
+        .map_err(zenoh_error)
+}
 
-    // Worker membership from liveliness tokens.
+/// Worker membership from liveliness tokens (joins and leaves per worker).
+fn declare_membership(
+    session: &zenoh::Session,
+    run: &str,
+    live: &Arc<Mutex<Live>>,
+) -> Result<zenoh::pubsub::Subscriber<()>> {
     let live_lv = live.clone();
-    let worker_prefix = format!("keyest/{}/status/worker/", cfg.run);
-    let _members = session
+    let worker_prefix = format!("keyest/{run}/status/worker/");
+    session
         .liveliness()
-        .declare_subscriber(keys::status_role(&cfg.run, "worker"))
+        .declare_subscriber(keys::status_role(run, "worker"))
         .history(true)
         .callback(move |sample| {
             let Some(id) = sample.key_expr().as_str().strip_prefix(&worker_prefix) else {
@@ -368,39 +868,19 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
             }
         })
         .wait()
-        .map_err(z)?;
+        .map_err(zenoh_error)
+}
 
-    // Weights: broadcast (Block: megabytes must not be dropped) and a queryable cache of the
-    // newest for late joiners.
-    let weights_pub = session
-        .declare_publisher(keys::weights(&cfg.run))
-        .congestion_control(CongestionControl::Block)
-        .wait()
-        .map_err(z)?;
-    let latest_weights: Arc<Mutex<Option<Arc<Vec<u8>>>>> = Arc::new(Mutex::new(None));
-    let latest_cb = latest_weights.clone();
-    let latest_key = keys::weights_latest(&cfg.run);
-    let latest_key_cb = latest_key.clone();
-    let _weights_q = session
-        .declare_queryable(&latest_key)
-        .callback(move |query| {
-            let bytes = latest_cb.lock().unwrap_or_else(|p| p.into_inner()).clone();
-            if let Some(b) = bytes {
-                let _ = query.reply(&latest_key_cb, b.as_slice()).wait();
-            }
-        })
-        .wait()
-        .map_err(z)?;
-
-    // Metrics: a stream and the queryable.
-    let metrics_pub = session
-        .declare_publisher(keys::metrics(&cfg.run))
-        .wait()
-        .map_err(z)?;
+/// The live metrics under `keyest/<run>/metrics/<item>`, one reply per asked item.
+fn declare_metrics_queries(
+    session: &zenoh::Session,
+    run: &str,
+    live: &Arc<Mutex<Live>>,
+) -> Result<zenoh::query::Queryable<()>> {
     let live_q = live.clone();
-    let run_q = cfg.run.clone();
-    let _metrics_q = session
-        .declare_queryable(keys::metrics_query(&cfg.run))
+    let run_q = run.to_string();
+    session
+        .declare_queryable(keys::metrics_query(run))
         .callback(move |query| {
             let asked = query.key_expr().clone();
             for item in METRICS_ITEMS {
@@ -421,276 +901,7 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
             }
         })
         .wait()
-        .map_err(z)?;
-
-    // A resumed learner records beside the earlier file, never over it.
-    let mcap_name = if cfg.resume {
-        format!("metrics-from-{iteration:06}.mcap")
-    } else {
-        "metrics.mcap".to_string()
-    };
-    let mut recorder = keyest_sim::record::JsonMcap::create(
-        &run_dir.join(mcap_name),
-        &[(
-            "/metrics",
-            "keyest.IterationMetrics",
-            keyest_sim::record::OBJECT_SCHEMA_JSON,
-        )],
-    )?;
-    let mut jsonl = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(run_dir.join("metrics.jsonl"))?;
-
-    let control = keyest_sim::config::SimConfig::from_file_or_default(cfg.sim_config.as_deref())?
-        .control_constants();
-    let signer = match &cfg.signing_key {
-        Some(p) => {
-            let k = WeightsSigner::load(p)?;
-            tracing::info!("learner: weights signed by {}", k.public_hex());
-            Some(k)
-        }
-        None => {
-            tracing::warn!("learner: no signing_key: weights go out unsigned");
-            None
-        }
-    };
-    // Behaviour statistics of the versions still accepted.
-    let mut behaviour: BTreeMap<u64, (RunningNorm, RunningNorm)> = BTreeMap::new();
-    let publish = |version: u64,
-                   ppo: &Ppo,
-                   frame_norm: &RunningNorm,
-                   privileged_norm: &RunningNorm|
-     -> Result<()> {
-        let w = weights_of(ppo, frame_norm, privileged_norm, version, &control);
-        let mut msg = WeightsMessage::new(session_id, version, train.variant.name(), w.to_bytes()?);
-        if let Some(k) = &signer {
-            k.sign(&mut msg);
-        }
-        let bytes = Arc::new(msg.encode());
-        *latest_weights.lock().unwrap_or_else(|p| p.into_inner()) = Some(bytes.clone());
-        weights_pub.put(bytes.as_slice()).wait().map_err(z)?;
-        w.save(&run_dir.join("policy.safetensors"))?;
-        Ok(())
-    };
-    let mut version = iteration as u64;
-    behaviour.insert(version, (frame_norm.clone(), privileged_norm.clone()));
-    publish(version, &ppo, &frame_norm, &privileged_norm)?;
-    tracing::info!(
-        "learner: run {} session {session_id:016x}, {} {} parameters, {} samples per iteration, \
-         weights v{version} published",
-        cfg.run,
-        train.variant,
-        ppo.model.num_parameters(),
-        train.batch_size()
-    );
-
-    // Announced last: whoever sees the token finds the weights cache answering.
-    let _token = session
-        .liveliness()
-        .declare_token(keys::status(&cfg.run, "learner", "0"))
-        .wait()
-        .map_err(z)?;
-    let mut rng = Pcg64::seed_from_u64(keyest_sim::vec_env::seed_for(train.seed, iteration));
-    let mut pending: Vec<TrajectoryChunk> = Vec::new();
-    let mut pending_samples = 0usize;
-    let mut recent: VecDeque<EpisodeEnd> = VecDeque::new();
-    let mut episodes_this_iteration = 0usize;
-    let mut warn = RateLimitedLog::new(Duration::from_secs(5));
-    let started = Instant::now();
-    let mut collect_started = Instant::now();
-    let mut last_chunk = Instant::now();
-    let mut silence = RateLimitedLog::new(Duration::from_secs_f64(cfg.silence_warn_s.max(1.0)));
-    let batch = train.batch_size();
-    while iteration < train.iterations && !stop.load(Ordering::Relaxed) {
-        if cfg.minutes > 0.0 && started.elapsed().as_secs_f64() > cfg.minutes * 60.0 {
-            tracing::info!("learner: wall-time budget reached");
-            break;
-        }
-        let msg = match rx.recv_timeout(Duration::from_millis(100)) {
-            Ok(m) => {
-                last_chunk = Instant::now();
-                dequeued(&queued, &m.worker);
-                m
-            }
-            Err(RecvTimeoutError::Timeout) => {
-                let quiet_s = last_chunk.elapsed().as_secs_f64();
-                if cfg.silence_warn_s > 0.0 && quiet_s > cfg.silence_warn_s {
-                    silence.warn(|| {
-                        let l = live.lock().unwrap_or_else(|p| p.into_inner());
-                        let seen: Vec<String> = l
-                            .workers
-                            .iter()
-                            .map(|(id, w)| {
-                                format!("{id} ({})", if w.alive { "alive" } else { "gone" })
-                            })
-                            .collect();
-                        format!(
-                            "learner: no chunk for {quiet_s:.0} s at iteration {iteration}; \
-                             workers seen: {}",
-                            if seen.is_empty() {
-                                "none".to_string()
-                            } else {
-                                seen.join(", ")
-                            }
-                        )
-                    });
-                }
-                continue;
-            }
-            Err(RecvTimeoutError::Disconnected) => break,
-        };
-        let has_behaviour = |v: u64| behaviour.contains_key(&v);
-        let learner = LearnerState {
-            session_id,
-            version,
-            max_policy_lag: cfg.max_policy_lag,
-            has_behaviour: &has_behaviour,
-            reward_terms: keyest_sim::rewards::TERM_NAMES.len(),
-        };
-        let chunk = match admission::admit(&msg.worker, &msg.bytes, &learner) {
-            Ok(c) => c,
-            Err(reason) => {
-                if let DropReason::Decode(e) = &reason {
-                    warn.warn(|| format!("chunk from {} refused: {e}", msg.worker));
-                }
-                live.lock()
-                    .unwrap_or_else(|p| p.into_inner())
-                    .drop_chunk(&msg.worker, reason.as_str());
-                continue;
-            }
-        };
-        {
-            let mut l = live.lock().unwrap_or_else(|p| p.into_inner());
-            let w = l.workers.entry(msg.worker.clone()).or_default();
-            let first = *w.first_accepted.get_or_insert_with(Instant::now);
-            w.chunks_accepted += 1;
-            w.samples_accepted += chunk.samples() as u64;
-            w.lag_sum += version - chunk.policy_version;
-            w.mean_policy_lag = w.lag_sum as f64 / w.chunks_accepted as f64;
-            w.samples_per_s = w.samples_accepted as f64 / first.elapsed().as_secs_f64().max(1e-3);
-            w.last_sequence = Some(chunk.sequence);
-            w.bytes_accepted += msg.bytes.len() as u64;
-            pending_samples += chunk.samples();
-            l.pending_samples = pending_samples;
-        }
-        for e in &chunk.episodes {
-            recent.push_back(ingest::episode_end(e));
-            episodes_this_iteration += 1;
-            while recent.len() > EPISODE_WINDOW {
-                recent.pop_front();
-            }
-        }
-        pending.push(chunk);
-        if pending_samples < batch {
-            continue;
-        }
-
-        // One iteration.
-        // The period between completed batches: the cluster's delivery rate, with chunks
-        // that arrived while the previous update ran.
-        let collect_s = collect_started.elapsed().as_secs_f64();
-        collect_started = Instant::now();
-        let t_learn = Instant::now();
-        let gamma = train.ppo.gamma as f32;
-        let lambda = train.ppo.lambda as f32;
-        let mut parts = Vec::with_capacity(pending.len());
-        for c in &pending {
-            let (fnorm, pnorm) = &behaviour[&c.policy_version];
-            parts.push(ingest::chunk_rollout(
-                c, &ppo.model, fnorm, pnorm, gamma, lambda,
-            )?);
-        }
-        for c in pending.drain(..) {
-            let n = c.num_envs;
-            frame_norm.update(&c.frames[n * frame::DIM..]);
-            privileged_norm.update(&c.privileged[n * privileged::DIM..]);
-        }
-        let rollout = ingest::concat(parts);
-        let stats = ppo.update(&rollout, &mut rng)?;
-        iteration += 1;
-        version = iteration as u64;
-        behaviour.insert(version, (frame_norm.clone(), privileged_norm.clone()));
-        behaviour.retain(|v, _| version - v <= cfg.max_policy_lag);
-        publish(version, &ppo, &frame_norm, &privileged_norm)?;
-        let levels: Vec<usize> = recent.iter().map(|e| e.terrain_level).collect();
-        let m = IterationMetrics::new(IterationInputs {
-            iteration,
-            episodes: episodes_this_iteration,
-            recent: recent.make_contiguous(),
-            policy_dt_s: cfg.policy_dt_s,
-            terrain_levels: &levels,
-            stats,
-            samples: rollout.len(),
-            learning_epochs: train.ppo.learning_epochs,
-            collect_s,
-            learn_s: t_learn.elapsed().as_secs_f64(),
-        });
-        episodes_this_iteration = 0;
-        pending_samples = 0;
-        let json = serde_json::to_value(&m)?;
-        let _ = metrics_pub.put(json.to_string()).wait();
-        use std::io::Write;
-        writeln!(jsonl, "{json}")?;
-        recorder.write("/metrics", keyest_proto::wire::unix_ns(), &json)?;
-        recorder.flush()?;
-        if (iteration - first_iteration - 1).is_multiple_of(HEADER_EVERY) {
-            println!("{}", IterationMetrics::header());
-        }
-        println!("{}", m.row());
-        let history_for_ck = {
-            let mut l = live.lock().unwrap_or_else(|p| p.into_inner());
-            l.history.push(m);
-            l.policy_version = version;
-            l.pending_samples = 0;
-            if iteration.is_multiple_of(train.checkpoint_every) {
-                Some(l.history.clone())
-            } else {
-                None
-            }
-        };
-        if let Some(metrics) = history_for_ck {
-            checkpointed_at = Some(iteration);
-            let w = weights_of(
-                &ppo,
-                &frame_norm,
-                &privileged_norm,
-                iteration as u64,
-                &control,
-            );
-            save_checkpoint(&ck_dir, w, &ppo, &train, metrics)?;
-        }
-    }
-    let (metrics, bytes, samples) = {
-        let l = live.lock().unwrap_or_else(|p| p.into_inner());
-        let bytes: u64 = l.workers.values().map(|w| w.bytes_accepted).sum();
-        let samples: u64 = l.workers.values().map(|w| w.samples_accepted).sum();
-        (l.history.clone(), bytes, samples)
-    };
-    if samples > 0 {
-        tracing::info!(
-            "learner: accepted {samples} samples in {bytes} bytes of chunks \
-             ({:.0} bytes per sample)",
-            bytes as f64 / samples as f64
-        );
-    }
-    // The loop checkpoints every `checkpoint_every`; only a stop in between needs one more.
-    if checkpointed_at != Some(iteration) {
-        let w = weights_of(
-            &ppo,
-            &frame_norm,
-            &privileged_norm,
-            iteration as u64,
-            &control,
-        );
-        save_checkpoint(&ck_dir, w, &ppo, &train, metrics)?;
-    }
-    recorder.finish()?;
-    Ok(ServiceSummary {
-        iterations: iteration,
-        policy_version: version,
-        run_dir,
-    })
+        .map_err(zenoh_error)
 }
 
 /// The policy as a weights file: the model, the normalizers and how to drive it.

@@ -1,17 +1,15 @@
 //! The fixed-rate control loop, its weights validator, telemetry and status.
 
+use crate::controller::{Controller, Decision};
 use crate::interface::{RobotInterface, SimRobot, ZenohRobot};
 use crate::stats::{percentiles, Percentiles};
 use anyhow::Result;
 use keyest_net::zenoh::{self, Wait};
 use keyest_net::NetConfig;
-use keyest_policy::{Histories, PolicyWeights, Refusal, SingleStepActor, Variant, WeightsGate};
-use keyest_proto::observe::{
-    actor_frame, command_block, observation, CommandSignal, Proprioception,
-};
+use keyest_policy::{PolicyWeights, Refusal, SingleStepActor, Variant, WeightsGate};
+use keyest_proto::keys;
 use keyest_proto::sign::TrustedKeys;
 use keyest_proto::wire::{unix_ns, CmdVel, JointTargets};
-use keyest_proto::{keys, NUM_JOINTS};
 use keyest_sim::config::SimConfig;
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
@@ -251,7 +249,9 @@ pub fn run(cfg: AgentConfig, stop: &AtomicBool) -> Result<AgentReport> {
     run_with(cfg, sim, robot, session, stop)
 }
 
-/// Runs the loop on a given robot and session.
+/// Runs the loop on a given robot and session: set up (weights intake and validator,
+/// commands, status, telemetry), then tick — swap, read, decide, act, record — until `stop`
+/// or `seconds`, and leave the robot damping.
 pub fn run_with(
     cfg: AgentConfig,
     sim: SimConfig,
@@ -259,7 +259,6 @@ pub fn run_with(
     session: zenoh::Session,
     stop: &AtomicBool,
 ) -> Result<AgentReport> {
-    let z = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
     // What this robot drives a policy with: the config's constants at the agent's own rate.
     let mut control = sim.control_constants();
     control.policy_hz = cfg.rate_hz as f32;
@@ -276,102 +275,13 @@ pub fn run_with(
         refused_by: Mutex::new(BTreeMap::new()),
         cmd_refused: AtomicU64::new(0),
     });
-
-    // Weights: the subscriber only queues bytes; the validator thread does the work.
-    let ready: Arc<Mutex<Option<Ready>>> = Arc::new(Mutex::new(None));
-    // The payload travels as Zenoh's own buffer: the one contiguous copy happens on the
-    // validator thread, not in Zenoh's callback.
-    let (tx, rx) = mpsc::sync_channel::<zenoh::bytes::ZBytes>(4);
-    let tx_sub = tx.clone();
-    let _weights_sub = session
-        .declare_subscriber(keys::weights(&cfg.run))
-        .callback(move |s| {
-            let _ = tx_sub.try_send(s.payload().clone());
-        })
-        .wait()
-        .map_err(z)?;
-    let trusted = TrustedKeys::load(&cfg.trusted_keys)?;
-    if !trusted.enforced() {
-        tracing::warn!(
-            "robot agent {}: no trusted_keys: weights are not authenticated (any peer can supply them)",
-            cfg.robot_id
-        );
-    }
-    let validator_done = Arc::new(AtomicBool::new(false));
-    // Replaced policies are freed here too, not on the loop's thread (megabytes to unmap).
-    let (retire, retired) = mpsc::channel::<SingleStepActor>();
-    let validator = {
-        let (ready, shared, done) = (ready.clone(), shared.clone(), validator_done.clone());
-        let mut gate = WeightsGate::new(trusted, cfg.variant).expect_control(control.clone());
-        std::thread::spawn(move || {
-            while !done.load(Ordering::Relaxed) {
-                while retired.try_recv().is_ok() {}
-                let Ok(bytes) = rx.recv_timeout(Duration::from_millis(20)) else {
-                    continue;
-                };
-                let accepted = gate.accept(&bytes.to_bytes()).and_then(|a| {
-                    a.map(|(msg, w)| self::ready(&w, msg.published_unix_ns))
-                        .transpose()
-                        .map_err(Refusal::File)
-                });
-                match accepted {
-                    Ok(Some(r)) => *ready.lock().unwrap_or_else(|p| p.into_inner()) = Some(r),
-                    Ok(None) => {}
-                    Err(e) => {
-                        shared.refused.fetch_add(1, Ordering::Relaxed);
-                        *shared
-                            .refused_by
-                            .lock()
-                            .unwrap_or_else(|p| p.into_inner())
-                            .entry(e.reason().to_string())
-                            .or_default() += 1;
-                        tracing::warn!("robot agent: weights refused: {e}");
-                    }
-                }
-            }
-        })
-    };
-    if let Some(p) = &cfg.weights_file {
-        let w = PolicyWeights::load(p, &candle_core::Device::Cpu, None)?;
-        keyest_policy::accept::check_control(&w, Some(&control)).map_err(|e| {
-            anyhow::anyhow!(
-                "{}: control constants differ from this robot's: {e}",
-                p.display()
-            )
-        })?;
-        let r = self::ready(&w, unix_ns()).map_err(anyhow::Error::msg)?;
-        *ready.lock().unwrap_or_else(|p| p.into_inner()) = Some(r);
-    } else if let Ok(replies) = session
-        .get(keys::weights_latest(&cfg.run))
-        .timeout(Duration::from_secs(2))
-        .wait()
-    {
-        // A late joiner takes the learner's cached newest weights.
-        while let Ok(r) = replies.recv() {
-            if let Ok(s) = r.result() {
-                let _ = tx.try_send(s.payload().clone());
-            }
-        }
-    }
-
-    // Velocity commands.
+    let intake = WeightsIntake::start(&cfg, &session, control, &shared)?;
     let cmd = Arc::new(Mutex::new(CmdVel {
         lin_vel_x_m_s: 0.0,
         lin_vel_y_m_s: 0.0,
         yaw_rate_rad_s: 0.0,
     }));
-    let (cmd_cb, shared_cb) = (cmd.clone(), shared.clone());
-    let _cmd_sub = session
-        .declare_subscriber(keys::robot(&cfg.robot_id, "cmd_vel"))
-        .callback(move |s| match CmdVel::decode(&s.payload().to_bytes()) {
-            Ok(c) => *cmd_cb.lock().unwrap_or_else(|p| p.into_inner()) = c,
-            Err(e) => {
-                shared_cb.cmd_refused.fetch_add(1, Ordering::Relaxed);
-                tracing::warn!("robot agent: cmd_vel refused: {e}");
-            }
-        })
-        .wait()
-        .map_err(z)?;
+    let _cmd_sub = declare_commands(&session, &cfg.robot_id, &cmd, &shared)?;
     let shared_q = shared.clone();
     let _status_q = session
         .declare_queryable(keys::robot(&cfg.robot_id, "status"))
@@ -380,35 +290,18 @@ pub fn run_with(
             let _ = q.reply(q.key_expr().clone(), body).wait();
         })
         .wait()
-        .map_err(z)?;
+        .map_err(zenoh_error)?;
     let telemetry = session
         .declare_publisher(keys::robot(&cfg.robot_id, "telemetry"))
         .wait()
-        .map_err(z)?;
+        .map_err(zenoh_error)?;
     let _token = session
         .liveliness()
         .declare_token(keys::status(&cfg.run, "robot", &cfg.robot_id))
         .wait()
-        .map_err(z)?;
-    let mut recorder = match &cfg.record {
-        Some(p) => Some(keyest_sim::record::JsonMcap::create(
-            p,
-            &[(
-                "/telemetry",
-                "keyest.RobotTelemetry",
-                keyest_sim::record::OBJECT_SCHEMA_JSON,
-            )],
-        )?),
-        None => None,
-    };
-
-    // Control constants: the training run's.
-    let c = &sim.control;
-    let default_rad: [f32; NUM_JOINTS] = std::array::from_fn(|k| c.default_angle_rad[k % 6]);
-    let scale: [f32; NUM_JOINTS] = std::array::from_fn(|k| c.action_scale[k % 6]);
-    let clip = c.action_clip;
-    let gait_hz = 0.5 * (sim.gait.frequency_hz[0] + sim.gait.frequency_hz[1]);
-    let swing_ratio = 0.5 * (sim.gait.swing_ratio[0] + sim.gait.swing_ratio[1]);
+        .map_err(zenoh_error)?;
+    let mut recorder = Recorder::new(&cfg)?;
+    let mut controller = Controller::new(&sim, cfg.rate_hz);
     let dt = 1.0 / cfg.rate_hz;
     let period = Duration::from_secs_f64(dt);
 
@@ -421,13 +314,6 @@ pub fn run_with(
             ),
         }
     }
-    let mut record_errors = 0u64;
-    let mut record_warn = keyest_net::RateLimitedLog::new(Duration::from_secs(5));
-    let mut policy: Option<SingleStepActor> = None;
-    let mut nan_latched = false;
-    let mut prev_action = [0.0f32; NUM_JOINTS];
-    let mut history: Option<Histories> = None;
-    let mut gait_phase = 0.0f32;
     let mut mode = ("damping", "no weights yet".to_string());
     let start = Instant::now();
     let mut k: u64 = 0;
@@ -438,156 +324,50 @@ pub fn run_with(
         sleep_until(deadline);
         let woke = Instant::now();
         let jitter_us = (woke - deadline).as_secs_f64() * 1e6;
-
-        // Swap in validated weights between ticks.
-        let mut swap_us = None;
-        let swap_started = Instant::now();
-        if let Ok(mut slot) = ready.try_lock() {
-            if let Some(r) = slot.take() {
-                swap_us = Some(unix_ns().saturating_sub(r.published_unix_ns) as f64 / 1e3);
-                let v = r.actor.policy_version;
-                if let Some(old) = policy.replace(r.actor) {
-                    let _ = retire.send(old);
-                }
-                nan_latched = false;
-                let in_loop_us = swap_started.elapsed().as_secs_f64() * 1e6;
-                let mut rep = shared.report.lock().unwrap_or_else(|p| p.into_inner());
-                rep.policy_version = Some(v);
-                rep.weights_swapped += 1;
-                rep.swap_in_loop_max_us = rep.swap_in_loop_max_us.max(in_loop_us);
-            }
-        }
-
+        let swap_us = intake.swap_into(&mut controller, &shared);
         let state = robot.read_state();
         let command = *cmd.lock().unwrap_or_else(|p| p.into_inner());
-        let mut infer_us = None;
-        let (targets, damping, reason) = match (&state, &mut policy) {
-            (Err(e), _) => (None, true, format!("state: {e}")),
-            (Ok(_), None) => (None, true, "no weights yet".to_string()),
-            (Ok(_), Some(_)) if nan_latched => (None, true, "non-finite action".to_string()),
-            (Ok(s), Some(p)) => {
-                let prop = Proprioception {
-                    projected_gravity: s.projected_gravity,
-                    base_ang_vel_rad_s: s.base_ang_vel_rad_s,
-                    joint_pos_offset_rad: std::array::from_fn(|j| {
-                        s.joint_pos_rad[j] - default_rad[j]
-                    }),
-                    joint_vel_rad_s: s.joint_vel_rad_s,
-                    prev_action,
-                };
-                let signal = CommandSignal {
-                    gait_phase,
-                    gait_frequency_hz: gait_hz,
-                    swing_ratio,
-                    lin_vel_x_m_s: command.lin_vel_x_m_s,
-                    lin_vel_y_m_s: command.lin_vel_y_m_s,
-                    yaw_rate_rad_s: command.yaw_rate_rad_s,
-                };
-                let frame = actor_frame(&observation(&prop), &command_block(&signal));
-                match &mut history {
-                    Some(h) => h.push(&frame, &[false]),
-                    None => history = Some(Histories::filled(&frame)),
-                }
-                let t0 = Instant::now();
-                let hist = history.as_ref().map(|h| h.as_slice()).unwrap_or(&[]);
-                let action = p.act(hist);
-                infer_us = Some(t0.elapsed().as_secs_f64() * 1e6);
-                match action {
-                    Ok(a) if a.iter().all(|x| x.is_finite()) => {
-                        let a: [f32; NUM_JOINTS] = std::array::from_fn(|j| a[j].clamp(-clip, clip));
-                        prev_action = a;
-                        let t: [f32; NUM_JOINTS] =
-                            std::array::from_fn(|j| default_rad[j] + scale[j] * a[j]);
-                        (Some(t), false, String::new())
-                    }
-                    Ok(_) => {
-                        nan_latched = true;
-                        (None, true, "non-finite action".to_string())
-                    }
-                    Err(e) => (None, true, format!("inference failed: {e}")),
-                }
-            }
-        };
-        if damping {
-            // A restart from damping begins a fresh history and action memory.
-            history = None;
-            prev_action = [0.0; NUM_JOINTS];
-        }
-        let hold = match &state {
-            Ok(s) => s.joint_pos_rad,
-            Err(_) => default_rad,
-        };
-        let targets_rad = targets.unwrap_or(hold);
+        let d = controller.decide(&state, &command);
         let msg = JointTargets {
             sequence: k,
             stamp_s: woke.duration_since(start).as_secs_f64(),
-            joint_pos_target_rad: targets_rad,
-            damping,
-            policy_version: policy.as_ref().map(|p| p.policy_version).unwrap_or(0),
+            joint_pos_target_rad: d.joint_pos_target_rad,
+            damping: d.damping,
+            policy_version: controller.policy_version(),
         };
         if let Err(e) = robot.send(&msg) {
             tracing::warn!("robot agent: send failed: {e}");
         }
-        gait_phase = (gait_phase + gait_hz * dt as f32).rem_euclid(1.0);
-        let new_mode = if damping { "damping" } else { "policy" };
-        if new_mode != mode.0 || (damping && reason != mode.1) {
-            tracing::info!(
-                "robot agent {}: mode {new_mode}{}",
-                cfg.robot_id,
-                if damping {
-                    format!(" ({reason})")
-                } else {
-                    String::new()
-                }
-            );
-            mode = (new_mode, reason.clone());
+        let new_mode = if d.damping { "damping" } else { "policy" };
+        if new_mode != mode.0 || (d.damping && d.reason != mode.1) {
+            let why = if d.damping {
+                format!(" ({})", d.reason)
+            } else {
+                String::new()
+            };
+            tracing::info!("robot agent {}: mode {new_mode}{why}", cfg.robot_id);
+            mode = (new_mode, d.reason.clone());
         }
         let tele = serde_json::json!({
             "t_s": msg.stamp_s,
             "mode": new_mode,
-            "reason": reason,
+            "reason": d.reason,
             "policy_version": msg.policy_version,
-            "joint_target_rad": targets_rad,
+            "joint_target_rad": msg.joint_pos_target_rad,
             "joint_pos_rad": state.as_ref().ok().map(|s| s.joint_pos_rad),
             "cmd_vel": [command.lin_vel_x_m_s, command.lin_vel_y_m_s, command.yaw_rate_rad_s],
-            "inference_us": infer_us,
+            "inference_us": d.inference_us,
         });
         let _ = telemetry.put(tele.to_string()).wait();
-        if let Some(r) = &mut recorder {
-            if let Err(e) = r.write("/telemetry", unix_ns(), &tele) {
-                record_errors += 1;
-                record_warn.warn(|| format!("robot agent: telemetry record failed: {e}"));
-            }
-        }
-        let tick_us = woke.elapsed().as_secs_f64() * 1e6;
-        {
-            let mut t = shared.timing.lock().unwrap_or_else(|p| p.into_inner());
-            push_bounded(&mut t.jitter_us, jitter_us as f32);
-            push_bounded(&mut t.tick_us, tick_us as f32);
-            if let Some(i) = infer_us {
-                push_bounded(&mut t.inference_us, i as f32);
-            }
-            if let Some(s) = swap_us {
-                push_bounded(&mut t.swap_us, s as f32);
-            }
-        }
-        {
-            let mut rep = shared.report.lock().unwrap_or_else(|p| p.into_inner());
-            rep.ticks += 1;
-            rep.states_refused = robot.states_refused();
-            rep.record_errors = record_errors;
-            rep.mode = new_mode.into();
-            rep.mode_reason = reason;
-            if damping {
-                rep.damping_ticks += 1;
-            }
-            if Instant::now() > deadline + period {
-                rep.deadline_misses += 1;
-                if swap_us.is_some() {
-                    rep.swap_deadline_misses += 1;
-                }
-            }
-        }
+        recorder.write(&tele);
+        let tick = TickTimes {
+            jitter_us,
+            tick_us: woke.elapsed().as_secs_f64() * 1e6,
+            inference_us: d.inference_us,
+            swap_us,
+            missed: Instant::now() > deadline + period,
+        };
+        shared.count_tick(&tick, &d, robot.states_refused(), recorder.errors);
         k += 1;
         // After an overrun, skip the deadlines already past instead of bursting to catch up.
         let due = (start.elapsed().as_secs_f64() / dt).floor() as u64;
@@ -597,16 +377,16 @@ pub fn run_with(
     }
     // Stopped (a signal, `seconds`, or the caller): the robot is left in damping, never at the
     // policy's last target.
-    let hold = robot
-        .read_state()
-        .map(|s| s.joint_pos_rad)
-        .unwrap_or(default_rad);
+    let hold = match robot.read_state() {
+        Ok(s) => s.joint_pos_rad,
+        Err(_) => std::array::from_fn(|j| sim.control.default_angle_rad[j % 6]),
+    };
     let last = JointTargets {
         sequence: k,
         stamp_s: start.elapsed().as_secs_f64(),
         joint_pos_target_rad: hold,
         damping: true,
-        policy_version: policy.as_ref().map(|p| p.policy_version).unwrap_or(0),
+        policy_version: controller.policy_version(),
     };
     let final_damping = match robot.send(&last) {
         Ok(()) => true,
@@ -620,12 +400,244 @@ pub fn run_with(
         .lock()
         .unwrap_or_else(|p| p.into_inner())
         .final_damping = final_damping;
-    validator_done.store(true, Ordering::Relaxed);
-    let _ = validator.join();
-    if let Some(r) = recorder {
-        if let Err(e) = r.finish() {
-            tracing::warn!("robot agent: the telemetry recording could not be finished: {e}");
+    intake.stop();
+    recorder.finish();
+    Ok(shared.snapshot())
+}
+
+fn zenoh_error(e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!("zenoh: {e}")
+}
+
+/// One tick's timings.
+struct TickTimes {
+    jitter_us: f64,
+    tick_us: f64,
+    inference_us: Option<f64>,
+    swap_us: Option<f64>,
+    missed: bool,
+}
+
+impl Shared {
+    /// One tick into the timing windows and the report.
+    fn count_tick(&self, t: &TickTimes, d: &Decision, states_refused: u64, record_errors: u64) {
+        {
+            let mut w = self.timing.lock().unwrap_or_else(|p| p.into_inner());
+            push_bounded(&mut w.jitter_us, t.jitter_us as f32);
+            push_bounded(&mut w.tick_us, t.tick_us as f32);
+            if let Some(i) = t.inference_us {
+                push_bounded(&mut w.inference_us, i as f32);
+            }
+            if let Some(s) = t.swap_us {
+                push_bounded(&mut w.swap_us, s as f32);
+            }
+        }
+        let mut rep = self.report.lock().unwrap_or_else(|p| p.into_inner());
+        rep.ticks += 1;
+        rep.states_refused = states_refused;
+        rep.record_errors = record_errors;
+        rep.mode = if d.damping { "damping" } else { "policy" }.into();
+        rep.mode_reason = d.reason.clone();
+        if d.damping {
+            rep.damping_ticks += 1;
+        }
+        if t.missed {
+            rep.deadline_misses += 1;
+            if t.swap_us.is_some() {
+                rep.swap_deadline_misses += 1;
+            }
         }
     }
-    Ok(shared.snapshot())
+}
+
+/// Weights in: the subscriber only queues Zenoh's buffers; a validator thread decodes,
+/// checks (signature, replay, hash, file, variant, control constants) and builds the
+/// single-step actor; the loop swaps a ready one in between ticks by moving one pointer.
+struct WeightsIntake {
+    ready: Arc<Mutex<Option<Ready>>>,
+    /// Replaced policies are freed on the validator thread too (megabytes to unmap).
+    retire: mpsc::Sender<SingleStepActor>,
+    done: Arc<AtomicBool>,
+    validator: std::thread::JoinHandle<()>,
+    _sub: zenoh::pubsub::Subscriber<()>,
+}
+
+impl WeightsIntake {
+    fn start(
+        cfg: &AgentConfig,
+        session: &zenoh::Session,
+        control: keyest_proto::control::ControlConstants,
+        shared: &Arc<Shared>,
+    ) -> Result<Self> {
+        let ready: Arc<Mutex<Option<Ready>>> = Arc::new(Mutex::new(None));
+        let (tx, rx) = mpsc::sync_channel::<zenoh::bytes::ZBytes>(4);
+        let tx_sub = tx.clone();
+        let sub = session
+            .declare_subscriber(keys::weights(&cfg.run))
+            .callback(move |s| {
+                let _ = tx_sub.try_send(s.payload().clone());
+            })
+            .wait()
+            .map_err(zenoh_error)?;
+        let trusted = TrustedKeys::load(&cfg.trusted_keys)?;
+        if !trusted.enforced() {
+            tracing::warn!(
+                "robot agent {}: no trusted_keys: weights are not authenticated (any peer can supply them)",
+                cfg.robot_id
+            );
+        }
+        let done = Arc::new(AtomicBool::new(false));
+        let (retire, retired) = mpsc::channel::<SingleStepActor>();
+        let validator = {
+            let (ready, shared, done) = (ready.clone(), shared.clone(), done.clone());
+            let mut gate = WeightsGate::new(trusted, cfg.variant).expect_control(control.clone());
+            std::thread::spawn(move || {
+                while !done.load(Ordering::Relaxed) {
+                    while retired.try_recv().is_ok() {}
+                    let Ok(bytes) = rx.recv_timeout(Duration::from_millis(20)) else {
+                        continue;
+                    };
+                    let accepted = gate.accept(&bytes.to_bytes()).and_then(|a| {
+                        a.map(|(msg, w)| self::ready(&w, msg.published_unix_ns))
+                            .transpose()
+                            .map_err(Refusal::File)
+                    });
+                    match accepted {
+                        Ok(Some(r)) => *ready.lock().unwrap_or_else(|p| p.into_inner()) = Some(r),
+                        Ok(None) => {}
+                        Err(e) => {
+                            shared.refused.fetch_add(1, Ordering::Relaxed);
+                            *shared
+                                .refused_by
+                                .lock()
+                                .unwrap_or_else(|p| p.into_inner())
+                                .entry(e.reason().to_string())
+                                .or_default() += 1;
+                            tracing::warn!("robot agent: weights refused: {e}");
+                        }
+                    }
+                }
+            })
+        };
+        if let Some(p) = &cfg.weights_file {
+            let w = PolicyWeights::load(p, &candle_core::Device::Cpu, None)?;
+            keyest_policy::accept::check_control(&w, Some(&control)).map_err(|e| {
+                anyhow::anyhow!(
+                    "{}: control constants differ from this robot's: {e}",
+                    p.display()
+                )
+            })?;
+            let r = self::ready(&w, unix_ns()).map_err(anyhow::Error::msg)?;
+            *ready.lock().unwrap_or_else(|p| p.into_inner()) = Some(r);
+        } else if let Ok(replies) = session
+            .get(keys::weights_latest(&cfg.run))
+            .timeout(Duration::from_secs(2))
+            .wait()
+        {
+            // A late joiner takes the learner's cached newest weights.
+            while let Ok(r) = replies.recv() {
+                if let Ok(s) = r.result() {
+                    let _ = tx.try_send(s.payload().clone());
+                }
+            }
+        }
+        Ok(Self {
+            ready,
+            retire,
+            done,
+            validator,
+            _sub: sub,
+        })
+    }
+
+    /// Swaps validated weights in, if any are ready (never waits for the validator): the
+    /// latency from publication in µs when it did.
+    fn swap_into(&self, controller: &mut Controller, shared: &Shared) -> Option<f64> {
+        let swap_started = Instant::now();
+        let r = self.ready.try_lock().ok()?.take()?;
+        let latency_us = unix_ns().saturating_sub(r.published_unix_ns) as f64 / 1e3;
+        let v = r.actor.policy_version;
+        if let Some(old) = controller.swap_in(r.actor) {
+            let _ = self.retire.send(old);
+        }
+        let in_loop_us = swap_started.elapsed().as_secs_f64() * 1e6;
+        let mut rep = shared.report.lock().unwrap_or_else(|p| p.into_inner());
+        rep.policy_version = Some(v);
+        rep.weights_swapped += 1;
+        rep.swap_in_loop_max_us = rep.swap_in_loop_max_us.max(in_loop_us);
+        Some(latency_us)
+    }
+
+    fn stop(self) {
+        self.done.store(true, Ordering::Relaxed);
+        let _ = self.validator.join();
+    }
+}
+
+/// Velocity commands: a malformed one is counted and the last good one stays.
+fn declare_commands(
+    session: &zenoh::Session,
+    robot_id: &str,
+    cmd: &Arc<Mutex<CmdVel>>,
+    shared: &Arc<Shared>,
+) -> Result<zenoh::pubsub::Subscriber<()>> {
+    let (cmd_cb, shared_cb) = (cmd.clone(), shared.clone());
+    session
+        .declare_subscriber(keys::robot(robot_id, "cmd_vel"))
+        .callback(move |s| match CmdVel::decode(&s.payload().to_bytes()) {
+            Ok(c) => *cmd_cb.lock().unwrap_or_else(|p| p.into_inner()) = c,
+            Err(e) => {
+                shared_cb.cmd_refused.fetch_add(1, Ordering::Relaxed);
+                tracing::warn!("robot agent: cmd_vel refused: {e}");
+            }
+        })
+        .wait()
+        .map_err(zenoh_error)
+}
+
+/// The telemetry MCAP (when `record` is set): a failed write is counted and logged at most
+/// every 5 s, never stops the loop.
+struct Recorder {
+    mcap: Option<keyest_sim::record::JsonMcap>,
+    errors: u64,
+    warn: keyest_net::RateLimitedLog,
+}
+
+impl Recorder {
+    fn new(cfg: &AgentConfig) -> Result<Self> {
+        let mcap = match &cfg.record {
+            Some(p) => Some(keyest_sim::record::JsonMcap::create(
+                p,
+                &[(
+                    "/telemetry",
+                    "keyest.RobotTelemetry",
+                    keyest_sim::record::OBJECT_SCHEMA_JSON,
+                )],
+            )?),
+            None => None,
+        };
+        Ok(Self {
+            mcap,
+            errors: 0,
+            warn: keyest_net::RateLimitedLog::new(Duration::from_secs(5)),
+        })
+    }
+
+    fn write(&mut self, tele: &serde_json::Value) {
+        if let Some(r) = &mut self.mcap {
+            if let Err(e) = r.write("/telemetry", unix_ns(), tele) {
+                self.errors += 1;
+                self.warn
+                    .warn(|| format!("robot agent: telemetry record failed: {e}"));
+            }
+        }
+    }
+
+    fn finish(self) {
+        if let Some(r) = self.mcap {
+            if let Err(e) = r.finish() {
+                tracing::warn!("robot agent: the telemetry recording could not be finished: {e}");
+            }
+        }
+    }
 }

@@ -1,5 +1,7 @@
 //! keyest-robot-agent: runs a trained policy on a robot at 100 Hz.
 //!
+//! Each tick is five steps (`agent.rs`): swap in validated weights, read the state, decide
+//! ([`controller`], no I/O: tested alone), act (send targets), record (telemetry, timing).
 //! The loop keeps absolute deadlines (`start + k·10 ms`; sleep, then spin the last 300 µs):
 //! read the state, build the actor frame with `keyest_proto::observe` (the simulator's own
 //! builder), push it into the 50-frame history, run encoder and backbone, send targets
@@ -14,6 +16,7 @@
 //! (`keyest-policy`), the physics (`keyest-sim`) or the messages (`keyest-proto`).
 
 mod agent;
+pub mod controller;
 pub mod interface;
 pub mod stats;
 

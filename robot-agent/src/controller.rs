@@ -1,0 +1,249 @@
+//! One tick's decision without I/O: a measured state and a velocity command in, joint targets
+//! (or damping, with the reason) out. The loop in `agent.rs` does the reading, sending and
+//! recording around it; this part is what must be right on a robot, so it is tested alone.
+//!
+//! Damping targets are the measured joint positions: the PD then only resists motion
+//! (τ = −Kd·q̇). A non-finite action latches damping until new weights arrive; leaving damping
+//! starts a fresh history and action memory, as an episode start does in training.
+
+use keyest_policy::{Histories, SingleStepActor};
+use keyest_proto::observe::{
+    actor_frame, command_block, observation, CommandSignal, Proprioception,
+};
+use keyest_proto::wire::{CmdVel, RobotState};
+use keyest_proto::NUM_JOINTS;
+use keyest_sim::config::SimConfig;
+use std::fmt::Display;
+use std::time::Instant;
+
+/// What the controller decided for one tick.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Decision {
+    pub joint_pos_target_rad: [f32; NUM_JOINTS],
+    pub damping: bool,
+    /// Why the tick damps ("" while the policy drives).
+    pub reason: String,
+    /// Time in the policy's forward pass, µs (None when it did not run).
+    pub inference_us: Option<f64>,
+}
+
+/// The policy with the state it carries between ticks, and the training run's constants.
+pub struct Controller {
+    policy: Option<SingleStepActor>,
+    history: Option<Histories>,
+    prev_action: [f32; NUM_JOINTS],
+    gait_phase: f32,
+    nan_latched: bool,
+    default_rad: [f32; NUM_JOINTS],
+    action_scale: [f32; NUM_JOINTS],
+    action_clip: f32,
+    gait_hz: f32,
+    swing_ratio: f32,
+    dt_s: f32,
+}
+
+impl Controller {
+    /// Constants from the simulator config the policy was trained with, ticking at `rate_hz`.
+    pub fn new(sim: &SimConfig, rate_hz: f64) -> Self {
+        let c = &sim.control;
+        Self {
+            policy: None,
+            history: None,
+            prev_action: [0.0; NUM_JOINTS],
+            gait_phase: 0.0,
+            nan_latched: false,
+            default_rad: std::array::from_fn(|k| c.default_angle_rad[k % 6]),
+            action_scale: std::array::from_fn(|k| c.action_scale[k % 6]),
+            action_clip: c.action_clip,
+            gait_hz: 0.5 * (sim.gait.frequency_hz[0] + sim.gait.frequency_hz[1]),
+            swing_ratio: 0.5 * (sim.gait.swing_ratio[0] + sim.gait.swing_ratio[1]),
+            dt_s: (1.0 / rate_hz) as f32,
+        }
+    }
+
+    /// Puts `actor` in charge from the next tick; returns the one it replaces (the caller
+    /// frees it off the loop's thread). New weights clear a non-finite latch.
+    pub fn swap_in(&mut self, actor: SingleStepActor) -> Option<SingleStepActor> {
+        self.nan_latched = false;
+        self.policy.replace(actor)
+    }
+
+    /// The version driving (0 before any weights).
+    pub fn policy_version(&self) -> u64 {
+        self.policy.as_ref().map(|p| p.policy_version).unwrap_or(0)
+    }
+
+    /// The tick's targets from the state (or the reason it could not be read) and command.
+    pub fn decide<E: Display>(
+        &mut self,
+        state: &Result<RobotState, E>,
+        command: &CmdVel,
+    ) -> Decision {
+        let hold = match state {
+            Ok(s) => s.joint_pos_rad,
+            Err(_) => self.default_rad,
+        };
+        let outcome = match (state, self.policy.is_some()) {
+            (Err(e), _) => Err(format!("state: {e}")),
+            (Ok(_), false) => Err("no weights yet".to_string()),
+            (Ok(_), true) if self.nan_latched => Err("non-finite action".to_string()),
+            (Ok(s), true) => self.infer(s, command),
+        };
+        let d = match outcome {
+            Ok((targets, us)) => Decision {
+                joint_pos_target_rad: targets,
+                damping: false,
+                reason: String::new(),
+                inference_us: Some(us),
+            },
+            Err(reason) => {
+                self.history = None;
+                self.prev_action = [0.0; NUM_JOINTS];
+                Decision {
+                    joint_pos_target_rad: hold,
+                    damping: true,
+                    reason,
+                    inference_us: None,
+                }
+            }
+        };
+        self.gait_phase = (self.gait_phase + self.gait_hz * self.dt_s).rem_euclid(1.0);
+        d
+    }
+
+    /// The actor frame into the history, the policy's action, targets `default + scale·a`.
+    fn infer(
+        &mut self,
+        s: &RobotState,
+        command: &CmdVel,
+    ) -> Result<([f32; NUM_JOINTS], f64), String> {
+        let prop = Proprioception {
+            projected_gravity: s.projected_gravity,
+            base_ang_vel_rad_s: s.base_ang_vel_rad_s,
+            joint_pos_offset_rad: std::array::from_fn(|j| s.joint_pos_rad[j] - self.default_rad[j]),
+            joint_vel_rad_s: s.joint_vel_rad_s,
+            prev_action: self.prev_action,
+        };
+        let signal = CommandSignal {
+            gait_phase: self.gait_phase,
+            gait_frequency_hz: self.gait_hz,
+            swing_ratio: self.swing_ratio,
+            lin_vel_x_m_s: command.lin_vel_x_m_s,
+            lin_vel_y_m_s: command.lin_vel_y_m_s,
+            yaw_rate_rad_s: command.yaw_rate_rad_s,
+        };
+        let frame = actor_frame(&observation(&prop), &command_block(&signal));
+        let history = match &mut self.history {
+            Some(h) => {
+                h.push(&frame, &[false]);
+                h
+            }
+            None => self.history.insert(Histories::filled(&frame)),
+        };
+        let policy = self.policy.as_mut().ok_or("no weights yet")?;
+        let t0 = Instant::now();
+        let action = policy
+            .act(history.as_slice())
+            .map_err(|e| format!("inference failed: {e}"))?;
+        let us = t0.elapsed().as_secs_f64() * 1e6;
+        if !action.iter().all(|x| x.is_finite()) {
+            self.nan_latched = true;
+            return Err("non-finite action".to_string());
+        }
+        let clip = self.action_clip;
+        let a: [f32; NUM_JOINTS] = std::array::from_fn(|j| action[j].clamp(-clip, clip));
+        self.prev_action = a;
+        let targets = std::array::from_fn(|j| self.default_rad[j] + self.action_scale[j] * a[j]);
+        Ok((targets, us))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+    use keyest_policy::{ActorCritic, NetworkConfig, PolicyWeights, RunningNorm, Variant};
+    use keyest_proto::{frame, privileged};
+
+    fn actor() -> SingleStepActor {
+        let w = PolicyWeights {
+            model: ActorCritic::new(Variant::Key2, NetworkConfig::cpu(), 1, &Device::Cpu).unwrap(),
+            frame_norm: RunningNorm::new(frame::DIM),
+            privileged_norm: RunningNorm::new(privileged::DIM),
+            policy_version: 7,
+            control: None,
+        };
+        SingleStepActor::new(&w).unwrap()
+    }
+
+    fn standing(c: &Controller) -> RobotState {
+        RobotState {
+            sequence: 0,
+            stamp_s: 0.0,
+            base_ang_vel_rad_s: [0.0; 3],
+            projected_gravity: [0.0, 0.0, -1.0],
+            joint_pos_rad: c.default_rad,
+            joint_vel_rad_s: [0.0; NUM_JOINTS],
+        }
+    }
+
+    const STILL: CmdVel = CmdVel {
+        lin_vel_x_m_s: 0.0,
+        lin_vel_y_m_s: 0.0,
+        yaw_rate_rad_s: 0.0,
+    };
+
+    #[test]
+    fn damps_without_weights_and_on_a_lost_state_holding_the_measured_pose() {
+        let mut c = Controller::new(&SimConfig::default(), 100.0);
+        let mut s = standing(&c);
+        s.joint_pos_rad[3] += 0.2;
+        let d = c.decide::<String>(&Ok(s.clone()), &STILL);
+        assert!(d.damping);
+        assert_eq!(d.reason, "no weights yet");
+        assert_eq!(d.joint_pos_target_rad, s.joint_pos_rad);
+        c.swap_in(actor());
+        let d = c.decide::<String>(&Err("stale for 80 ms".into()), &STILL);
+        assert!(d.damping && d.reason.contains("stale"), "{d:?}");
+        assert_eq!(d.joint_pos_target_rad, c.default_rad);
+    }
+
+    #[test]
+    fn drives_with_weights_within_the_action_clip() {
+        let mut c = Controller::new(&SimConfig::default(), 100.0);
+        assert!(c.swap_in(actor()).is_none());
+        assert_eq!(c.policy_version(), 7);
+        let s = standing(&c);
+        for _ in 0..3 {
+            let d = c.decide::<String>(&Ok(s.clone()), &STILL);
+            assert!(!d.damping, "{d:?}");
+            assert!(d.inference_us.is_some());
+            for j in 0..NUM_JOINTS {
+                let off = (d.joint_pos_target_rad[j] - c.default_rad[j]).abs();
+                assert!(
+                    off <= c.action_scale[j] * c.action_clip + 1e-6,
+                    "joint {j}: {off}"
+                );
+            }
+        }
+        assert!(
+            c.swap_in(actor()).is_some(),
+            "the replaced actor comes back"
+        );
+    }
+
+    #[test]
+    fn a_non_finite_action_latches_damping_until_new_weights() {
+        let mut c = Controller::new(&SimConfig::default(), 100.0);
+        c.swap_in(actor());
+        let mut bad = standing(&c);
+        bad.joint_vel_rad_s[0] = f32::NAN;
+        let d = c.decide::<String>(&Ok(bad), &STILL);
+        assert!(d.damping && d.reason == "non-finite action", "{d:?}");
+        // A good state does not clear it; new weights do.
+        let good = standing(&c);
+        assert!(c.decide::<String>(&Ok(good.clone()), &STILL).damping);
+        c.swap_in(actor());
+        assert!(!c.decide::<String>(&Ok(good), &STILL).damping);
+    }
+}
