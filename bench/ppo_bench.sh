@@ -13,11 +13,12 @@ bench-venv/bin/python - "$out" <<'PY'
 import json, sys
 rows = [json.loads(l) for l in open(sys.argv[1]) if l.startswith("{")]
 jax = {r["preset"]: r for r in rows if r["engine"] == "jax"}
-print("\n| preset | parameters | mini-batch | keyest samples/s | JAX samples/s | keyest / JAX |")
-print("|---|---|---|---|---|---|")
+print("\n| preset | parameters | mini-batch | keyest gradients | keyest samples/s | JAX samples/s | keyest / JAX |")
+print("|---|---|---|---|---|---|---|")
 for r in rows:
-    if r["engine"] != "keyest-candle":
+    if not r["engine"].startswith("keyest"):
         continue
     j = jax[r["preset"]]
-    print(f"| {r['preset']} ({r['device']}) | {r['parameters']:,} | {r['batch']} | {r['samples_per_s']:,} | {j['samples_per_s']:,} | {r['samples_per_s']/j['samples_per_s']:.2f}× |")
+    way = r["engine"].removeprefix("keyest-")
+    print(f"| {r['preset']} ({r['device']}) | {r['parameters']:,} | {r['batch']} | {way} | {r['samples_per_s']:,} | {j['samples_per_s']:,} | {r['samples_per_s']/j['samples_per_s']:.2f}× |")
 PY

@@ -16,6 +16,7 @@ use crate::optimizer::Segment;
 use keyest_policy::networks::{Mlp, HISTORY_DIM};
 use keyest_policy::{ActorCritic, Estimate};
 use keyest_proto::{frame, obs, privileged, NUM_JOINTS};
+use rayon::prelude::*;
 
 const LN_2PI: f32 = 1.837_877_1;
 
@@ -204,7 +205,7 @@ impl DenseMlp {
             );
             let bias = &p[l.bias..l.bias + l.out];
             let last = i + 1 == self.layers.len();
-            for row in y.chunks_exact_mut(l.out) {
+            for_rows(&mut y, l.out, |row| {
                 if last {
                     row.iter_mut().zip(bias).for_each(|(v, &bb)| *v += bb);
                 } else {
@@ -212,7 +213,7 @@ impl DenseMlp {
                         .zip(bias)
                         .for_each(|(v, &bb)| *v = elu(*v + bb));
                 }
-            }
+            });
             acts.push(y);
         }
         acts
@@ -265,14 +266,44 @@ impl DenseMlp {
                 false,
             );
             if i > 0 {
-                for (d, &h) in dx.iter_mut().zip(&acts[i - 1]) {
-                    *d *= if h > 0.0 { 1.0 } else { h + 1.0 };
-                }
+                let h = &acts[i - 1];
+                for_rows_with(&mut dx, h, l.inp, |d, h| {
+                    for (d, &h) in d.iter_mut().zip(h) {
+                        *d *= if h > 0.0 { 1.0 } else { h + 1.0 };
+                    }
+                });
             }
             dy = dx;
         }
         Some(dy)
     }
+}
+
+/// Below this many values an element-wise pass runs on the caller's thread (splitting costs
+/// more than it saves).
+const PAR_MIN_VALUES: usize = 1 << 16;
+
+/// `f` on every row of `x` (rows of `width`), split over the pool for large buffers.
+fn for_rows(x: &mut [f32], width: usize, f: impl Fn(&mut [f32]) + Sync) {
+    if x.len() < PAR_MIN_VALUES || width == 0 {
+        x.chunks_exact_mut(width.max(1)).for_each(f);
+        return;
+    }
+    let rows_per_task = (PAR_MIN_VALUES / 4 / width).max(1);
+    x.par_chunks_mut(rows_per_task * width)
+        .for_each(|c| c.chunks_exact_mut(width).for_each(&f));
+}
+
+/// `f` on matching blocks of `x` and `y` (same length), split over the pool for large ones.
+fn for_rows_with(x: &mut [f32], y: &[f32], width: usize, f: impl Fn(&mut [f32], &[f32]) + Sync) {
+    if x.len() < PAR_MIN_VALUES || width == 0 {
+        f(x, y);
+        return;
+    }
+    let block = (PAR_MIN_VALUES / 4 / width).max(1) * width;
+    x.par_chunks_mut(block)
+        .zip(y.par_chunks(block))
+        .for_each(|(a, b)| f(a, b));
 }
 
 /// ELU (α = 1) without a branch or a libm call, so a row of it vectorizes: `e^x − 1` below
