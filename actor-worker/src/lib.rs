@@ -69,6 +69,8 @@ pub fn run(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> 
         .install(|| work(cfg, stop))
 }
 
+/// The worker's loop: take new weights, follow the learner's presence, make sure weights are
+/// held, wait for the next version once this one's chunks are out, collect and publish.
 fn work(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> {
     cfg.validate().map_err(anyhow::Error::msg)?;
     let sim = cfg.sim_config()?;
@@ -77,86 +79,10 @@ fn work(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> {
     let env = VecEnv::new(shared, cfg.num_envs, cfg.seed)?;
     let mut collector = Collector::new(env, &cfg);
     let counters = Arc::new(WorkerCounters::default());
-
-    let session = keyest_net::open(&cfg.net)?;
-    let z = |e: zenoh::Error| anyhow::anyhow!("zenoh: {e}");
-    let status_key = keys::status(&cfg.run, "worker", &cfg.worker_id);
-    let _token = session
-        .liveliness()
-        .declare_token(&status_key)
-        .wait()
-        .map_err(z)?;
-    let trusted = TrustedKeys::load(&cfg.trusted_keys)?;
-    if !trusted.enforced() {
-        tracing::warn!(
-            "worker {}: no trusted_keys: weights are not authenticated (any peer can supply them)",
-            cfg.worker_id
-        );
-    }
-    let gate = Mutex::new(WeightsGate::new(trusted, None).expect_control(control));
-    let inbox = Arc::new(Mutex::new(Inbox::default()));
-    let warn = Arc::new(Mutex::new(RateLimitedLog::new(Duration::from_secs(5))));
-    let deliver = {
-        let inbox = inbox.clone();
-        let warn = warn.clone();
-        let counters = counters.clone();
-        let gate = Arc::new(gate);
-        move |bytes: &[u8]| match gate.lock().unwrap_or_else(|p| p.into_inner()).accept(bytes) {
-            Ok(Some((msg, w))) => {
-                inbox.lock().unwrap_or_else(|p| p.into_inner()).newest = Some((msg, w));
-            }
-            Ok(None) => {}
-            Err(e) => {
-                counters.weights_refused.fetch_add(1, Ordering::Relaxed);
-                *counters
-                    .weights_refused_by
-                    .lock()
-                    .unwrap_or_else(|p| p.into_inner())
-                    .entry(e.reason())
-                    .or_default() += 1;
-                warn.lock()
-                    .unwrap_or_else(|p| p.into_inner())
-                    .warn(|| format!("weights refused: {e}"));
-            }
-        }
-    };
-    let deliver_sub = deliver.clone();
-    let _weights_sub = session
-        .declare_subscriber(keys::weights(&cfg.run))
-        .callback(move |s| deliver_sub(&s.payload().to_bytes()))
-        .wait()
-        .map_err(z)?;
-    let traj_pub = session
-        .declare_publisher(keys::traj(&cfg.run, &cfg.worker_id))
-        .congestion_control(CongestionControl::Block)
-        .wait()
-        .map_err(z)?;
-    let status_pub = session.declare_publisher(&status_key).wait().map_err(z)?;
-    // Learner presence from its liveliness token; every appearance (a start or a restart)
-    // bumps the epoch, and a new epoch means: ask the cache for that learner's weights.
-    let learner_alive = Arc::new(AtomicBool::new(false));
-    let learner_epoch = Arc::new(AtomicU64::new(0));
-    let (alive_cb, epoch_cb) = (learner_alive.clone(), learner_epoch.clone());
-    let _learner_sub = session
-        .liveliness()
-        .declare_subscriber(keys::status_role(&cfg.run, "learner"))
-        .history(true)
-        .callback(move |s| match s.kind() {
-            zenoh::sample::SampleKind::Put => {
-                alive_cb.store(true, Ordering::SeqCst);
-                epoch_cb.fetch_add(1, Ordering::SeqCst);
-            }
-            zenoh::sample::SampleKind::Delete => alive_cb.store(false, Ordering::SeqCst),
-        })
-        .wait()
-        .map_err(z)?;
-
-    let mut held: Option<WeightsMessage> = None;
-    let mut last_query = None::<Instant>;
+    let links = Links::declare(&cfg, control, &counters)?;
+    let mut held = Held::default();
     let mut learner_seen = false;
-    let mut epoch_queried = 0u64;
-    let mut chunks_this_version = 0usize;
-    let mut version_since = Instant::now();
+    let mut last_query = None::<Instant>;
     tracing::info!(
         "worker {}: {} envs × {} steps per chunk, run {}",
         cfg.worker_id,
@@ -165,58 +91,29 @@ fn work(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> {
         cfg.run
     );
     while !stop.load(Ordering::Relaxed) {
-        if let Some((msg, w)) = inbox
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .newest
-            .take()
-        {
-            let same = held.as_ref().is_some_and(|h| {
-                h.learner_session == msg.learner_session && h.version == msg.version
-            });
-            if !same {
-                collector.set_policy(w, msg.learner_session);
-                counters.weights_swapped.fetch_add(1, Ordering::Relaxed);
-                held = Some(msg);
-                chunks_this_version = 0;
-                version_since = Instant::now();
-            }
-        }
-        let alive = learner_alive.load(Ordering::SeqCst);
+        held.take_new(&links.inbox, &mut collector, &counters);
+        let alive = links.learner_alive.load(Ordering::SeqCst);
         if alive != learner_seen {
-            tracing::info!(
-                "worker {}: learner {}",
-                cfg.worker_id,
-                if alive {
-                    "present"
-                } else {
-                    "absent; waiting, weights kept"
-                }
-            );
+            let what = if alive {
+                "present"
+            } else {
+                "absent; waiting, weights kept"
+            };
+            tracing::info!("worker {}: learner {what}", cfg.worker_id);
             learner_seen = alive;
         }
         if !alive {
             std::thread::sleep(Duration::from_millis(50));
             continue;
         }
-        let epoch = learner_epoch.load(Ordering::SeqCst);
-        let stale_epoch = epoch != epoch_queried;
-        if held.is_none() || stale_epoch {
+        let epoch = links.learner_epoch.load(Ordering::SeqCst);
+        if held.message.is_none() || epoch != held.epoch_queried {
             // A late joiner (or a worker that saw the learner restart) asks the learner's
             // cache, at most once a second.
-            if last_query.is_none_or(|t| t.elapsed() > Duration::from_secs(1)) {
+            if last_query.is_none_or(|t: Instant| t.elapsed() > Duration::from_secs(1)) {
                 last_query = Some(Instant::now());
-                if let Ok(replies) = session
-                    .get(keys::weights_latest(&cfg.run))
-                    .timeout(Duration::from_secs(5))
-                    .wait()
-                {
-                    while let Ok(r) = replies.recv() {
-                        if let Ok(s) = r.result() {
-                            deliver(&s.payload().to_bytes());
-                            epoch_queried = epoch;
-                        }
-                    }
+                if links.query_latest_weights(&cfg.run) {
+                    held.epoch_queried = epoch;
                 }
             } else {
                 std::thread::sleep(Duration::from_millis(50));
@@ -224,8 +121,8 @@ fn work(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> {
             continue;
         }
         if cfg.chunks_per_version > 0
-            && chunks_this_version >= cfg.chunks_per_version
-            && version_since.elapsed().as_secs_f64() < cfg.weights_wait_s
+            && held.chunks >= cfg.chunks_per_version
+            && held.since.elapsed().as_secs_f64() < cfg.weights_wait_s
         {
             std::thread::sleep(Duration::from_millis(2));
             continue;
@@ -233,33 +130,243 @@ fn work(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> {
         let chunk = collector
             .collect_chunk(&cfg.worker_id)
             .context("collecting a chunk")?;
-        let samples = chunk.samples() as u64;
-        traj_pub.put(chunk.encode()).wait().map_err(z)?;
-        counters.chunks_published.fetch_add(1, Ordering::Relaxed);
-        let us = |s: f64| (s * 1e6) as u64;
-        counters
-            .collect_us
-            .fetch_add(us(collector.last_chunk_s), Ordering::Relaxed);
-        counters
-            .inference_us
-            .fetch_add(us(collector.last_inference_s), Ordering::Relaxed);
-        chunks_this_version += 1;
-        counters
-            .samples_published
-            .fetch_add(samples, Ordering::Relaxed);
-        let status = serde_json::json!({
-            "role": "worker",
-            "id": cfg.worker_id,
-            "policy_version": held.as_ref().map(|h| h.version),
-            "chunks_published": counters.chunks_published.load(Ordering::Relaxed),
-            "samples_published": counters.samples_published.load(Ordering::Relaxed),
-            "weights_swapped": counters.weights_swapped.load(Ordering::Relaxed),
-            "weights_refused": counters.weights_refused.load(Ordering::Relaxed),
-            "weights_refused_by_reason": counters.weights_refused_by.lock().unwrap_or_else(|p| p.into_inner()).clone(),
-            "collection_samples_per_s": collector.last_samples_per_s,
-            "inference_share": counters.inference_share(),
-        });
-        let _ = status_pub.put(status.to_string()).wait();
+        links
+            .traj_pub
+            .put(chunk.encode())
+            .wait()
+            .map_err(zenoh_error)?;
+        held.chunks += 1;
+        counters.count_chunk(chunk.samples() as u64, &collector);
+        let _ = links
+            .status_pub
+            .put(status(&cfg, &held, &counters, &collector).to_string())
+            .wait();
     }
     Ok(counters)
+}
+
+fn zenoh_error(e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!("zenoh: {e}")
+}
+
+/// The weights version being collected with.
+struct Held {
+    message: Option<WeightsMessage>,
+    /// Chunks published with it, and since when it is held.
+    chunks: usize,
+    since: Instant,
+    /// The learner epoch whose cache was last answered.
+    epoch_queried: u64,
+}
+
+impl Default for Held {
+    fn default() -> Self {
+        Self {
+            message: None,
+            chunks: 0,
+            since: Instant::now(),
+            epoch_queried: 0,
+        }
+    }
+}
+
+impl Held {
+    /// Swaps in weights the subscriber accepted, unless they are the version already held.
+    fn take_new(
+        &mut self,
+        inbox: &Mutex<Inbox>,
+        collector: &mut Collector,
+        counters: &WorkerCounters,
+    ) {
+        let Some((msg, w)) = inbox
+            .lock()
+            .unwrap_or_else(|p| p.into_inner())
+            .newest
+            .take()
+        else {
+            return;
+        };
+        let same = self
+            .message
+            .as_ref()
+            .is_some_and(|h| h.learner_session == msg.learner_session && h.version == msg.version);
+        if !same {
+            collector.set_policy(w, msg.learner_session);
+            counters.weights_swapped.fetch_add(1, Ordering::Relaxed);
+            self.message = Some(msg);
+            self.chunks = 0;
+            self.since = Instant::now();
+        }
+    }
+}
+
+impl WorkerCounters {
+    fn count_chunk(&self, samples: u64, collector: &Collector) {
+        let us = |s: f64| (s * 1e6) as u64;
+        self.chunks_published.fetch_add(1, Ordering::Relaxed);
+        self.samples_published.fetch_add(samples, Ordering::Relaxed);
+        self.collect_us
+            .fetch_add(us(collector.last_chunk_s), Ordering::Relaxed);
+        self.inference_us
+            .fetch_add(us(collector.last_inference_s), Ordering::Relaxed);
+    }
+}
+
+/// The status the worker publishes after every chunk.
+fn status(
+    cfg: &WorkerConfig,
+    held: &Held,
+    counters: &WorkerCounters,
+    collector: &Collector,
+) -> serde_json::Value {
+    let refused_by = counters
+        .weights_refused_by
+        .lock()
+        .unwrap_or_else(|p| p.into_inner())
+        .clone();
+    serde_json::json!({
+        "role": "worker",
+        "id": cfg.worker_id,
+        "policy_version": held.message.as_ref().map(|h| h.version),
+        "chunks_published": counters.chunks_published.load(Ordering::Relaxed),
+        "samples_published": counters.samples_published.load(Ordering::Relaxed),
+        "weights_swapped": counters.weights_swapped.load(Ordering::Relaxed),
+        "weights_refused": counters.weights_refused.load(Ordering::Relaxed),
+        "weights_refused_by_reason": refused_by,
+        "collection_samples_per_s": collector.last_samples_per_s,
+        "inference_share": counters.inference_share(),
+    })
+}
+
+/// Accepts weights bytes through the gate into the inbox; a refusal is counted by reason and
+/// logged at most every 5 s.
+type Deliver = Arc<dyn Fn(&[u8]) + Send + Sync>;
+
+/// The worker's Zenoh side: its liveliness token, weights in (validated in the subscriber),
+/// chunks and status out, the learner's presence. Dropping it undeclares everything.
+struct Links {
+    session: zenoh::Session,
+    inbox: Arc<Mutex<Inbox>>,
+    deliver: Deliver,
+    traj_pub: zenoh::pubsub::Publisher<'static>,
+    status_pub: zenoh::pubsub::Publisher<'static>,
+    /// Learner presence from its liveliness token; every appearance (a start or a restart)
+    /// bumps the epoch, and a new epoch means: ask the cache for that learner's weights.
+    learner_alive: Arc<AtomicBool>,
+    learner_epoch: Arc<AtomicU64>,
+    _token: zenoh::liveliness::LivelinessToken,
+    _weights_sub: zenoh::pubsub::Subscriber<()>,
+    _learner_sub: zenoh::pubsub::Subscriber<()>,
+}
+
+impl Links {
+    fn declare(
+        cfg: &WorkerConfig,
+        control: keyest_proto::control::ControlConstants,
+        counters: &Arc<WorkerCounters>,
+    ) -> Result<Self> {
+        let session = keyest_net::open(&cfg.net)?;
+        let status_key = keys::status(&cfg.run, "worker", &cfg.worker_id);
+        let token = session
+            .liveliness()
+            .declare_token(&status_key)
+            .wait()
+            .map_err(zenoh_error)?;
+        let trusted = TrustedKeys::load(&cfg.trusted_keys)?;
+        if !trusted.enforced() {
+            tracing::warn!(
+                "worker {}: no trusted_keys: weights are not authenticated (any peer can supply them)",
+                cfg.worker_id
+            );
+        }
+        let gate = Mutex::new(WeightsGate::new(trusted, None).expect_control(control));
+        let inbox = Arc::new(Mutex::new(Inbox::default()));
+        let warn = Mutex::new(RateLimitedLog::new(Duration::from_secs(5)));
+        let deliver: Deliver = {
+            let (inbox, counters) = (inbox.clone(), counters.clone());
+            Arc::new(move |bytes: &[u8]| {
+                match gate.lock().unwrap_or_else(|p| p.into_inner()).accept(bytes) {
+                    Ok(Some((msg, w))) => {
+                        inbox.lock().unwrap_or_else(|p| p.into_inner()).newest = Some((msg, w));
+                    }
+                    Ok(None) => {}
+                    Err(e) => {
+                        counters.weights_refused.fetch_add(1, Ordering::Relaxed);
+                        *counters
+                            .weights_refused_by
+                            .lock()
+                            .unwrap_or_else(|p| p.into_inner())
+                            .entry(e.reason())
+                            .or_default() += 1;
+                        warn.lock()
+                            .unwrap_or_else(|p| p.into_inner())
+                            .warn(|| format!("weights refused: {e}"));
+                    }
+                }
+            })
+        };
+        let deliver_sub = deliver.clone();
+        let weights_sub = session
+            .declare_subscriber(keys::weights(&cfg.run))
+            .callback(move |s| deliver_sub(&s.payload().to_bytes()))
+            .wait()
+            .map_err(zenoh_error)?;
+        let traj_pub = session
+            .declare_publisher(keys::traj(&cfg.run, &cfg.worker_id))
+            .congestion_control(CongestionControl::Block)
+            .wait()
+            .map_err(zenoh_error)?;
+        let status_pub = session
+            .declare_publisher(status_key)
+            .wait()
+            .map_err(zenoh_error)?;
+        let learner_alive = Arc::new(AtomicBool::new(false));
+        let learner_epoch = Arc::new(AtomicU64::new(0));
+        let (alive_cb, epoch_cb) = (learner_alive.clone(), learner_epoch.clone());
+        let learner_sub = session
+            .liveliness()
+            .declare_subscriber(keys::status_role(&cfg.run, "learner"))
+            .history(true)
+            .callback(move |s| match s.kind() {
+                zenoh::sample::SampleKind::Put => {
+                    alive_cb.store(true, Ordering::SeqCst);
+                    epoch_cb.fetch_add(1, Ordering::SeqCst);
+                }
+                zenoh::sample::SampleKind::Delete => alive_cb.store(false, Ordering::SeqCst),
+            })
+            .wait()
+            .map_err(zenoh_error)?;
+        Ok(Self {
+            session,
+            inbox,
+            deliver,
+            traj_pub,
+            status_pub,
+            learner_alive,
+            learner_epoch,
+            _token: token,
+            _weights_sub: weights_sub,
+            _learner_sub: learner_sub,
+        })
+    }
+
+    /// Asks the learner's cache for its newest weights; true when it answered.
+    fn query_latest_weights(&self, run: &str) -> bool {
+        let Ok(replies) = self
+            .session
+            .get(keys::weights_latest(run))
+            .timeout(Duration::from_secs(5))
+            .wait()
+        else {
+            return false;
+        };
+        let mut answered = false;
+        while let Ok(r) = replies.recv() {
+            if let Ok(s) = r.result() {
+                (self.deliver)(&s.payload().to_bytes());
+                answered = true;
+            }
+        }
+        answered
+    }
 }
