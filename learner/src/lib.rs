@@ -6,7 +6,7 @@
 //! environment interface the runner drives), plus [`optimizer`] (Adam over one flat buffer,
 //! checkpointable), [`checkpoint`] (and `--resume auto`), [`metrics`], [`curriculum`] (the randomization
 //! and command curricula), [`config`] (every hyperparameter, with sources), [`train`] (one
-//! run written under its run directory), [`ingest`] (trajectory chunks into rollouts) and
+//! run written under its [`run_dir`]), [`ingest`] (trajectory chunks into rollouts) and
 //! [`service`] (the cluster's learner over Zenoh: chunk admission, PPO, weight broadcast, live
 //! metrics, checkpoints).
 //!
@@ -22,6 +22,7 @@ pub mod ingest;
 pub mod metrics;
 pub mod optimizer;
 pub mod ppo;
+pub mod run_dir;
 pub mod runner;
 pub mod service;
 pub mod storage;

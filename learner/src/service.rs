@@ -17,6 +17,7 @@ use crate::env::EpisodeEnd;
 use crate::ingest;
 use crate::metrics::{IterationInputs, IterationMetrics, EPISODE_WINDOW};
 use crate::ppo::Ppo;
+use crate::run_dir::RunDir;
 use anyhow::{Context, Result};
 use keyest_net::{zenoh, NetConfig, RateLimitedLog};
 use keyest_policy::{ActorCritic, PolicyWeights, RunningNorm};
@@ -286,7 +287,7 @@ struct Learner {
     control: ControlConstants,
     signer: Option<WeightsSigner>,
     live: Arc<Mutex<Live>>,
-    run_dir: PathBuf,
+    run_dir: RunDir,
     recorder: keyest_sim::record::JsonMcap,
     jsonl: std::fs::File,
     warn: RateLimitedLog,
@@ -305,14 +306,12 @@ impl Learner {
             );
         }
         let train = &cfg.train;
-        let run_dir = cfg.runs_dir.join(&cfg.run);
-        std::fs::create_dir_all(&run_dir)
-            .with_context(|| format!("creating {}", run_dir.display()))?;
-        std::fs::write(
-            run_dir.join("learner.toml"),
-            toml::to_string(&cfg).context("serializing the config")?,
+        let run_dir = RunDir::create(cfg.runs_dir.join(&cfg.run))?;
+        run_dir.write_config(
+            "learner.toml",
+            &toml::to_string(&cfg).context("serializing the config")?,
         )?;
-        std::fs::write(run_dir.join("train.toml"), train.to_toml())?;
+        run_dir.write_config("train.toml", &train.to_toml())?;
         let device = candle_core::Device::Cpu;
         let model = ActorCritic::new(train.variant, train.network.clone(), train.seed, &device)?;
         let mut ppo = Ppo::new(model, train.ppo.clone())?;
@@ -321,7 +320,7 @@ impl Learner {
         let mut iteration = 0usize;
         let mut history = Vec::new();
         if cfg.resume {
-            let ck_dir = run_dir.join("checkpoints");
+            let ck_dir = run_dir.checkpoints();
             let ck = Checkpoint::load(&ck_dir, &device, train.variant, &train.network)
                 .context("resuming (start without --resume for a fresh run)")?;
             ck.restore_optimization(&mut ppo)?;
@@ -343,24 +342,15 @@ impl Learner {
             max_workers: cfg.max_workers,
             ..Default::default()
         }));
-        // A resumed learner records beside the earlier file, never over it.
-        let mcap_name = if cfg.resume {
-            format!("metrics-from-{iteration:06}.mcap")
-        } else {
-            "metrics.mcap".to_string()
-        };
         let recorder = keyest_sim::record::JsonMcap::create(
-            &run_dir.join(mcap_name),
+            &run_dir.metrics_mcap(cfg.resume.then_some(iteration)),
             &[(
                 "/metrics",
                 "keyest.IterationMetrics",
                 keyest_sim::record::OBJECT_SCHEMA_JSON,
             )],
         )?;
-        let jsonl = std::fs::OpenOptions::new()
-            .create(true)
-            .append(true)
-            .open(run_dir.join("metrics.jsonl"))?;
+        let jsonl = run_dir.metrics_log(iteration)?;
         let control =
             keyest_sim::config::SimConfig::from_file_or_default(cfg.sim_config.as_deref())?
                 .control_constants();
@@ -563,7 +553,7 @@ impl Learner {
             .put(bytes.as_slice())
             .wait()
             .map_err(zenoh_error)?;
-        w.save(&self.run_dir.join("policy.safetensors"))?;
+        w.save(&self.run_dir.weights())?;
         Ok(())
     }
 
@@ -600,7 +590,7 @@ impl Learner {
     fn checkpoint(&mut self, metrics: Vec<IterationMetrics>) -> Result<()> {
         self.checkpointed_at = Some(self.iteration);
         save_checkpoint(
-            &self.run_dir.join("checkpoints"),
+            &self.run_dir.checkpoints(),
             self.weights(),
             &self.ppo,
             &self.cfg.train,
@@ -631,7 +621,7 @@ impl Learner {
         Ok(ServiceSummary {
             iterations: self.iteration,
             policy_version,
-            run_dir: self.run_dir,
+            run_dir: self.run_dir.path().to_path_buf(),
         })
     }
 }

@@ -1,11 +1,10 @@
 //! One training run in one process, written under a run directory: what `keyest train` does and
 //! what the analysis crate's comparison repeats for every (variant, seed).
 //!
-//! Layout of a run directory: `train.toml` and `sim.toml` (the full configuration),
-//! `metrics.jsonl` (one line per iteration), `checkpoints/` and `policy.safetensors` (the
-//! latest weights, rewritten atomically after every iteration).
+//! The run directory's layout is [`crate::run_dir::RunDir`]'s.
 
 use crate::metrics::IterationMetrics;
+use crate::run_dir::RunDir;
 use crate::{Runner, TrainConfig};
 use anyhow::{Context, Result};
 use keyest_sim::config::SimConfig;
@@ -43,7 +42,7 @@ pub struct TrainOutcome {
 
 /// Path of a run's latest weights.
 pub fn weights_path(run_dir: &Path) -> PathBuf {
-    run_dir.join("policy.safetensors")
+    RunDir::at(run_dir).weights()
 }
 
 /// Trains `job`, calling `on_start` with a one-line description of the run and `on_iteration`
@@ -53,17 +52,18 @@ pub fn run(
     on_start: impl FnOnce(&str, usize),
     mut on_iteration: impl FnMut(&IterationMetrics),
 ) -> Result<TrainOutcome> {
-    let (cfg, run_dir) = (&job.cfg, &job.run_dir);
+    let cfg = &job.cfg;
     cfg.validate()?;
     job.sim.validate()?;
-    std::fs::create_dir_all(run_dir).with_context(|| format!("creating {}", run_dir.display()))?;
-    std::fs::write(run_dir.join("train.toml"), cfg.to_toml())?;
-    std::fs::write(run_dir.join("sim.toml"), job.sim.to_toml())?;
+    let dir = RunDir::create(&job.run_dir)?;
+    let run_dir = dir.path();
+    dir.write_config("train.toml", &cfg.to_toml())?;
+    dir.write_config("sim.toml", &job.sim.to_toml())?;
     let policy_dt = job.sim.policy_dt_s() as f64;
     let shared = EnvShared::wukong4(job.sim.clone())?;
     let env = VecEnv::new(shared, cfg.ppo.num_envs, cfg.seed)?;
     let device = crate::ppo::device(job.cuda)?;
-    let checkpoints = run_dir.join("checkpoints");
+    let checkpoints = dir.checkpoints();
     let mut runner = if job.resume {
         Runner::resume(cfg.clone(), env, &device, policy_dt, &checkpoints).with_context(|| {
             format!(
@@ -88,13 +88,8 @@ pub fn run(
         description.push_str(&w);
     }
     on_start(&description, runner.iteration);
-    let log_path = run_dir.join("metrics.jsonl");
-    keep_metrics_until(&log_path, runner.iteration)?;
-    let mut log = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&log_path)?;
-    let weights = weights_path(run_dir);
+    let mut log = dir.metrics_log(runner.iteration)?;
+    let weights = dir.weights();
     let started = Instant::now();
     // A resumed run starts on its checkpoint.
     let mut last_checkpoint = job.resume.then_some(runner.iteration);
@@ -126,26 +121,4 @@ pub fn run(
         finished: runner.iteration >= cfg.iterations,
         weights,
     })
-}
-
-/// Keeps the lines of `metrics.jsonl` up to `iteration` (a resumed run redoes what came after
-/// its checkpoint; a fresh run starts an empty log), written atomically.
-fn keep_metrics_until(path: &Path, iteration: usize) -> Result<()> {
-    let Ok(text) = std::fs::read_to_string(path) else {
-        return Ok(());
-    };
-    let mut kept = String::new();
-    for line in text.lines() {
-        let m: IterationMetrics = match serde_json::from_str(line) {
-            Ok(m) => m,
-            // A torn last line of a killed run.
-            Err(_) => continue,
-        };
-        if m.iteration <= iteration {
-            kept.push_str(line);
-            kept.push('\n');
-        }
-    }
-    keyest_policy::weights::write_atomic(path, kept.as_bytes())
-        .with_context(|| format!("rewriting {}", path.display()))
 }
