@@ -96,6 +96,28 @@ pub fn summarize(
 }
 
 impl IterationMetrics {
+    /// The JSON schema of an iteration's record (the MCAP's `/metrics` channel).
+    pub fn json_schema() -> String {
+        keyest_sim::record::object_schema(&[
+            ("iteration", "integer"),
+            ("episodes", "integer"),
+            ("mean_return", "number"),
+            ("mean_episode_length_s", "number"),
+            ("timeout_fraction", "number"),
+            ("end_reasons", "pairs"),
+            ("rms_lin_vel_error_m_s", "number"),
+            ("reward_terms", "pairs"),
+            ("mean_terrain_level", "number"),
+            ("randomization_scale", "number"),
+            ("command_scale", "number"),
+            ("estimate_rms", "pairs"),
+            ("update", "object"),
+            ("collection_samples_per_s", "number"),
+            ("learning_samples_per_s", "number"),
+            ("wall_time_s", "number"),
+        ])
+    }
+
     pub fn header() -> String {
         format!(
             "{:>5} {:>9} {:>8} {:>6} {:>7} {:>5} {:>5} {:>8} {:>8} {:>8} {:>7} {:>8} {:>9} {:>9}",

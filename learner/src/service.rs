@@ -347,7 +347,7 @@ impl Learner {
             &[(
                 "/metrics",
                 "keyest.IterationMetrics",
-                keyest_sim::record::OBJECT_SCHEMA_JSON,
+                &IterationMetrics::json_schema(),
             )],
         )?;
         let jsonl = run_dir.metrics_log(iteration)?;

@@ -611,7 +611,16 @@ impl Recorder {
                 &[(
                     "/telemetry",
                     "keyest.RobotTelemetry",
-                    keyest_sim::record::OBJECT_SCHEMA_JSON,
+                    &keyest_sim::record::object_schema(&[
+                        ("t_s", "number"),
+                        ("mode", "string"),
+                        ("reason", "string"),
+                        ("policy_version", "integer"),
+                        ("joint_target_rad", "number[]"),
+                        ("joint_pos_rad", "number[]"),
+                        ("cmd_vel", "number[]"),
+                        ("inference_us", "number"),
+                    ]),
                 )],
             )?),
             None => None,

@@ -36,7 +36,29 @@ pub enum RecordError {
 }
 
 const FRAME_TRANSFORMS_SCHEMA: &str = r#"{"type":"object","properties":{"transforms":{"type":"array","items":{"type":"object","properties":{"timestamp":{"type":"object","properties":{"sec":{"type":"integer"},"nsec":{"type":"integer"}}},"parent_frame_id":{"type":"string"},"child_frame_id":{"type":"string"},"translation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"}}},"rotation":{"type":"object","properties":{"x":{"type":"number"},"y":{"type":"number"},"z":{"type":"number"},"w":{"type":"number"}}}}}}}}"#;
-const OBJECT_SCHEMA: &str = r#"{"type":"object"}"#;
+
+/// A JSON schema of an object with `(field, type)` properties. Types: `number`, `integer`,
+/// `string`, `boolean`, `number[]`, `string[]`, `timestamp` (Foxglove's `{sec, nsec}`),
+/// `number{}` (names to numbers) and `pairs` (a list of `[name, number]`).
+pub fn object_schema(fields: &[(&str, &str)]) -> String {
+    let properties: serde_json::Map<String, serde_json::Value> = fields
+        .iter()
+        .map(|&(name, ty)| {
+            let t = match ty {
+                "number[]" => json!({"type": "array", "items": {"type": "number"}}),
+                "string[]" => json!({"type": "array", "items": {"type": "string"}}),
+                "timestamp" => json!({"type": "object", "properties": {
+                    "sec": {"type": "integer"}, "nsec": {"type": "integer"}}}),
+                "number{}" => json!({"type": "object", "additionalProperties": {"type": "number"}}),
+                "pairs" => json!({"type": "array", "items": {"type": "array",
+                    "prefixItems": [{"type": "string"}, {"type": "number"}]}}),
+                other => json!({"type": other}),
+            };
+            (name.to_string(), t)
+        })
+        .collect();
+    json!({"type": "object", "properties": properties}).to_string()
+}
 
 /// An MCAP file of JSON channels with JSON-schema schemas (what Foxglove plots without
 /// plugins). The simulator's recorder, the learner's metrics and the robot agent's telemetry
@@ -46,9 +68,6 @@ pub struct JsonMcap {
     channels: BTreeMap<String, u16>,
     sequence: u32,
 }
-
-/// A generic object schema for channels whose fields are self-describing.
-pub const OBJECT_SCHEMA_JSON: &str = OBJECT_SCHEMA;
 
 impl JsonMcap {
     /// Creates the file and declares `(topic, schema name, JSON schema)` channels.
@@ -129,11 +148,32 @@ impl Recorder {
     /// Creates the file with `extra` channels `(topic, schema name, JSON schema)` beside the
     /// standard ones, written with [`Recorder::write`].
     pub fn create_with(path: &Path, extra: &[(&str, &str, &str)]) -> Result<Self, RecordError> {
-        let mut channels = vec![
+        let joint_states = object_schema(&[
+            ("timestamp", "timestamp"),
+            ("name", "string[]"),
+            ("position_rad", "number[]"),
+            ("velocity_rad_s", "number[]"),
+            ("torque_nm", "number[]"),
+            ("target_rad", "number[]"),
+        ]);
+        let rewards = object_schema(&[
+            ("timestamp", "timestamp"),
+            ("terms", "number{}"),
+            ("total", "number"),
+        ]);
+        let base = object_schema(&[
+            ("timestamp", "timestamp"),
+            ("height_m", "number"),
+            ("lin_vel_base_m_s", "number[]"),
+            ("cmd_lin_vel_m_s", "number[]"),
+            ("cmd_yaw_rate_rad_s", "number"),
+            ("foot_force_n", "number[]"),
+        ]);
+        let mut channels: Vec<(&str, &str, &str)> = vec![
             ("/tf", "foxglove.FrameTransforms", FRAME_TRANSFORMS_SCHEMA),
-            ("/joint_states", "keyest.JointStates", OBJECT_SCHEMA),
-            ("/rewards", "keyest.RewardTerms", OBJECT_SCHEMA),
-            ("/base", "keyest.BaseState", OBJECT_SCHEMA),
+            ("/joint_states", "keyest.JointStates", &joint_states),
+            ("/rewards", "keyest.RewardTerms", &rewards),
+            ("/base", "keyest.BaseState", &base),
         ];
         channels.extend_from_slice(extra);
         let mcap = JsonMcap::create(path, &channels)?;

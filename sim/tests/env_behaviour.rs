@@ -383,6 +383,17 @@ fn an_episode_recording_reads_back_with_the_mcap_crate() {
         // Unix-epoch log times (after 2023-11), not time since the start.
         assert!(m.log_time > 1_700_000_000_000_000_000, "{}", m.log_time);
         let v: serde_json::Value = serde_json::from_slice(&m.data).expect("json");
+        // Every field a message carries is declared in its channel's schema.
+        let schema: serde_json::Value =
+            serde_json::from_slice(&m.channel.schema.as_ref().expect("a schema").data)
+                .expect("schema json");
+        for key in v.as_object().expect("an object").keys() {
+            assert!(
+                schema["properties"].get(key).is_some(),
+                "{}: {key} is not in its schema",
+                m.channel.topic
+            );
+        }
         if m.channel.topic == "/tf" {
             assert_eq!(
                 m.channel.schema.as_ref().map(|s| s.name.as_str()),
