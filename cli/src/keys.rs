@@ -48,7 +48,9 @@ pub fn keygen(a: Keygen) -> Result<()> {
 pub struct Certs {
     /// Directory for the files: `ca.pem` (and its key `ca.key`), then per role `<role>.pem`,
     /// `<role>.key` and `<role>.json5`, a Zenoh config for mutual TLS to give to that role's
-    /// `--zenoh-config`. Existing files are never replaced.
+    /// `--zenoh-config`, with access control by certificate name (only the learner may put
+    /// weights and metrics or answer their queries; only workers may put chunks to the
+    /// learner). Existing files are never replaced.
     #[arg(long)]
     out: PathBuf,
     /// One certificate per role (comma-separated).
@@ -82,8 +84,9 @@ fn write_new(path: &Path, text: &str, secret: bool) -> Result<()> {
         .with_context(|| format!("writing {}", path.display()))
 }
 
-/// A Zenoh config for mutual TLS with the certificates in `dir`.
-fn zenoh_tls_config(dir: &Path, role: &str) -> String {
+/// A Zenoh config for mutual TLS with the certificates in `dir`, and access control by the
+/// peers' certificates among `roles`.
+fn zenoh_tls_config(dir: &Path, role: &str, roles: &[String]) -> String {
     let p = |name: String| dir.join(name).display().to_string();
     format!(
         "// Mutual TLS for the keyest {role}: it presents {role}.pem and accepts only peers\n\
@@ -96,10 +99,75 @@ fn zenoh_tls_config(dir: &Path, role: &str) -> String {
          \x20       connect_private_key: {key:?},\n\
          \x20       enable_mtls: true,\n\
          \x20       verify_name_on_connect: true,\n\
-         \x20     }},\n    }},\n  }},\n}}\n",
+         \x20     }},\n    }},\n  }},\n{acl}}}\n",
         ca = p("ca.pem".into()),
         cert = p(format!("{role}.pem")),
         key = p(format!("{role}.key")),
+        acl = access_control(role, roles),
+    )
+}
+
+/// The certificate common name of a role.
+fn common_name(role: &str) -> String {
+    format!("keyest {role}")
+}
+
+/// Zenoh access control for `role` (by the peers' certificate names): only the learner may
+/// put weights and metrics or answer their queries; at the learner, only workers may put
+/// trajectory chunks. Everything else is allowed (the cluster's CA already vouches for every
+/// peer); a rule with no other role to deny is left out.
+fn access_control(role: &str, roles: &[String]) -> String {
+    let names = |keep: &dyn Fn(&str) -> bool| -> Vec<String> {
+        roles
+            .iter()
+            .filter(|r| keep(r))
+            .map(|r| format!("{:?}", common_name(r)))
+            .collect()
+    };
+    let not_learner = names(&|r| r != "learner");
+    let not_worker = names(&|r| r != "learner" && r != "worker");
+    let mut rules = Vec::new();
+    let mut subjects = Vec::new();
+    let mut policies = Vec::new();
+    if !not_learner.is_empty() {
+        rules.push(
+            "      { id: \"learner-only\", permission: \"deny\", flows: [\"ingress\"],\n\
+             \x20       messages: [\"put\", \"delete\", \"declare_queryable\", \"reply\"],\n\
+             \x20       key_exprs: [\"keyest/*/weights\", \"keyest/*/weights/**\", \
+             \"keyest/*/metrics\", \"keyest/*/metrics/**\"] },\n"
+                .to_string(),
+        );
+        subjects.push(format!(
+            "      {{ id: \"not-learner\", cert_common_names: [{}] }},\n",
+            not_learner.join(", ")
+        ));
+        policies.push(
+            "      { rules: [\"learner-only\"], subjects: [\"not-learner\"] },\n".to_string(),
+        );
+    }
+    if role == "learner" && !not_worker.is_empty() {
+        rules.push(
+            "      { id: \"workers-only\", permission: \"deny\", flows: [\"ingress\"],\n\
+             \x20       messages: [\"put\", \"delete\"], key_exprs: [\"keyest/*/traj/**\"] },\n"
+                .to_string(),
+        );
+        subjects.push(format!(
+            "      {{ id: \"not-worker\", cert_common_names: [{}] }},\n",
+            not_worker.join(", ")
+        ));
+        policies
+            .push("      { rules: [\"workers-only\"], subjects: [\"not-worker\"] },\n".to_string());
+    }
+    if rules.is_empty() {
+        return String::new();
+    }
+    format!(
+        "  // Access control by the peers' certificate names (`keyest certs`).\n\
+         \x20 access_control: {{\n    enabled: true,\n    default_permission: \"allow\",\n\
+         \x20   rules: [\n{}    ],\n    subjects: [\n{}    ],\n    policies: [\n{}    ],\n  }},\n",
+        rules.concat(),
+        subjects.concat(),
+        policies.concat()
     )
 }
 
@@ -129,7 +197,7 @@ pub fn certs(a: Certs) -> Result<()> {
         names.extend(a.san.iter().cloned());
         let mut p = CertificateParams::new(names)?;
         p.distinguished_name
-            .push(DnType::CommonName, format!("keyest {role}"));
+            .push(DnType::CommonName, common_name(role));
         p.extended_key_usages = vec![
             ExtendedKeyUsagePurpose::ServerAuth,
             ExtendedKeyUsagePurpose::ClientAuth,
@@ -140,7 +208,7 @@ pub fn certs(a: Certs) -> Result<()> {
         write_new(&dir.join(format!("{role}.key")), &key.serialize_pem(), true)?;
         write_new(
             &dir.join(format!("{role}.json5")),
-            &zenoh_tls_config(&named, role),
+            &zenoh_tls_config(&named, role, &a.roles),
             false,
         )?;
         println!(

@@ -139,7 +139,8 @@ fn tls_session(
 
 /// The cluster over mutual TLS with certificates from `keyest certs`: a learner and a worker
 /// train and a peer of the same CA reads the metrics; a peer with another CA's certificate,
-/// and one without TLS, get nothing.
+/// and one without TLS, get nothing; a peer certified as other than a worker cannot put
+/// chunks (access control).
 #[test]
 fn mutual_tls_admits_only_peers_certified_by_the_cluster_ca() {
     let run = "mtls";
@@ -190,4 +191,37 @@ fn mutual_tls_admits_only_peers_certified_by_the_cluster_ca() {
     }
     // The cluster's own peer still reads on.
     assert!(policy_version(&observer, run).is_some());
+
+    // Access control at the learner: only a worker's certificate may put chunks. The same
+    // bytes from a worker-certified peer are counted as malformed; from the observer they
+    // never reach the learner.
+    let as_worker = tls_session(&endpoint, Some(dir.join("certs/worker.json5")));
+    let dropped_from = |id: &str| -> Option<u64> {
+        query(&observer, run, "dropped")?["by_worker"][id]
+            .as_object()
+            .map(|reasons| reasons.values().filter_map(|n| n.as_u64()).sum())
+    };
+    let garbage = &b"not a chunk"[..];
+    let counted = wait_for(
+        "a worker-certified peer's malformed chunk is counted",
+        LONG,
+        &[&learner, &worker],
+        || {
+            as_worker
+                .put(keys::traj(run, "rogue-worker"), garbage)
+                .wait()
+                .expect("put");
+            observer
+                .put(keys::traj(run, "rogue-observer"), garbage)
+                .wait()
+                .expect("put");
+            dropped_from("rogue-worker").filter(|n| *n >= 3)
+        },
+    );
+    assert!(counted >= 3);
+    assert_eq!(
+        dropped_from("rogue-observer"),
+        None,
+        "the observer's chunks were refused by access control before the learner saw them"
+    );
 }
