@@ -34,6 +34,8 @@ pub struct EpisodeEnd {
     pub terrain_level: usize,
     /// The randomization scale the episode ran at (1 where it is not known: the wire).
     pub randomization_scale: f32,
+    /// The command scale the episode began at (1 where it is not known: the wire).
+    pub command_scale: f32,
 }
 
 /// A vector of environments the trainer can drive.
@@ -106,6 +108,7 @@ impl TrainEnv for keyest_sim::VecEnv {
                     rms_lin_vel_error_m_s: e.rms_lin_vel_error_m_s,
                     terrain_level: e.terrain_level,
                     randomization_scale: e.randomization_scale,
+                    command_scale: e.command_scale,
                 })
                 .collect(),
         })

@@ -127,5 +127,6 @@ pub fn episode_end(s: &EpisodeSummary) -> EpisodeEnd {
         terrain_level: s.terrain_level as usize,
         // The cluster's workers sample the full ranges.
         randomization_scale: 1.0,
+        command_scale: 1.0,
     }
 }

@@ -64,6 +64,7 @@ pub struct Runner<E: TrainEnv> {
     ended_steps: Vec<usize>,
     /// The randomization scale each ended episode ran at.
     ended_randomization_scale: Vec<f32>,
+    ended_command_scale: Vec<f32>,
     /// Their RMS velocity errors, m/s (the command curriculum's criterion).
     ended_rms_error_m_s: Vec<f64>,
 }
@@ -98,6 +99,7 @@ impl<E: TrainEnv> Runner<E> {
             commands,
             ended_steps: Vec::new(),
             ended_randomization_scale: Vec::new(),
+            ended_command_scale: Vec::new(),
             ended_rms_error_m_s: Vec::new(),
         };
         r.env.set_randomization_scale(r.randomization.scale);
@@ -245,6 +247,7 @@ impl<E: TrainEnv> Runner<E> {
             for ep in t.episodes {
                 self.ended_steps.push(ep.length_steps);
                 self.ended_randomization_scale.push(ep.randomization_scale);
+                self.ended_command_scale.push(ep.command_scale);
                 self.ended_rms_error_m_s
                     .push(f64::from(ep.rms_lin_vel_error_m_s));
                 self.recent.push_back(ep);
@@ -273,6 +276,7 @@ impl<E: TrainEnv> Runner<E> {
         let t0 = Instant::now();
         self.ended_steps.clear();
         self.ended_randomization_scale.clear();
+        self.ended_command_scale.clear();
         self.ended_rms_error_m_s.clear();
         let rollout = self.collect()?;
         let t_collect = t0.elapsed().as_secs_f64();
@@ -280,13 +284,16 @@ impl<E: TrainEnv> Runner<E> {
         let lengths: Vec<f64> = self.ended_steps.iter().map(|&l| l as f64 * dt).collect();
         let scale_before = self.randomization.scale;
         let command_scale_before = self.commands.scale;
+        // Each curriculum is judged by the episodes begun at its current scale: right after a
+        // raise, the episodes that end are the long ones begun before it.
         let tracking: Vec<(f64, f64)> = lengths
             .iter()
             .copied()
             .zip(self.ended_rms_error_m_s.iter().copied())
+            .zip(&self.ended_command_scale)
+            .filter(|(_, &s)| (s - command_scale_before).abs() < 1e-6)
+            .map(|(t, _)| t)
             .collect();
-        // The randomization is judged by episodes run at its current scale: right after a raise
-        // the episodes that end are the long ones begun before it.
         let at_scale: Vec<f64> = lengths
             .iter()
             .zip(&self.ended_randomization_scale)

@@ -132,6 +132,9 @@ pub struct EpisodeInfo {
     pub rms_lin_vel_error_m_s: f32,
     /// The randomization scale the episode's robot was drawn at.
     pub randomization_scale: f32,
+    /// The command scale the episode's first command was drawn at (a command curriculum
+    /// judges a scale by the episodes begun under it).
+    pub command_scale: f32,
 }
 
 /// Result of one policy step.
@@ -206,6 +209,8 @@ pub struct Env {
     randomization_scale: f32,
     /// Fraction of the configured command ranges sampled (0 standing, 1 full).
     command_scale: f32,
+    /// `command_scale` when the episode began.
+    episode_command_scale: f32,
 }
 
 /// A curriculum scale as the env keeps it: clamped to [0, 1], and a non-finite one read as the
@@ -271,6 +276,7 @@ impl Env {
             return_sum: 0.0,
             randomization_scale: 1.0,
             command_scale: 1.0,
+            episode_command_scale: 1.0,
         };
         env.reset()?;
         Ok(env)
@@ -421,6 +427,7 @@ impl Env {
         let shared = self.shared.clone();
         let cfg = &shared.cfg;
         self.params = self.sample_params();
+        self.episode_command_scale = self.command_scale;
         let border = cfg.terrain.border_m;
         let mut xy = shared.terrain.spawn_xy(self.level, self.tile_type, border);
         let (yaw, off) = match cfg.terrain.kind {
@@ -737,6 +744,7 @@ impl Env {
             commanded_m: self.commanded_m,
             rms_lin_vel_error_m_s: (self.sq_vel_error_sum / steps as f32).sqrt(),
             randomization_scale: self.params.randomization_scale,
+            command_scale: self.episode_command_scale,
         };
         let t = &self.shared.cfg.terrain;
         if t.kind == TerrainKind::Curriculum {

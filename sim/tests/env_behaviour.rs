@@ -566,6 +566,23 @@ fn an_episode_reports_the_randomization_scale_it_was_drawn_at() {
     assert_eq!(env.params().randomization_scale, 0.8);
 }
 
+#[test]
+fn an_episode_reports_the_command_scale_it_began_at() {
+    let shared = EnvShared::wukong4(flat_randomized()).expect("shared");
+    let mut env = Env::new(shared, 12).expect("env");
+    env.set_command_scale(0.4);
+    env.reset().expect("reset");
+    env.set_command_scale(0.9);
+    let ended = (0..3000)
+        .find_map(|_| env.step(&[0.0; 12]).expect("step").episode)
+        .expect("an unpowered robot falls within 30 s");
+    assert_eq!(ended.command_scale, 0.4);
+    let next = (0..3000)
+        .find_map(|_| env.step(&[0.0; 12]).expect("step").episode)
+        .expect("and falls again");
+    assert_eq!(next.command_scale, 0.9);
+}
+
 /// A config that extends another takes the base's values and overrides its own, table by
 /// table; a cycle and a missing base are errors naming the file.
 #[test]
