@@ -30,7 +30,7 @@ pub enum AnalysisError {
     #[error(transparent)]
     Weights(#[from] keyest_policy::weights::WeightsError),
     #[error(transparent)]
-    Record(#[from] keyest_sim::record::RecordError),
+    Record(#[from] keyest_record::RecordError),
     #[error("{0}")]
     Invalid(String),
 }

@@ -98,7 +98,7 @@ pub fn summarize(
 impl IterationMetrics {
     /// The JSON schema of an iteration's record (the MCAP's `/metrics` channel).
     pub fn json_schema() -> String {
-        keyest_sim::record::object_schema(&[
+        keyest_record::object_schema(&[
             ("iteration", "integer"),
             ("episodes", "integer"),
             ("mean_return", "number"),

@@ -288,7 +288,7 @@ struct Learner {
     signer: Option<WeightsSigner>,
     live: Arc<Mutex<Live>>,
     run_dir: RunDir,
-    recorder: keyest_sim::record::JsonMcap,
+    recorder: keyest_record::JsonMcap,
     jsonl: std::fs::File,
     warn: RateLimitedLog,
 }
@@ -342,7 +342,7 @@ impl Learner {
             max_workers: cfg.max_workers,
             ..Default::default()
         }));
-        let recorder = keyest_sim::record::JsonMcap::create(
+        let recorder = keyest_record::JsonMcap::create(
             &run_dir.metrics_mcap(cfg.resume.then_some(iteration)),
             &[(
                 "/metrics",

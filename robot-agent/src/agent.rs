@@ -598,7 +598,7 @@ fn declare_commands(
 /// The telemetry MCAP (when `record` is set): a failed write is counted and logged at most
 /// every 5 s, never stops the loop.
 struct Recorder {
-    mcap: Option<keyest_sim::record::JsonMcap>,
+    mcap: Option<keyest_record::JsonMcap>,
     errors: u64,
     warn: keyest_net::RateLimitedLog,
 }
@@ -606,12 +606,12 @@ struct Recorder {
 impl Recorder {
     fn new(cfg: &AgentConfig) -> Result<Self> {
         let mcap = match &cfg.record {
-            Some(p) => Some(keyest_sim::record::JsonMcap::create(
+            Some(p) => Some(keyest_record::JsonMcap::create(
                 p,
                 &[(
                     "/telemetry",
                     "keyest.RobotTelemetry",
-                    &keyest_sim::record::object_schema(&[
+                    &keyest_record::object_schema(&[
                         ("t_s", "number"),
                         ("mode", "string"),
                         ("reason", "string"),
