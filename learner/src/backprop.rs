@@ -419,10 +419,18 @@ pub fn loss_and_gradient(
     // The loss's gradient at the encoder's output, gathered from every head.
     let mut d_enc = vec![0.0f32; b * enc.width];
 
-    let (surrogate, entropy, mean) = policy_step(net, p, cfg, mb, &current, &enc, grad, &mut d_enc);
-    let value = value_step(net, p, cfg, mb, &current, grad);
-    let estimation = estimation_step(net, cfg, mb, &enc, &mut d_enc);
-    let (reconstruction, vae_kl) = latent_step(net, p, cfg, mb, &current, &enc, grad, &mut d_enc);
+    let x = StepInputs {
+        net,
+        p,
+        cfg,
+        mb,
+        current: &current,
+        enc,
+    };
+    let (surrogate, entropy, mean) = policy_step(&x, grad, &mut d_enc);
+    let value = value_step(&x, grad);
+    let estimation = estimation_step(&x, &mut d_enc);
+    let (reconstruction, vae_kl) = latent_step(&x, grad, &mut d_enc);
     net.encoder
         .backward(p, grad, (&mb.histories, &enc_acts), d_enc, false);
 
@@ -444,6 +452,17 @@ pub fn loss_and_gradient(
     }
 }
 
+/// What every step of one mini-batch reads: the networks over the flat parameters, the
+/// config, the batch, its current frames and the encoder's output.
+struct StepInputs<'a> {
+    net: &'a FlatNetworks,
+    p: &'a [f32],
+    cfg: &'a PpoConfig,
+    mb: &'a HostBatch,
+    current: &'a [f32],
+    enc: Encoded<'a>,
+}
+
 fn estimate_coef(cfg: &PpoConfig, e: Estimate) -> f64 {
     match e {
         Estimate::BaseLinVel => cfg.base_lin_vel_coef,
@@ -455,17 +474,8 @@ fn estimate_coef(cfg: &PpoConfig, e: Estimate) -> f64 {
 /// Backbone on (o_t, command, μ_z, ê), the clipped surrogate over the Gaussian
 /// log-probability, and the entropy; back through the backbone into `d_enc` unless the
 /// policy's gradient stops at the estimates. Returns (surrogate, entropy, action means).
-#[allow(clippy::too_many_arguments)]
-fn policy_step(
-    net: &FlatNetworks,
-    p: &[f32],
-    cfg: &PpoConfig,
-    mb: &HostBatch,
-    current: &[f32],
-    enc: &Encoded,
-    grad: &mut [f32],
-    d_enc: &mut [f32],
-) -> (f64, f64, Vec<f32>) {
+fn policy_step(x: &StepInputs, grad: &mut [f32], d_enc: &mut [f32]) -> (f64, f64, Vec<f32>) {
+    let (net, p, cfg, mb, current, enc) = (x.net, x.p, x.cfg, x.mb, x.current, &x.enc);
     let b = mb.len;
     let (bf, eps) = (b as f32, cfg.clip_param as f32);
     let (est_dim, lat) = (enc.estimate_dim, enc.latent_dim);
@@ -540,14 +550,8 @@ fn policy_step(
 }
 
 /// Critic on (o_t, command, privileged) and the (clipped) value loss, back through the critic.
-fn value_step(
-    net: &FlatNetworks,
-    p: &[f32],
-    cfg: &PpoConfig,
-    mb: &HostBatch,
-    current: &[f32],
-    grad: &mut [f32],
-) -> f64 {
+fn value_step(x: &StepInputs, grad: &mut [f32]) -> f64 {
+    let (net, p, cfg, mb, current) = (x.net, x.p, x.cfg, x.mb, x.current);
     let b = mb.len;
     let (bf, eps) = (b as f32, cfg.clip_param as f32);
     let cr_in = concat_rows(
@@ -588,13 +592,8 @@ fn value_step(
 }
 
 /// Each explicit estimate's MSE against its privileged truth, into `d_enc`.
-fn estimation_step(
-    net: &FlatNetworks,
-    cfg: &PpoConfig,
-    mb: &HostBatch,
-    enc: &Encoded,
-    d_enc: &mut [f32],
-) -> Vec<(Estimate, f64)> {
+fn estimation_step(x: &StepInputs, d_enc: &mut [f32]) -> Vec<(Estimate, f64)> {
+    let (net, cfg, mb, enc) = (x.net, x.cfg, x.mb, &x.enc);
     let b = mb.len;
     let mut out = Vec::new();
     let mut offset = 0;
@@ -621,17 +620,8 @@ fn estimation_step(
 
 /// The decoder's reconstruction of o_t from a reparameterized latent sample and ê, and the
 /// VAE's KL, into `d_enc`. Returns (reconstruction MSE, KL); both None without a latent.
-#[allow(clippy::too_many_arguments)]
-fn latent_step(
-    net: &FlatNetworks,
-    p: &[f32],
-    cfg: &PpoConfig,
-    mb: &HostBatch,
-    current: &[f32],
-    enc: &Encoded,
-    grad: &mut [f32],
-    d_enc: &mut [f32],
-) -> (Option<f64>, Option<f64>) {
+fn latent_step(x: &StepInputs, grad: &mut [f32], d_enc: &mut [f32]) -> (Option<f64>, Option<f64>) {
+    let (net, p, cfg, mb, current, enc) = (x.net, x.p, x.cfg, x.mb, x.current, &x.enc);
     let (Some(dec), Some(noise)) = (&net.decoder, &mb.latent_noise) else {
         return (None, None);
     };
