@@ -140,11 +140,6 @@ impl Adam {
         unflatten_into(&self.params, &params)
     }
 
-    /// One step at one rate for every parameter.
-    pub fn step(&mut self, grads: &[Tensor], lr: f64) -> Result<()> {
-        self.step_per_parameter(grads, |_| lr)
-    }
-
     /// The moments as one tensor per parameter (for a checkpoint).
     pub fn moments(&self) -> Result<(Vec<Tensor>, Vec<Tensor>)> {
         let as_tensors = |flat: &[f32]| {

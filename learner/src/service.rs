@@ -239,7 +239,7 @@ pub fn run(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
 /// persist one iteration.
 fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
     let mut learner = Learner::start(cfg)?;
-    let links = Links::declare(&learner)?;
+    let mut links = Links::declare(&learner)?;
     learner.publish(&links)?;
     links.announce(&learner.cfg.run)?;
     let started = Instant::now();
@@ -653,9 +653,9 @@ struct Links {
     _members: zenoh::pubsub::Subscriber<()>,
     _weights_q: zenoh::query::Queryable<()>,
     _metrics_q: zenoh::query::Queryable<()>,
-    token: Mutex<Option<zenoh::liveliness::LivelinessToken>>,
-    last_chunk: Mutex<Instant>,
-    silence: Mutex<RateLimitedLog>,
+    token: Option<zenoh::liveliness::LivelinessToken>,
+    last_chunk: Instant,
+    silence: RateLimitedLog,
 }
 
 impl Links {
@@ -703,39 +703,36 @@ impl Links {
             _members: members,
             _weights_q: weights_q,
             _metrics_q: metrics_q,
-            token: Mutex::new(None),
-            last_chunk: Mutex::new(Instant::now()),
-            silence: Mutex::new(RateLimitedLog::new(Duration::from_secs_f64(
-                cfg.silence_warn_s.max(1.0),
-            ))),
+            token: None,
+            last_chunk: Instant::now(),
+            silence: RateLimitedLog::new(Duration::from_secs_f64(cfg.silence_warn_s.max(1.0))),
         })
     }
 
     /// The learner's liveliness token, declared last: whoever sees it finds the weights
     /// cache answering.
-    fn announce(&self, run: &str) -> Result<()> {
+    fn announce(&mut self, run: &str) -> Result<()> {
         let token = self
             .session
             .liveliness()
             .declare_token(keys::status(run, "learner", "0"))
             .wait()
             .map_err(zenoh_error)?;
-        *self.token.lock().unwrap_or_else(|p| p.into_inner()) = Some(token);
+        self.token = Some(token);
         Ok(())
     }
 
     /// The next queued chunk within 100 ms; warns (rate-limited) when none came for
     /// `silence_warn_s`, naming the workers seen.
-    fn next_chunk(&self, learner: &Learner) -> Next {
-        let mut last = self.last_chunk.lock().unwrap_or_else(|p| p.into_inner());
+    fn next_chunk(&mut self, learner: &Learner) -> Next {
         match self.rx.recv_timeout(Duration::from_millis(100)) {
             Ok(m) => {
-                *last = Instant::now();
+                self.last_chunk = Instant::now();
                 dequeued(&self.queued, &m.worker);
                 Next::Chunk(m)
             }
             Err(RecvTimeoutError::Timeout) => {
-                let quiet_s = last.elapsed().as_secs_f64();
+                let quiet_s = self.last_chunk.elapsed().as_secs_f64();
                 let warn_s = learner.cfg.silence_warn_s;
                 if warn_s > 0.0 && quiet_s > warn_s {
                     let seen: Vec<String> = learner
@@ -750,15 +747,12 @@ impl Links {
                         seen.join(", ")
                     };
                     let iteration = learner.iteration;
-                    self.silence
-                        .lock()
-                        .unwrap_or_else(|p| p.into_inner())
-                        .warn(|| {
-                            format!(
-                                "learner: no chunk for {quiet_s:.0} s at iteration \
+                    self.silence.warn(|| {
+                        format!(
+                            "learner: no chunk for {quiet_s:.0} s at iteration \
                                  {iteration}; workers seen: {seen}"
-                            )
-                        });
+                        )
+                    });
                 }
                 Next::Quiet
             }
