@@ -1,40 +1,76 @@
 # The cluster as containers, secure by default: every link is mutual TLS with certificates
-# from one CA, and workers and the robot agent run only weights signed by the learner's key.
-# Multicast scouting does not cross Docker bridges, so every service connects to the learner
-# by name. First: deploy/build-image.sh and deploy/make-secrets.sh. Then:
-#   docker-compose -f deploy/docker-compose.yml up --scale worker=2   (or `docker compose ...`)
+# from one CA, access control by certificate name at the router and at the learner, and
+# workers and the robot agent run only weights signed by the learner's key. Every service
+# connects to the router (multicast scouting does not cross Docker bridges), which is the one
+# port published on the host; the roles join it as Zenoh clients (`--mode client`). First: deploy/build-image.sh and deploy/make-secrets.sh. Then:
+#   docker-compose -f deploy/docker-compose.yml up -d --scale worker=2   (or `docker compose ...`)
 # Live metrics from the host:
+#   curl http://127.0.0.1:8000/keyest/cluster/metrics/latest
 #   target/release/keyest metrics --run cluster --connect tls/127.0.0.1:7447 \
 #     --zenoh-config deploy/secrets/operator-host.json5
 services:
+  router:
+    image: keyest:local
+    command: ["keyest", "router", "--listen", "tls/0.0.0.0:7447",
+              "--zenoh-config", "/secrets/certs/router.json5", "--http", "0.0.0.0:8000"]
+    ports: ["127.0.0.1:7447:7447", "127.0.0.1:8000:8000"]
+    volumes: ["./secrets:/secrets:ro"]
+    restart: on-failure
+    healthcheck:
+      test: ["CMD", "keyest", "status", "--role", "router", "--connect", "tls/127.0.0.1:7447",
+             "--zenoh-config", "/secrets/certs/operator.json5"]
+      interval: 15s
+      timeout: 10s
+      retries: 3
   learner:
     image: keyest:local
-    command: ["keyest", "learner", "--run", "cluster", "--listen", "tls/0.0.0.0:7447",
+    command: ["keyest", "learner", "--run", "cluster", "--connect", "tls/router:7447", "--mode", "client",
               "--runs-dir", "/data/runs", "--iterations", "${ITERATIONS:-200}", "--num-envs", "32",
               "--resume", "auto", "--checkpoint-every", "10",
               "--zenoh-config", "/secrets/certs/learner.json5",
               "--signing-key", "/secrets/learner.key"]
-    ports: ["127.0.0.1:7447:7447"]
     volumes: ["./runs:/data/runs", "./secrets:/secrets:ro"]
+    depends_on: [router]
     restart: on-failure
+    healthcheck:
+      test: ["CMD", "keyest", "status", "--run", "cluster", "--role", "learner",
+             "--connect", "tls/router:7447", "--zenoh-config", "/secrets/certs/learner.json5"]
+      interval: 30s
+      timeout: 15s
+      retries: 3
   worker:
     # Scalable: each replica takes its id (and seed) from its container's host name.
     image: keyest:local
     command: ["keyest", "worker", "--run", "cluster", "--id-from-hostname", "--num-envs", "16",
-              "--terrain", "flat", "--connect", "tls/learner:7447",
+              "--terrain", "flat", "--connect", "tls/router:7447", "--mode", "client",
               "--zenoh-config", "/secrets/certs/worker.json5",
               "--trusted-key", "/secrets/learner.pub"]
     volumes: ["./secrets:/secrets:ro"]
-    depends_on: [learner]
+    depends_on: [router]
     restart: on-failure
+    healthcheck:
+      # Healthy while the learner counts this worker alive.
+      test: ["CMD", "keyest", "status", "--run", "cluster", "--role", "worker",
+             "--id-from-hostname", "--connect", "tls/router:7447",
+             "--zenoh-config", "/secrets/certs/worker.json5"]
+      interval: 30s
+      timeout: 15s
+      retries: 3
   robot:
     image: keyest:local
-    command: ["keyest", "agent", "--run", "cluster", "--id", "sim0", "--connect", "tls/learner:7447",
+    command: ["keyest", "agent", "--run", "cluster", "--id", "sim0", "--connect", "tls/router:7447",
+              "--mode", "client",
               "--zenoh-config", "/secrets/certs/agent.json5",
               "--trusted-key", "/secrets/learner.pub"]
     volumes: ["./secrets:/secrets:ro"]
     # SCHED_FIFO for the 100 Hz loop (granted only where the host lets containers use
     # real-time scheduling; otherwise the agent says so and runs at normal priority).
     cap_add: [SYS_NICE]
-    depends_on: [learner]
+    depends_on: [router]
     restart: on-failure
+    healthcheck:
+      test: ["CMD", "keyest", "status", "--role", "robot", "--id", "sim0",
+             "--connect", "tls/router:7447", "--zenoh-config", "/secrets/certs/agent.json5"]
+      interval: 30s
+      timeout: 15s
+      retries: 3

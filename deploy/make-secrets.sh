@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # The compose cluster's secrets, made once on the host into deploy/secrets/ (ignored by git):
-# a CA and mutual-TLS certificates for learner, worker, agent and the host's operator, with
+# a CA and mutual-TLS certificates for router, learner, worker, agent and the host's operator, with
 # Zenoh configs that name the files where the containers mount them (/secrets), and the
 # learner's weights-signing key pair. Existing files are kept.
 set -euo pipefail
@@ -9,7 +9,7 @@ keyest=target/release/keyest
 [ -x "$keyest" ] || cargo build --release -p keyest
 out=deploy/secrets
 if [ ! -e "$out/certs/ca.pem" ]; then
-  "$keyest" certs --out "$out/certs" --roles learner,worker,agent,operator --config-dir /secrets/certs
+  "$keyest" certs --out "$out/certs" --roles router,learner,worker,agent,operator --config-dir /secrets/certs
   # The operator's config for use on the host names the host's paths.
   sed "s|/secrets/certs|$PWD/$out/certs|g" "$out/certs/operator.json5" > "$out/operator-host.json5"
 fi

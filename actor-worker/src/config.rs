@@ -47,6 +47,7 @@ impl Default for WorkerConfig {
                 listen: vec![],
                 connect: vec![keyest_net::DEFAULT_LEARNER_ENDPOINT.into()],
                 zenoh_config: None,
+                mode: keyest_net::Mode::Peer,
             },
             num_envs: 32,
             steps_per_chunk: 48,

@@ -84,7 +84,7 @@ pub struct CompareJob {
     pub sim: SimConfig,
     pub eval: EvalConfig,
     pub saliency: SaliencyConfig,
-    pub cuda: bool,
+    pub device: keyest_learner::config::ComputeDevice,
 }
 
 /// Name of a run inside the comparison.
@@ -222,7 +222,7 @@ impl CompareJob {
                         run_dir: dir.clone(),
                         resume,
                         minutes: None,
-                        cuda: self.cuda,
+                        device: self.device,
                         stop: None,
                     };
                     let progress = std::cell::RefCell::new(&mut say);

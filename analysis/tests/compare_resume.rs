@@ -38,7 +38,7 @@ fn job(out: &std::path::Path) -> CompareJob {
             steps: 5,
             seed: 1,
         },
-        cuda: false,
+        device: Default::default(),
     }
 }
 

@@ -232,9 +232,9 @@ pub struct Compare {
     /// Backbone inputs attributed for the FullEst saliency.
     #[arg(long, default_value_t = 2048)]
     saliency_samples: usize,
-    /// Train on CUDA (a build with the `cuda` feature).
-    #[arg(long)]
-    cuda: bool,
+    /// Where the learners' networks and PPO updates run.
+    #[arg(long, value_enum, env = "KEYEST_DEVICE", default_value = "cpu")]
+    device: crate::args::DeviceArg,
 }
 
 fn parse_list<T: std::str::FromStr>(s: &str, what: &str) -> Result<Vec<T>>
@@ -280,7 +280,7 @@ pub fn compare(a: Compare) -> Result<()> {
             samples: a.saliency_samples,
             ..Default::default()
         },
-        cuda: a.cuda,
+        device: a.device.into(),
     };
     let started = std::time::Instant::now();
     let r = job.run(|line| println!("[{:>6.0} s] {line}", started.elapsed().as_secs_f64()))?;

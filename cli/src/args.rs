@@ -9,6 +9,7 @@ use anyhow::{bail, Result};
 use clap::builder::{PossibleValuesParser, TypedValueParser};
 use clap::{Args, ValueEnum};
 use keyest_learner::checkpoint::Resume;
+use keyest_learner::config::ComputeDevice;
 use keyest_learner::{Preset, TrainConfig};
 use keyest_net::NetConfig;
 use keyest_policy::Variant;
@@ -59,6 +60,25 @@ impl From<PresetArg> for Preset {
         match p {
             PresetArg::Cpu => Preset::Cpu,
             PresetArg::Paper => Preset::Paper,
+        }
+    }
+}
+
+/// `--device`: where the learner's networks and PPO update run.
+#[derive(Copy, Clone, Debug, Default, PartialEq, Eq, ValueEnum)]
+pub enum DeviceArg {
+    /// The CPU, the update differentiated by hand.
+    #[default]
+    Cpu,
+    /// The first CUDA GPU (a build with `--features cuda`).
+    Cuda,
+}
+
+impl From<DeviceArg> for ComputeDevice {
+    fn from(d: DeviceArg) -> Self {
+        match d {
+            DeviceArg::Cpu => ComputeDevice::Cpu,
+            DeviceArg::Cuda => ComputeDevice::Cuda,
         }
     }
 }
@@ -117,6 +137,19 @@ pub struct NetArgs {
     /// anything Zenoh offers; the endpoints above are set over it [config: net.zenoh_config].
     #[arg(long, env = "ZENOH_CONFIG")]
     pub zenoh_config: Option<PathBuf>,
+    /// How to join: `peer` (connect straight to a listening learner) or `client` (of a
+    /// `keyest router`, across containers or hosts) [config: net.mode; default: peer].
+    #[arg(long, value_enum, env = "KEYEST_ZENOH_MODE")]
+    pub mode: Option<ModeArg>,
+}
+
+/// `--mode`.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, ValueEnum)]
+pub enum ModeArg {
+    /// Listen or connect straight to the learner.
+    Peer,
+    /// A client of a router.
+    Client,
 }
 
 impl NetArgs {
@@ -125,6 +158,11 @@ impl NetArgs {
     pub fn apply(&self, net: &mut NetConfig) {
         if self.zenoh_config.is_some() {
             net.zenoh_config = self.zenoh_config.clone();
+        }
+        match self.mode {
+            Some(ModeArg::Peer) => net.mode = keyest_net::Mode::Peer,
+            Some(ModeArg::Client) => net.mode = keyest_net::Mode::Client,
+            None => {}
         }
         if !self.listen.is_empty() {
             net.listen = self.listen.clone();
@@ -208,6 +246,9 @@ pub struct TrainArgs {
     /// `--resume auto` (start fresh when there is none).
     #[arg(long, value_enum, num_args = 0..=1, default_missing_value = "yes", default_value = "no")]
     pub resume: ResumeArg,
+    /// Where the networks and the PPO update run [service config: device; default: cpu].
+    #[arg(long, value_enum, env = "KEYEST_DEVICE")]
+    pub device: Option<DeviceArg>,
 }
 
 impl TrainArgs {

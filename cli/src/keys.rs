@@ -91,7 +91,11 @@ fn zenoh_tls_config(dir: &Path, role: &str, roles: &[String]) -> String {
     format!(
         "// Mutual TLS for the keyest {role}: it presents {role}.pem and accepts only peers\n\
          // whose certificate the keyest CA signed. Endpoints come from keyest (tls/HOST:PORT).\n\
-         {{\n  transport: {{\n    link: {{\n      tls: {{\n\
+         {{\n  transport: {{\n    link: {{\n\
+         \x20     // TLS links only: a plain TCP link carries no certificate, so access control\n\
+         \x20     // could not tell who sent what on it.\n\
+         \x20     protocols: [\"tls\"],\n\
+         \x20     tls: {{\n\
          \x20       root_ca_certificate: {ca:?},\n\
          \x20       listen_certificate: {cert:?},\n\
          \x20       listen_private_key: {key:?},\n\
@@ -113,9 +117,11 @@ fn common_name(role: &str) -> String {
 }
 
 /// Zenoh access control for `role` (by the peers' certificate names): only the learner may
-/// put weights and metrics or answer their queries; at the learner, only workers may put
-/// trajectory chunks. Everything else is allowed (the cluster's CA already vouches for every
-/// peer); a rule with no other role to deny is left out.
+/// put weights and metrics or answer their queries; at the learner (and at a router, which
+/// checks for the learner behind it), only workers may put trajectory chunks. A role named
+/// `router` forwards for the others, so no rule denies it: it applies them at its own ingress.
+/// Everything else is allowed (the cluster's CA already vouches for every peer); a rule with
+/// no other role to deny is left out.
 fn access_control(role: &str, roles: &[String]) -> String {
     let names = |keep: &dyn Fn(&str) -> bool| -> Vec<String> {
         roles
@@ -124,8 +130,8 @@ fn access_control(role: &str, roles: &[String]) -> String {
             .map(|r| format!("{:?}", common_name(r)))
             .collect()
     };
-    let not_learner = names(&|r| r != "learner");
-    let not_worker = names(&|r| r != "learner" && r != "worker");
+    let not_learner = names(&|r| r != "learner" && r != "router");
+    let not_worker = names(&|r| r != "learner" && r != "worker" && r != "router");
     let mut rules = Vec::new();
     let mut subjects = Vec::new();
     let mut policies = Vec::new();
@@ -145,7 +151,7 @@ fn access_control(role: &str, roles: &[String]) -> String {
             "      { rules: [\"learner-only\"], subjects: [\"not-learner\"] },\n".to_string(),
         );
     }
-    if role == "learner" && !not_worker.is_empty() {
+    if (role == "learner" || role == "router") && !not_worker.is_empty() {
         rules.push(
             "      { id: \"workers-only\", permission: \"deny\", flows: [\"ingress\"],\n\
              \x20       messages: [\"put\", \"delete\"], key_exprs: [\"keyest/*/traj/**\"] },\n"

@@ -1,7 +1,7 @@
 //! `keyest`: every role and tool of the project as one command.
 //!
 //! `up` runs the whole cluster on one machine; `learner`, `worker` and `agent` run its roles as
-//! separate processes or containers; `train` trains in one process; `metrics` reads a running
+//! separate processes or containers, `router` joins them across hosts, `status` lists them; `train` trains in one process; `metrics` reads a running
 //! learner; `sim` runs the simulator alone; `play` records a policy for Foxglove; `export`
 //! writes it as ONNX; `eval`, `saliency` and `compare` are the paper's analysis; `keygen` and
 //! `certs` make the keys that sign weights and the certificates of mutual TLS. Every flag is defined once (`args`) and the same precedence holds everywhere:
@@ -12,6 +12,7 @@ mod args;
 mod keys;
 mod metrics;
 mod roles;
+mod router;
 mod sim;
 mod train;
 mod up;
@@ -43,8 +44,12 @@ enum Command {
     Worker(roles::Worker),
     /// A robot agent: the policy at 100 Hz on a simulated or real robot, weights hot-swapped.
     Agent(roles::Agent),
+    /// A Zenoh router for a cluster across containers or hosts, with an optional HTTP face.
+    Router(router::Router),
     /// Live metrics of a running learner, as tables.
     Metrics(metrics::Metrics),
+    /// The live processes of a run; with --role and --id, a health check (exit 1 if absent).
+    Status(metrics::Status),
     /// Simulated episodes under a stand-in controller, printed (and recorded to MCAP).
     Sim(sim::Sim),
     /// The paper's evaluation protocol for one weights file.
@@ -71,7 +76,9 @@ fn main() -> Result<()> {
         Command::Learner(a) => roles::learner(a),
         Command::Worker(a) => roles::worker(a),
         Command::Agent(a) => roles::agent(a),
+        Command::Router(a) => router::router(a),
         Command::Metrics(a) => metrics::metrics(a),
+        Command::Status(a) => metrics::status(a),
         Command::Sim(a) => sim::sim(a),
         Command::Eval(a) => analysis::eval(a),
         Command::Play(a) => analysis::play(a),

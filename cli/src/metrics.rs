@@ -37,6 +37,9 @@ impl Item {
     }
 }
 
+/// How long a tool waits for the learner or router it asks to take the connection.
+const TOOL_CONNECT_TIMEOUT: Duration = Duration::from_secs(5);
+
 #[derive(Args, Debug)]
 pub struct Metrics {
     #[command(flatten)]
@@ -59,34 +62,21 @@ pub struct Metrics {
 pub fn metrics(a: Metrics) -> Result<()> {
     let run = a.run.run.unwrap_or_else(|| "local".into());
     keys::check_chunk("run name", &run).map_err(anyhow::Error::msg)?;
-    let session = keyest_net::open(&NetConfig {
-        listen: vec![],
-        connect: vec![a.connect.clone()],
-        zenoh_config: a.zenoh_config.clone(),
-    })?;
+    let session = keyest_net::open_client(
+        &NetConfig {
+            connect: vec![a.connect.clone()],
+            zenoh_config: a.zenoh_config.clone(),
+            ..Default::default()
+        },
+        TOOL_CONNECT_TIMEOUT,
+    )
+    .with_context(|| format!("nothing answered at {}", a.connect))?;
     let key = match a.item {
         Item::All => keys::metrics_query(&run),
         item => keys::metrics_item(&run, item.key_name()),
     };
     // Wait for the connection, then ask; a learner answers within milliseconds.
-    let mut answers = Vec::new();
-    for _ in 0..20 {
-        let replies = session
-            .get(&key)
-            .timeout(Duration::from_secs(2))
-            .wait()
-            .map_err(|e| anyhow::anyhow!("zenoh: {e}"))?;
-        while let Ok(r) = replies.recv() {
-            if let Ok(s) = r.result() {
-                let body = String::from_utf8_lossy(&s.payload().to_bytes()).into_owned();
-                answers.push((s.key_expr().as_str().to_string(), body));
-            }
-        }
-        if !answers.is_empty() {
-            break;
-        }
-        std::thread::sleep(Duration::from_millis(250));
-    }
+    let mut answers = query_json(&session, &key, 20)?;
     if answers.is_empty() {
         anyhow::bail!(
             "no learner answered {key} via {} (is it running?)",
@@ -105,6 +95,36 @@ pub fn metrics(a: Metrics) -> Result<()> {
         print_item(k.rsplit('/').next().unwrap_or(""), &v)?;
     }
     Ok(())
+}
+
+/// The replies to a query of `key` as (key, body) pairs, asking up to `attempts` times (2 s
+/// each, 250 ms apart) until something answers: a fresh session needs a moment to connect.
+pub fn query_json(
+    session: &keyest_net::zenoh::Session,
+    key: &str,
+    attempts: usize,
+) -> Result<Vec<(String, String)>> {
+    let mut answers = Vec::new();
+    for attempt in 0..attempts {
+        if attempt > 0 {
+            std::thread::sleep(Duration::from_millis(250));
+        }
+        let replies = session
+            .get(key)
+            .timeout(Duration::from_secs(2))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("zenoh query {key}: {e}"))?;
+        while let Ok(r) = replies.recv() {
+            if let Ok(s) = r.result() {
+                let body = String::from_utf8_lossy(&s.payload().to_bytes()).into_owned();
+                answers.push((s.key_expr().as_str().to_string(), body));
+            }
+        }
+        if !answers.is_empty() {
+            break;
+        }
+    }
+    Ok(answers)
 }
 
 fn print_item(item: &str, v: &serde_json::Value) -> Result<()> {
@@ -149,6 +169,121 @@ fn print_item(item: &str, v: &serde_json::Value) -> Result<()> {
             }
         }
         _ => println!("{}", serde_json::to_string_pretty(v)?),
+    }
+    Ok(())
+}
+
+#[derive(Args, Debug)]
+pub struct Status {
+    #[command(flatten)]
+    run: RunName,
+    /// The learner's (or a router's) endpoint.
+    #[arg(long, env = "KEYEST_ZENOH_CONNECT", default_value = keyest_net::DEFAULT_LEARNER_ENDPOINT)]
+    connect: String,
+    /// Zenoh config file (JSON5) for the session, e.g. a role's mutual-TLS config.
+    #[arg(long, env = "ZENOH_CONFIG")]
+    zenoh_config: Option<std::path::PathBuf>,
+    /// Check one process: the learner (it answers its metrics), a worker (the learner counts
+    /// it alive), a robot agent (it answers its status) or the router at --connect (it takes
+    /// the connection). Absent: exit 1.
+    #[arg(long, value_parser = ["learner", "worker", "robot", "router"])]
+    role: Option<String>,
+    /// The worker's or robot's id.
+    #[arg(long)]
+    id: Option<String>,
+    /// The id from this host's name, as `keyest worker --id-from-hostname` takes it.
+    #[arg(long, conflicts_with = "id")]
+    id_from_hostname: bool,
+    /// Queries to try (2 s each) before giving up: a fresh session needs a moment to connect.
+    #[arg(long, default_value_t = 4)]
+    attempts: usize,
+}
+
+/// `keyest status`: a run's learner and workers as the learner sees them, or with `--role`
+/// one process's health (exit 1 when it does not answer): what a container's health check
+/// runs. Everything is a Zenoh query, so it works through routers and access control alike.
+pub fn status(a: Status) -> Result<()> {
+    let run = a.run.run.clone().unwrap_or_else(|| "local".into());
+    keys::check_chunk("run name", &run).map_err(anyhow::Error::msg)?;
+    let id = match (&a.id, a.id_from_hostname) {
+        (Some(id), _) => Some(id.clone()),
+        (None, true) => Some(crate::roles::hostname_id()?),
+        (None, false) => None,
+    };
+    if let Some(id) = &id {
+        keys::check_chunk("id", id).map_err(anyhow::Error::msg)?;
+    }
+    let session = keyest_net::open_client(
+        &NetConfig {
+            connect: vec![a.connect.clone()],
+            zenoh_config: a.zenoh_config.clone(),
+            ..Default::default()
+        },
+        TOOL_CONNECT_TIMEOUT,
+    )
+    .with_context(|| format!("nothing answered at {}", a.connect))?;
+    let ask = |key: String| -> Result<Option<serde_json::Value>> {
+        let replies = query_json(&session, &key, a.attempts.max(1))?;
+        Ok(replies
+            .into_iter()
+            .next()
+            .and_then(|(_, body)| serde_json::from_str(&body).ok()))
+    };
+    let workers = || ask(keys::metrics_item(&run, "workers"));
+    match (a.role.as_deref(), id) {
+        (Some("router"), _) => {
+            let deadline = std::time::Instant::now() + Duration::from_secs(2 * a.attempts as u64);
+            let routers = loop {
+                let n = session.info().routers_zid().wait().count();
+                if n > 0 || std::time::Instant::now() >= deadline {
+                    break n;
+                }
+                std::thread::sleep(Duration::from_millis(100));
+            };
+            if routers == 0 {
+                anyhow::bail!("no router took the connection at {}", a.connect);
+            }
+            println!("router at {}: connected", a.connect);
+        }
+        (Some("learner"), _) => match ask(keys::metrics_item(&run, "latest"))? {
+            Some(v) => println!("learner of {run}: policy version {}", v["policy_version"]),
+            None => anyhow::bail!("no learner of run {run} answered via {}", a.connect),
+        },
+        (Some("worker"), Some(id)) => {
+            let w = workers()?.map(|v| v[&id].clone()).unwrap_or_default();
+            if w["alive"].as_bool() != Some(true) {
+                anyhow::bail!("no live worker {id} in run {run} via {}", a.connect);
+            }
+            println!(
+                "worker {id} of {run}: alive, {} chunks accepted",
+                w["chunks_accepted"]
+            );
+        }
+        (Some("robot"), Some(id)) => match ask(keys::robot(&id, "status"))? {
+            Some(v) => println!("robot {id}: {} ({})", v["mode"], v["mode_reason"]),
+            None => anyhow::bail!("no robot agent {id} answered via {}", a.connect),
+        },
+        (Some(role), _) => anyhow::bail!("--role {role} needs --id or --id-from-hostname"),
+        (None, _) => {
+            let latest = ask(keys::metrics_item(&run, "latest"))?;
+            let Some(latest) = latest else {
+                anyhow::bail!("no learner of run {run} answered via {}", a.connect);
+            };
+            println!(
+                "learner of {run}: policy version {}",
+                latest["policy_version"]
+            );
+            if let Some(map) = workers()?.as_ref().and_then(|v| v.as_object()) {
+                for (id, w) in map {
+                    let state = if w["alive"].as_bool() == Some(true) {
+                        "alive"
+                    } else {
+                        "gone"
+                    };
+                    println!("worker {id}: {state}");
+                }
+            }
+        }
     }
     Ok(())
 }

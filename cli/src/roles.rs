@@ -51,6 +51,14 @@ pub fn learner(a: Learner) -> Result<()> {
     if let Some(v) = a.runs_dir.runs_dir {
         cfg.runs_dir = v;
     }
+    // A learner told only where to connect (a router) listens nowhere unless told: its
+    // built-in loopback listener would be a second, unsecured way in beside the router.
+    if a.net.listen.is_empty()
+        && !a.net.connect.is_empty()
+        && cfg.net.listen == ServiceConfig::default().net.listen
+    {
+        cfg.net.listen.clear();
+    }
     a.net.apply(&mut cfg.net);
     if let Some(v) = a.max_policy_lag {
         cfg.max_policy_lag = v;
@@ -60,6 +68,9 @@ pub fn learner(a: Learner) -> Result<()> {
     }
     if let Some(v) = a.threads {
         cfg.threads = v;
+    }
+    if let Some(v) = a.train.device {
+        cfg.device = v.into();
     }
     if a.signing_key.is_some() {
         cfg.signing_key = a.signing_key;
@@ -265,7 +276,7 @@ pub fn agent(a: Agent) -> Result<()> {
 }
 
 /// This host's name as a worker id (`[A-Za-z0-9_-]`, other characters become `-`).
-fn hostname_id() -> Result<String> {
+pub fn hostname_id() -> Result<String> {
     let raw = std::env::var("HOSTNAME")
         .ok()
         .or_else(|| std::fs::read_to_string("/etc/hostname").ok())

@@ -20,9 +20,6 @@ pub struct Train {
     train: TrainArgs,
     #[command(flatten)]
     sim: SimArgs,
-    /// Run the learner on CUDA (a build with the `cuda` feature).
-    #[arg(long)]
-    cuda: bool,
 }
 
 pub fn train(a: Train) -> Result<()> {
@@ -41,7 +38,7 @@ pub fn train(a: Train) -> Result<()> {
         resume: a.train.resume(&run_dir.join("checkpoints")),
         run_dir,
         minutes: a.train.minutes,
-        cuda: a.cuda,
+        device: a.train.device.unwrap_or_default().into(),
         stop: Some(keyest_net::stop_on_signals()?),
     };
     let bar = ProgressBar::new(cfg.iterations as u64);

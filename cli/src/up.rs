@@ -63,12 +63,14 @@ fn service_config(a: &Up, endpoint: &str, cores: usize) -> Result<ServiceConfig>
             listen: vec![endpoint.to_string()],
             connect: vec![],
             zenoh_config: None,
+            mode: keyest_net::Mode::Peer,
         },
         train,
         runs_dir,
         resume,
         minutes: a.train.minutes.unwrap_or(0.0),
         threads: cores,
+        device: a.train.device.unwrap_or_default().into(),
         ..Default::default()
     })
 }
@@ -93,6 +95,7 @@ fn worker_config(
             listen: vec![],
             connect: vec![endpoint.to_string()],
             zenoh_config: None,
+            mode: keyest_net::Mode::Peer,
         },
         num_envs: a.envs_per_worker,
         steps_per_chunk: cfg.train.ppo.steps_per_env,
@@ -131,6 +134,7 @@ pub fn up(a: Up) -> Result<()> {
             listen: vec![],
             connect: vec![endpoint.clone()],
             zenoh_config: None,
+            mode: keyest_net::Mode::Peer,
         },
         sim_config: a.sim.sim_config.clone(),
         trusted_keys: vec![keys.public()],

@@ -27,7 +27,11 @@ fn main() -> Result<()> {
     .filter(|(flag, _)| args.iter().any(|a| a == flag))
     .map(|(_, g)| g)
     .collect();
-    let device = keyest_learner::ppo::device(cuda)?;
+    let device = keyest_learner::ppo::device(if cuda {
+        keyest_learner::config::ComputeDevice::Cuda
+    } else {
+        keyest_learner::config::ComputeDevice::Cpu
+    })?;
     let both = if ways.is_empty() {
         vec![Gradients::ByHand, Gradients::Autograd]
     } else {

@@ -111,6 +111,19 @@ impl Default for PpoConfig {
 }
 
 /// The preset a run starts from.
+/// Where the learner's networks and PPO update run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ComputeDevice {
+    /// The CPU, with the update differentiated by hand (`backprop`): the default, and what CI
+    /// and every figure in docs use.
+    #[default]
+    Cpu,
+    /// The first CUDA GPU, with candle's autograd: a build with the `cuda` feature
+    /// (`cargo build --release -p keyest --features cuda`).
+    Cuda,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Preset {

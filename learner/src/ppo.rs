@@ -473,11 +473,11 @@ pub fn standard_normal(rng: &mut Pcg64) -> f32 {
     ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
 }
 
-/// The device of a model (CPU unless built with `cuda` and asked for it).
-pub fn device(cuda: bool) -> Result<Device> {
-    if cuda {
-        Device::new_cuda(0)
-    } else {
-        Ok(Device::Cpu)
+/// The candle device for `d` (CUDA needs a build with the `cuda` feature; without it candle
+/// says so).
+pub fn device(d: crate::config::ComputeDevice) -> Result<Device> {
+    match d {
+        crate::config::ComputeDevice::Cuda => Device::new_cuda(0),
+        crate::config::ComputeDevice::Cpu => Ok(Device::Cpu),
     }
 }

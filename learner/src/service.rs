@@ -82,6 +82,8 @@ pub struct ServiceConfig {
     /// Threads of the learner's own pool (PPO's matrix products; 0: one per core). Roles
     /// sharing a machine each get their own pool, so none queues behind another's work.
     pub threads: usize,
+    /// Where the networks and the update run.
+    pub device: crate::config::ComputeDevice,
 }
 
 impl Default for ServiceConfig {
@@ -92,6 +94,7 @@ impl Default for ServiceConfig {
                 listen: vec![keyest_net::DEFAULT_LEARNER_ENDPOINT.into()],
                 connect: vec![],
                 zenoh_config: None,
+                mode: keyest_net::Mode::Peer,
             },
             train: TrainConfig::preset(crate::Preset::Cpu, keyest_policy::Variant::Key2),
             max_policy_lag: 1,
@@ -106,6 +109,7 @@ impl Default for ServiceConfig {
             sim_config: None,
             signing_key: None,
             threads: 0,
+            device: Default::default(),
         }
     }
 }
@@ -312,7 +316,7 @@ impl Learner {
             &toml::to_string(&cfg).context("serializing the config")?,
         )?;
         run_dir.write_config("train.toml", &train.to_toml())?;
-        let device = candle_core::Device::Cpu;
+        let device = crate::ppo::device(cfg.device)?;
         let model = ActorCritic::new(train.variant, train.network.clone(), train.seed, &device)?;
         let mut ppo = Ppo::new(model, train.ppo.clone())?;
         let mut frame_norm = RunningNorm::new(frame::DIM);

@@ -25,7 +25,7 @@ pub struct TrainJob {
     pub resume: bool,
     /// Stop after this much wall time, checkpointing first.
     pub minutes: Option<f64>,
-    pub cuda: bool,
+    pub device: crate::config::ComputeDevice,
     /// Raised (e.g. by SIGINT/SIGTERM) to stop after the current iteration, checkpointing first.
     pub stop: Option<Arc<AtomicBool>>,
 }
@@ -62,7 +62,7 @@ pub fn run(
     let policy_dt = job.sim.policy_dt_s() as f64;
     let shared = EnvShared::wukong4(job.sim.clone())?;
     let env = VecEnv::new(shared, cfg.ppo.num_envs, cfg.seed)?;
-    let device = crate::ppo::device(job.cuda)?;
+    let device = crate::ppo::device(job.device)?;
     let checkpoints = dir.checkpoints();
     let mut runner = if job.resume {
         Runner::resume(cfg.clone(), env, &device, policy_dt, &checkpoints).with_context(|| {

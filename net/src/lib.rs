@@ -31,6 +31,23 @@ pub struct NetConfig {
     /// (`transport/link/tls`), access control and anything else Zenoh offers. keyest sets the
     /// mode, scouting and the endpoints above over it.
     pub zenoh_config: Option<std::path::PathBuf>,
+    /// How the session joins the network.
+    pub mode: Mode,
+}
+
+/// How a session joins a Zenoh network.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// A peer: it may listen, and connects straight to the learner (one machine, or a learner
+    /// others can reach). Opens at once and connects whenever the other side appears.
+    #[default]
+    Peer,
+    /// A client of a router (`keyest router`), which routes everything for it: the way to join
+    /// a cluster across containers or hosts. Peers under one router must reach each other
+    /// directly, which a process that listens nowhere cannot; a client need not. Waits at
+    /// start until the router answers.
+    Client,
 }
 
 /// The learner's default endpoint on one machine.
@@ -69,9 +86,47 @@ fn json_list(v: &[String]) -> String {
     format!("[{}]", items.join(","))
 }
 
-/// Opens a peer session. Connecting endpoints are retried forever in the background, so a
-/// worker started before its learner simply waits for it.
+/// Opens a session in `cfg.mode`. A peer's connecting endpoints are retried forever in the
+/// background, so a worker started before its learner simply waits for it; a client waits in
+/// here, saying so every few seconds, until its router answers.
 pub fn open(cfg: &NetConfig) -> Result<zenoh::Session, NetError> {
+    match cfg.mode {
+        Mode::Peer => open_as(cfg, "peer", -1),
+        Mode::Client => loop {
+            match open_as(cfg, "client", CLIENT_RETRY_MS) {
+                Err(NetError::Open { message, .. }) => {
+                    tracing::warn!("waiting for a router at {:?} ({message})", cfg.connect)
+                }
+                other => return other,
+            }
+        },
+    }
+}
+
+/// A client's wait for its router before it says so and tries again, ms.
+const CLIENT_RETRY_MS: i64 = 5_000;
+
+/// Opens a client session that gives up after `timeout` without a connection: for tools
+/// (`keyest metrics`, `keyest status`) that ask a learner or a router one question.
+pub fn open_client(cfg: &NetConfig, timeout: Duration) -> Result<zenoh::Session, NetError> {
+    open_as(
+        cfg,
+        "client",
+        timeout.as_millis().min(i64::MAX as u128) as i64,
+    )
+}
+
+/// Opens a router session (`keyest router`): it routes for the clients and peers connected
+/// to it, as `zenohd` does, with the same config file and endpoint handling as [`open`].
+pub fn open_router(cfg: &NetConfig) -> Result<zenoh::Session, NetError> {
+    open_as(cfg, "router", -1)
+}
+
+fn open_as(
+    cfg: &NetConfig,
+    mode: &str,
+    connect_timeout_ms: i64,
+) -> Result<zenoh::Session, NetError> {
     cfg.check()?;
     let mut z = match &cfg.zenoh_config {
         Some(p) => zenoh::Config::from_file(p).map_err(|e| NetError::Config {
@@ -86,12 +141,16 @@ pub fn open(cfg: &NetConfig) -> Result<zenoh::Session, NetError> {
             message: e.to_string(),
         })
     };
-    set(&mut z, "mode", "\"peer\"")?;
+    set(&mut z, "mode", &format!("{mode:?}"))?;
     set(&mut z, "scouting/multicast/enabled", "false")?;
     set(&mut z, "listen/endpoints", &json_list(&cfg.listen))?;
     set(&mut z, "connect/endpoints", &json_list(&cfg.connect))?;
-    // Keep retrying unreachable peers instead of failing the open (-1: forever).
-    set(&mut z, "connect/timeout_ms", "-1")?;
+    // How long to try unreachable endpoints (-1: forever; a peer tries in the background).
+    set(
+        &mut z,
+        "connect/timeout_ms",
+        &connect_timeout_ms.to_string(),
+    )?;
     set(&mut z, "connect/exit_on_failure", "false")?;
     set(&mut z, "listen/exit_on_failure", "true")?;
     zenoh::open(z).wait().map_err(|e| NetError::Open {

@@ -40,6 +40,7 @@ fn main() -> Result<()> {
         listen: vec![endpoint.clone()],
         connect: vec![],
         zenoh_config: None,
+        mode: keyest_net::Mode::Peer,
     })?;
     let run = "swapbench";
     let publisher = publisher_session
@@ -64,6 +65,7 @@ fn main() -> Result<()> {
             listen: vec![],
             connect: vec![endpoint],
             zenoh_config: None,
+            mode: keyest_net::Mode::Peer,
         },
         ..Default::default()
     };

@@ -70,6 +70,7 @@ impl Default for AgentConfig {
                 listen: vec![],
                 connect: vec![keyest_net::DEFAULT_LEARNER_ENDPOINT.into()],
                 zenoh_config: None,
+                mode: keyest_net::Mode::Peer,
             },
             interface: InterfaceKind::Sim,
             rate_hz: 100.0,

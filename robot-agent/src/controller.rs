@@ -3,7 +3,8 @@
 //! recording around it; this part is what must be right on a robot, so it is tested alone.
 //!
 //! Damping targets are the measured joint positions: the PD then only resists motion
-//! (τ = −Kd·q̇). A non-finite action latches damping until new weights arrive; leaving damping
+//! (τ = −Kd·q̇). A non-finite action, or a panic inside the forward pass, latches damping until
+//! new weights arrive: the loop outlives any fault of the network it runs. Leaving damping
 //! starts a fresh history and action memory, as an episode start does in training.
 
 use keyest_policy::{Histories, SingleStepActor};
@@ -33,7 +34,8 @@ pub struct Controller {
     history: Option<Histories>,
     prev_action: [f32; NUM_JOINTS],
     gait_phase: f32,
-    nan_latched: bool,
+    /// Why the policy may not drive until new weights arrive (a non-finite action, a panic).
+    latched: Option<String>,
     default_rad: [f32; NUM_JOINTS],
     action_scale: [f32; NUM_JOINTS],
     action_clip: f32,
@@ -51,7 +53,7 @@ impl Controller {
             history: None,
             prev_action: [0.0; NUM_JOINTS],
             gait_phase: 0.0,
-            nan_latched: false,
+            latched: None,
             default_rad: std::array::from_fn(|k| c.default_angle_rad[k % 6]),
             action_scale: std::array::from_fn(|k| c.action_scale[k % 6]),
             action_clip: c.action_clip,
@@ -62,9 +64,9 @@ impl Controller {
     }
 
     /// Puts `actor` in charge from the next tick; returns the one it replaces (the caller
-    /// frees it off the loop's thread). New weights clear a non-finite latch.
+    /// frees it off the loop's thread). New weights clear a latch.
     pub fn swap_in(&mut self, actor: SingleStepActor) -> Option<SingleStepActor> {
-        self.nan_latched = false;
+        self.latched = None;
         self.policy.replace(actor)
     }
 
@@ -86,7 +88,9 @@ impl Controller {
         let outcome = match (state, self.policy.is_some()) {
             (Err(e), _) => Err(format!("state: {e}")),
             (Ok(_), false) => Err("no weights yet".to_string()),
-            (Ok(_), true) if self.nan_latched => Err("non-finite action".to_string()),
+            (Ok(_), true) if self.latched.is_some() => {
+                Err(self.latched.clone().unwrap_or_default())
+            }
             (Ok(s), true) => self.infer(s, command),
         };
         let d = match outcome {
@@ -142,13 +146,20 @@ impl Controller {
         };
         let policy = self.policy.as_mut().ok_or("no weights yet")?;
         let t0 = Instant::now();
-        let action = policy
-            .act(history.as_slice())
-            .map_err(|e| format!("inference failed: {e}"))?;
+        let action = match guarded(|| policy.act(history.as_slice())) {
+            Ok(Ok(a)) => a,
+            Ok(Err(e)) => return Err(format!("inference failed: {e}")),
+            Err(panic) => {
+                let why = format!("inference panicked: {panic}");
+                self.latched = Some(why.clone());
+                return Err(why);
+            }
+        };
         let us = t0.elapsed().as_secs_f64() * 1e6;
         if !action.iter().all(|x| x.is_finite()) {
-            self.nan_latched = true;
-            return Err("non-finite action".to_string());
+            let why = "non-finite action".to_string();
+            self.latched = Some(why.clone());
+            return Err(why);
         }
         let clip = self.action_clip;
         let a: [f32; NUM_JOINTS] = std::array::from_fn(|j| action[j].clamp(-clip, clip));
@@ -156,6 +167,18 @@ impl Controller {
         let targets = std::array::from_fn(|j| self.default_rad[j] + self.action_scale[j] * a[j]);
         Ok((targets, us))
     }
+}
+
+/// Runs `f`, turning a panic inside it into `Err` with the panic's message: a fault in the
+/// network's code (a shape the loader missed, an arithmetic panic) ends in damping, not in
+/// an aborted loop that leaves the robot's last targets standing.
+pub fn guarded<T>(f: impl FnOnce() -> T) -> Result<T, String> {
+    std::panic::catch_unwind(std::panic::AssertUnwindSafe(f)).map_err(|p| {
+        p.downcast_ref::<&str>()
+            .map(|s| s.to_string())
+            .or_else(|| p.downcast_ref::<String>().cloned())
+            .unwrap_or_else(|| "(no message)".to_string())
+    })
 }
 
 #[cfg(test)]
@@ -245,5 +268,16 @@ mod tests {
         assert!(c.decide::<String>(&Ok(good.clone()), &STILL).damping);
         c.swap_in(actor());
         assert!(!c.decide::<String>(&Ok(good), &STILL).damping);
+    }
+
+    #[test]
+    fn a_panic_inside_the_guard_comes_back_as_its_message() {
+        assert_eq!(guarded(|| 3), Ok(3));
+        let slice: &[f32] = &[1.0, 2.0];
+        let i = slice.len() + 1;
+        let e = guarded(|| slice[i]).unwrap_err();
+        assert!(e.contains("index out of bounds"), "{e}");
+        let e = guarded(|| -> u8 { panic!("layer {} has no weights", 2) }).unwrap_err();
+        assert_eq!(e, "layer 2 has no weights");
     }
 }

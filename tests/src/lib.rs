@@ -111,6 +111,7 @@ pub fn session(endpoint: &str) -> zenoh::Session {
         listen: vec![],
         connect: vec![endpoint.to_string()],
         zenoh_config: None,
+        mode: keyest_net::Mode::Peer,
     })
     .expect("open session")
 }
@@ -123,6 +124,7 @@ pub fn listening_session(endpoint: &str) -> zenoh::Session {
         listen: vec!["tcp/127.0.0.1:0".to_string()],
         connect: vec![endpoint.to_string()],
         zenoh_config: None,
+        mode: keyest_net::Mode::Peer,
     })
     .expect("open session")
 }

@@ -133,8 +133,20 @@ fn tls_session(
         listen: vec![],
         connect: vec![endpoint.to_string()],
         zenoh_config,
+        mode: keyest_net::Mode::Peer,
     })
     .expect("open session")
+}
+
+/// A client session of the router at `endpoint`, as a role's certificate presents it.
+fn client_of(endpoint: &str, zenoh_config: std::path::PathBuf) -> keyest_net::zenoh::Session {
+    keyest_net::open(&keyest_net::NetConfig {
+        listen: vec![],
+        connect: vec![endpoint.to_string()],
+        zenoh_config: Some(zenoh_config),
+        mode: keyest_net::Mode::Client,
+    })
+    .expect("open client session")
 }
 
 /// The cluster over mutual TLS with certificates from `keyest certs`: a learner and a worker
@@ -223,5 +235,139 @@ fn mutual_tls_admits_only_peers_certified_by_the_cluster_ca() {
         dropped_from("rogue-observer"),
         None,
         "the observer's chunks were refused by access control before the learner saw them"
+    );
+}
+
+/// A body and status line from `GET path` on `addr` (a bare HTTP/1.1 client).
+fn http_get(addr: &str, path: &str) -> Option<(String, String)> {
+    use std::io::{Read, Write};
+    let mut s = std::net::TcpStream::connect(addr).ok()?;
+    s.set_read_timeout(Some(Duration::from_secs(10))).ok()?;
+    write!(
+        s,
+        "GET {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n"
+    )
+    .ok()?;
+    let mut text = String::new();
+    s.read_to_string(&mut text).ok()?;
+    let (head, body) = text.split_once("\r\n\r\n")?;
+    Some((head.lines().next()?.to_string(), body.to_string()))
+}
+
+/// The cluster through `keyest router` over mutual TLS: learner and worker reach each other
+/// only through the router; the router's HTTP face answers the metrics with `GET`; `keyest
+/// status` finds the worker alive (a container's health check) and fails for an absent one; access control at
+/// the router keeps an observer's chunks from the learner.
+#[test]
+fn a_router_joins_the_roles_serves_metrics_over_http_and_applies_access_control() {
+    let run = "routed";
+    let dir = scratch(run);
+    certs(&dir, "certs", "router,learner,worker,observer");
+    let (port, http_port) = (free_port(), free_port());
+    let endpoint = format!("tls/127.0.0.1:{port}");
+    let http = format!("127.0.0.1:{http_port}");
+    let router = Proc::spawn(
+        "router",
+        "router",
+        &[
+            "--listen",
+            &endpoint,
+            "--zenoh-config",
+            "certs/router.json5",
+            "--http",
+            &http,
+        ]
+        .map(String::from),
+        &dir,
+    );
+    let mut largs = learner_args(run, port, 1000, false);
+    let at = largs
+        .iter()
+        .position(|a| a == "--listen")
+        .expect("--listen");
+    largs[at] = "--connect".into();
+    largs[at + 1] = endpoint.clone();
+    largs.extend(["--zenoh-config", "certs/learner.json5", "--mode", "client"].map(String::from));
+    let learner = Proc::spawn("learner", "learner", &largs, &dir);
+    let mut wargs = worker_args(run, port, "w0", &dir);
+    let at = wargs
+        .iter()
+        .position(|a| a == "--connect")
+        .expect("--connect");
+    wargs[at + 1] = endpoint.clone();
+    wargs.extend(["--zenoh-config", "certs/worker.json5", "--mode", "client"].map(String::from));
+    let worker = Proc::spawn("w0", "worker", &wargs, &dir);
+
+    let path = format!("/{}", keys::metrics_item(run, "latest"));
+    let version = wait_for(
+        "training through the router, read over HTTP",
+        LONG,
+        &[&router, &learner, &worker],
+        || {
+            let (status, body) = http_get(&http, &path)?;
+            let v: serde_json::Value = serde_json::from_str(&body).ok()?;
+            (status.contains("200"))
+                .then(|| v["policy_version"].as_u64())
+                .flatten()
+                .filter(|v| *v >= 2)
+        },
+    );
+    assert!(version >= 2);
+    let (status, _) = http_get(&http, "/keyest/routed/nothing-here").expect("HTTP reply");
+    assert!(status.contains("404"), "{status}");
+
+    let health = |id: &str| {
+        std::process::Command::new(bin("keyest"))
+            .args(["status", "--run", run, "--role", "worker", "--id", id])
+            .args([
+                "--connect",
+                &endpoint,
+                "--zenoh-config",
+                "certs/observer.json5",
+            ])
+            .current_dir(&dir)
+            .output()
+            .expect("keyest status")
+    };
+    let live = health("w0");
+    assert!(
+        live.status.success(),
+        "{}",
+        String::from_utf8_lossy(&live.stderr)
+    );
+    assert!(String::from_utf8_lossy(&live.stdout).contains("worker w0 of routed: alive"));
+    let absent = health("w9");
+    assert!(!absent.status.success(), "an absent worker fails the check");
+    assert!(String::from_utf8_lossy(&absent.stderr).contains("no live worker w9"));
+
+    let observer = client_of(&endpoint, dir.join("certs/observer.json5"));
+    let as_worker = client_of(&endpoint, dir.join("certs/worker.json5"));
+    let dropped_from = |id: &str| -> Option<u64> {
+        query(&observer, run, "dropped")?["by_worker"][id]
+            .as_object()
+            .map(|reasons| reasons.values().filter_map(|n| n.as_u64()).sum())
+    };
+    let garbage = &b"not a chunk"[..];
+    let counted = wait_for(
+        "a worker-certified peer's malformed chunk reaches the learner through the router",
+        LONG,
+        &[&router, &learner, &worker],
+        || {
+            as_worker
+                .put(keys::traj(run, "rogue-worker"), garbage)
+                .wait()
+                .expect("put");
+            observer
+                .put(keys::traj(run, "rogue-observer"), garbage)
+                .wait()
+                .expect("put");
+            dropped_from("rogue-worker").filter(|n| *n >= 3)
+        },
+    );
+    assert!(counted >= 3);
+    assert_eq!(
+        dropped_from("rogue-observer"),
+        None,
+        "the router's access control refused the observer's chunks"
     );
 }
