@@ -37,6 +37,22 @@ impl Item {
     }
 }
 
+/// A tool's client session to the learner or router at `connect`.
+fn tool_session(
+    connect: &str,
+    zenoh_config: &Option<std::path::PathBuf>,
+) -> Result<keyest_net::zenoh::Session> {
+    keyest_net::open_client(
+        &NetConfig {
+            connect: vec![connect.to_string()],
+            zenoh_config: zenoh_config.clone(),
+            ..Default::default()
+        },
+        TOOL_CONNECT_TIMEOUT,
+    )
+    .with_context(|| format!("nothing answered at {connect}"))
+}
+
 /// How long a tool waits for the learner or router it asks to take the connection.
 const TOOL_CONNECT_TIMEOUT: Duration = Duration::from_secs(5);
 
@@ -62,15 +78,7 @@ pub struct Metrics {
 pub fn metrics(a: Metrics) -> Result<()> {
     let run = a.run.run.unwrap_or_else(|| "local".into());
     keys::check_chunk("run name", &run).map_err(anyhow::Error::msg)?;
-    let session = keyest_net::open_client(
-        &NetConfig {
-            connect: vec![a.connect.clone()],
-            zenoh_config: a.zenoh_config.clone(),
-            ..Default::default()
-        },
-        TOOL_CONNECT_TIMEOUT,
-    )
-    .with_context(|| format!("nothing answered at {}", a.connect))?;
+    let session = tool_session(&a.connect, &a.zenoh_config)?;
     let key = match a.item {
         Item::All => keys::metrics_query(&run),
         item => keys::metrics_item(&run, item.key_name()),
@@ -213,15 +221,7 @@ pub fn status(a: Status) -> Result<()> {
     if let Some(id) = &id {
         keys::check_chunk("id", id).map_err(anyhow::Error::msg)?;
     }
-    let session = keyest_net::open_client(
-        &NetConfig {
-            connect: vec![a.connect.clone()],
-            zenoh_config: a.zenoh_config.clone(),
-            ..Default::default()
-        },
-        TOOL_CONNECT_TIMEOUT,
-    )
-    .with_context(|| format!("nothing answered at {}", a.connect))?;
+    let session = tool_session(&a.connect, &a.zenoh_config)?;
     let ask = |key: String| -> Result<Option<serde_json::Value>> {
         let replies = query_json(&session, &key, a.attempts.max(1))?;
         Ok(replies

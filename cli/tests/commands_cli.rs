@@ -5,9 +5,9 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-const SUBCOMMANDS: [&str; 14] = [
-    "up", "train", "learner", "worker", "agent", "metrics", "sim", "play", "export", "eval",
-    "saliency", "compare", "keygen", "certs",
+const SUBCOMMANDS: [&str; 16] = [
+    "up", "train", "learner", "worker", "agent", "router", "metrics", "status", "sim", "play",
+    "export", "eval", "saliency", "compare", "keygen", "certs",
 ];
 
 /// `keyest` with none of the caller's KEYEST_* variables.
@@ -138,6 +138,47 @@ fn the_learner_resolves_its_training_config_and_refuses_contradictions() {
     assert!(
         err.contains("--preset") && err.contains("key2-cpu.toml"),
         "{err}"
+    );
+}
+
+#[test]
+fn a_learner_behind_a_router_listens_nowhere_unless_told() {
+    let learner = |extra: &[&str]| -> toml::Table {
+        let out = keyest()
+            .args(["learner", "--print-config"])
+            .args(extra)
+            .output()
+            .unwrap();
+        toml::from_str(&stdout(&out)).unwrap()
+    };
+    let net = |c: &toml::Table, k: &str| -> toml::Value { c["service"]["net"][k].clone() };
+    let alone = learner(&[]);
+    assert_eq!(net(&alone, "mode").as_str(), Some("peer"));
+    assert_eq!(
+        net(&alone, "listen").as_array().map(|a| a.len()),
+        Some(1),
+        "on its own a learner listens on loopback"
+    );
+    let routed = learner(&[
+        "--connect",
+        "tls/router:7447",
+        "--mode",
+        "client",
+        "--device",
+        "cuda",
+    ]);
+    assert_eq!(net(&routed, "mode").as_str(), Some("client"));
+    assert_eq!(net(&routed, "listen").as_array().map(|a| a.len()), Some(0));
+    assert_eq!(routed["service"]["device"].as_str(), Some("cuda"));
+    let both = learner(&[
+        "--connect",
+        "tls/router:7447",
+        "--listen",
+        "tls/0.0.0.0:7448",
+    ]);
+    assert_eq!(
+        net(&both, "listen").as_array().and_then(|a| a[0].as_str()),
+        Some("tls/0.0.0.0:7448")
     );
 }
 

@@ -138,6 +138,19 @@ fn tls_session(
     .expect("open session")
 }
 
+/// Worker w0 connecting to `endpoint` with the worker's certificate, and `extra` flags.
+fn tls_worker(run: &str, port: u16, endpoint: &str, dir: &std::path::Path, extra: &[&str]) -> Proc {
+    let mut wargs = worker_args(run, port, "w0", dir);
+    let at = wargs
+        .iter()
+        .position(|a| a == "--connect")
+        .expect("--connect");
+    wargs[at + 1] = endpoint.to_string();
+    wargs.extend(["--zenoh-config", "certs/worker.json5"].map(String::from));
+    wargs.extend(extra.iter().map(|s| s.to_string()));
+    Proc::spawn("w0", "worker", &wargs, dir)
+}
+
 /// A client session of the router at `endpoint`, as a role's certificate presents it.
 fn client_of(endpoint: &str, zenoh_config: std::path::PathBuf) -> keyest_net::zenoh::Session {
     keyest_net::open(&keyest_net::NetConfig {
@@ -170,14 +183,7 @@ fn mutual_tls_admits_only_peers_certified_by_the_cluster_ca() {
     largs.insert(at + 1, endpoint.clone());
     largs.extend(["--zenoh-config", "certs/learner.json5"].map(String::from));
     let learner = Proc::spawn("learner", "learner", &largs, &dir);
-    let mut wargs = worker_args(run, port, "w0", &dir);
-    let at = wargs
-        .iter()
-        .position(|a| a == "--connect")
-        .expect("--connect");
-    wargs[at + 1] = endpoint.clone();
-    wargs.extend(["--zenoh-config", "certs/worker.json5"].map(String::from));
-    let worker = Proc::spawn("w0", "worker", &wargs, &dir);
+    let worker = tls_worker(run, port, &endpoint, &dir, &[]);
 
     let observer = tls_session(&endpoint, Some(dir.join("certs/observer.json5")));
     let v = wait_for(
@@ -208,8 +214,27 @@ fn mutual_tls_admits_only_peers_certified_by_the_cluster_ca() {
     // bytes from a worker-certified peer are counted as malformed; from the observer they
     // never reach the learner.
     let as_worker = tls_session(&endpoint, Some(dir.join("certs/worker.json5")));
+    only_workers_chunks_arrive(
+        run,
+        &observer,
+        &as_worker,
+        &[&learner, &worker],
+        "the observer's chunks were refused by access control before the learner saw them",
+    );
+}
+
+/// Puts the same malformed bytes as a chunk from `as_worker` (a worker's certificate) and from
+/// `observer` (another role's) until the learner has counted three of the worker's: the
+/// observer's must never be counted, access control having refused them on the way.
+fn only_workers_chunks_arrive(
+    run: &str,
+    observer: &keyest_net::zenoh::Session,
+    as_worker: &keyest_net::zenoh::Session,
+    procs: &[&Proc],
+    why: &str,
+) {
     let dropped_from = |id: &str| -> Option<u64> {
-        query(&observer, run, "dropped")?["by_worker"][id]
+        query(observer, run, "dropped")?["by_worker"][id]
             .as_object()
             .map(|reasons| reasons.values().filter_map(|n| n.as_u64()).sum())
     };
@@ -217,7 +242,7 @@ fn mutual_tls_admits_only_peers_certified_by_the_cluster_ca() {
     let counted = wait_for(
         "a worker-certified peer's malformed chunk is counted",
         LONG,
-        &[&learner, &worker],
+        procs,
         || {
             as_worker
                 .put(keys::traj(run, "rogue-worker"), garbage)
@@ -231,11 +256,7 @@ fn mutual_tls_admits_only_peers_certified_by_the_cluster_ca() {
         },
     );
     assert!(counted >= 3);
-    assert_eq!(
-        dropped_from("rogue-observer"),
-        None,
-        "the observer's chunks were refused by access control before the learner saw them"
-    );
+    assert_eq!(dropped_from("rogue-observer"), None, "{why}");
 }
 
 /// A body and status line from `GET path` on `addr` (a bare HTTP/1.1 client).
@@ -289,14 +310,7 @@ fn a_router_joins_the_roles_serves_metrics_over_http_and_applies_access_control(
     largs[at + 1] = endpoint.clone();
     largs.extend(["--zenoh-config", "certs/learner.json5", "--mode", "client"].map(String::from));
     let learner = Proc::spawn("learner", "learner", &largs, &dir);
-    let mut wargs = worker_args(run, port, "w0", &dir);
-    let at = wargs
-        .iter()
-        .position(|a| a == "--connect")
-        .expect("--connect");
-    wargs[at + 1] = endpoint.clone();
-    wargs.extend(["--zenoh-config", "certs/worker.json5", "--mode", "client"].map(String::from));
-    let worker = Proc::spawn("w0", "worker", &wargs, &dir);
+    let worker = tls_worker(run, port, &endpoint, &dir, &["--mode", "client"]);
 
     let path = format!("/{}", keys::metrics_item(run, "latest"));
     let version = wait_for(
@@ -342,32 +356,11 @@ fn a_router_joins_the_roles_serves_metrics_over_http_and_applies_access_control(
 
     let observer = client_of(&endpoint, dir.join("certs/observer.json5"));
     let as_worker = client_of(&endpoint, dir.join("certs/worker.json5"));
-    let dropped_from = |id: &str| -> Option<u64> {
-        query(&observer, run, "dropped")?["by_worker"][id]
-            .as_object()
-            .map(|reasons| reasons.values().filter_map(|n| n.as_u64()).sum())
-    };
-    let garbage = &b"not a chunk"[..];
-    let counted = wait_for(
-        "a worker-certified peer's malformed chunk reaches the learner through the router",
-        LONG,
+    only_workers_chunks_arrive(
+        run,
+        &observer,
+        &as_worker,
         &[&router, &learner, &worker],
-        || {
-            as_worker
-                .put(keys::traj(run, "rogue-worker"), garbage)
-                .wait()
-                .expect("put");
-            observer
-                .put(keys::traj(run, "rogue-observer"), garbage)
-                .wait()
-                .expect("put");
-            dropped_from("rogue-worker").filter(|n| *n >= 3)
-        },
-    );
-    assert!(counted >= 3);
-    assert_eq!(
-        dropped_from("rogue-observer"),
-        None,
-        "the router's access control refused the observer's chunks"
+        "the router's access control refused the observer's chunks",
     );
 }
