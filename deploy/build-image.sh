@@ -1,9 +1,11 @@
 #!/usr/bin/env bash
 # Builds the `keyest:local` image offline: the release `keyest` binary from this machine's
 # cargo, the shared libraries `ldd` lists for it, and the robot model, in a FROM-scratch image.
+# KEYEST_FEATURES=cuda builds the GPU learner's variant (on a host with the CUDA toolkit; the
+# driver's libraries come from the host at run time, docker-compose.gpu.yml).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-cargo build --release -p keyest
+cargo build --release -p keyest ${KEYEST_FEATURES:+--features "$KEYEST_FEATURES"}
 root=deploy/rootfs
 rm -rf "$root"
 mkdir -p "$root/usr/local/bin" "$root/opt/keyest" "$root/data" "$root/tmp"

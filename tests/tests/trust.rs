@@ -276,7 +276,7 @@ fn http_get(addr: &str, path: &str) -> Option<(String, String)> {
 }
 
 /// The cluster through `keyest router` over mutual TLS: learner and worker reach each other
-/// only through the router; the router's HTTP face answers the metrics with `GET`; `keyest
+/// only through routers (the worker's router connected to the learner's); the router's HTTP face answers the metrics with `GET`; `keyest
 /// status` finds the worker alive (a container's health check) and fails for an absent one; access control at
 /// the router keeps an observer's chunks from the learner.
 #[test]
@@ -310,13 +310,26 @@ fn a_router_joins_the_roles_serves_metrics_over_http_and_applies_access_control(
     largs[at + 1] = endpoint.clone();
     largs.extend(["--zenoh-config", "certs/learner.json5", "--mode", "client"].map(String::from));
     let learner = Proc::spawn("learner", "learner", &largs, &dir);
-    let worker = tls_worker(run, port, &endpoint, &dir, &["--mode", "client"]);
+    // The worker joins through a second router connected to the first, as a worker host's
+    // router joins the learner host's (docs/deploy.md).
+    let far = format!("tls/127.0.0.1:{}", free_port());
+    let far_router = Proc::spawn(
+        "far-router",
+        "router",
+        &["--listen", &far, "--connect", &endpoint]
+            .map(String::from)
+            .into_iter()
+            .chain(["--zenoh-config", "certs/router.json5"].map(String::from))
+            .collect::<Vec<_>>(),
+        &dir,
+    );
+    let worker = tls_worker(run, port, &far, &dir, &["--mode", "client"]);
 
     let path = format!("/{}", keys::metrics_item(run, "latest"));
     let version = wait_for(
-        "training through the router, read over HTTP",
+        "training through two routers, read over HTTP",
         LONG,
-        &[&router, &learner, &worker],
+        &[&router, &far_router, &learner, &worker],
         || {
             let (status, body) = http_get(&http, &path)?;
             let v: serde_json::Value = serde_json::from_str(&body).ok()?;
