@@ -153,6 +153,22 @@ struct Shared {
 }
 
 impl Shared {
+    fn new(robot_id: &str, interface: &str) -> Self {
+        Self {
+            report: Mutex::new(AgentReport {
+                robot_id: robot_id.to_string(),
+                interface: interface.into(),
+                mode: "damping".into(),
+                mode_reason: "no weights yet".into(),
+                ..Default::default()
+            }),
+            timing: Mutex::new(Timing::default()),
+            refused: AtomicU64::new(0),
+            refused_by: Mutex::new(BTreeMap::new()),
+            cmd_refused: AtomicU64::new(0),
+        }
+    }
+
     fn snapshot(&self) -> AgentReport {
         let mut r = self
             .report
@@ -263,75 +279,23 @@ pub fn run_with(
     // What this robot drives a policy with: the config's constants at the agent's own rate.
     let mut control = sim.control_constants();
     control.policy_hz = cfg.rate_hz as f32;
-    let shared = Arc::new(Shared {
-        report: Mutex::new(AgentReport {
-            robot_id: cfg.robot_id.clone(),
-            interface: robot.name().into(),
-            mode: "damping".into(),
-            mode_reason: "no weights yet".into(),
-            ..Default::default()
-        }),
-        timing: Mutex::new(Timing::default()),
-        refused: AtomicU64::new(0),
-        refused_by: Mutex::new(BTreeMap::new()),
-        cmd_refused: AtomicU64::new(0),
-    });
+    let shared = Arc::new(Shared::new(&cfg.robot_id, robot.name()));
     let intake = WeightsIntake::start(&cfg, &session, control, &shared)?;
-    let cmd = Arc::new(Mutex::new(CmdVel {
-        lin_vel_x_m_s: 0.0,
-        lin_vel_y_m_s: 0.0,
-        yaw_rate_rad_s: 0.0,
-    }));
-    let _cmd_sub = declare_commands(&session, &cfg.robot_id, &cmd, &shared)?;
-    let shared_q = shared.clone();
-    let _status_q = session
-        .declare_queryable(keys::robot(&cfg.robot_id, "status"))
-        .callback(move |q| {
-            let body = serde_json::to_string(&shared_q.snapshot()).unwrap_or_default();
-            let _ = q.reply(q.key_expr().clone(), body).wait();
-        })
-        .wait()
-        .map_err(zenoh_error)?;
-    let telemetry = session
-        .declare_publisher(keys::robot(&cfg.robot_id, "telemetry"))
-        .wait()
-        .map_err(zenoh_error)?;
-    let _token = session
-        .liveliness()
-        .declare_token(keys::status(&cfg.run, "robot", &cfg.robot_id))
-        .wait()
-        .map_err(zenoh_error)?;
+    let links = Links::declare(&cfg, &session, &shared)?;
     let mut recorder = Recorder::new(&cfg)?;
     let mut controller = Controller::new(&sim, cfg.rate_hz);
-    let dt = 1.0 / cfg.rate_hz;
-    let period = Duration::from_secs_f64(dt);
-
-    if cfg.realtime {
-        match make_realtime() {
-            Ok(()) => tracing::info!("robot agent {}: loop thread runs SCHED_FIFO", cfg.robot_id),
-            Err(e) => tracing::warn!(
-                "robot agent {}: no real-time scheduling ({e}); jitter will follow the load",
-                cfg.robot_id
-            ),
-        }
-    }
-    let mut mode = ("damping", "no weights yet".to_string());
-    let start = Instant::now();
-    let mut k: u64 = 0;
-    while !stop.load(Ordering::Relaxed)
-        && (cfg.seconds <= 0.0 || start.elapsed().as_secs_f64() < cfg.seconds)
-    {
-        let deadline = start + period.mul_f64(k as f64);
-        sleep_until(deadline);
-        let woke = Instant::now();
-        let jitter_us = (woke - deadline).as_secs_f64() * 1e6;
+    request_realtime(&cfg.robot_id, cfg.realtime);
+    let mut clock = TickClock::new(cfg.rate_hz);
+    let mut mode = ModeLog::new(&cfg.robot_id);
+    while !stop.load(Ordering::Relaxed) && (cfg.seconds <= 0.0 || clock.elapsed_s() < cfg.seconds) {
+        let (deadline, woke) = clock.wait();
         let swap_us = intake.swap_into(&mut controller, &shared);
         let state = robot.read_state();
-        let command = *cmd.lock().unwrap_or_else(|p| p.into_inner());
+        let command = links.command();
         let d = controller.decide(&state, &command);
         let msg = JointTargets {
-            sequence: k,
-            stamp_s: woke.duration_since(start).as_secs_f64(),
+            sequence: clock.k,
+            stamp_s: clock.stamp_s(woke),
             joint_pos_target_rad: d.joint_pos_target_rad,
             damping: d.damping,
             policy_version: controller.policy_version(),
@@ -339,63 +303,19 @@ pub fn run_with(
         if let Err(e) = robot.send(&msg) {
             tracing::warn!("robot agent: send failed: {e}");
         }
-        let new_mode = if d.damping { "damping" } else { "policy" };
-        if new_mode != mode.0 || (d.damping && d.reason != mode.1) {
-            let why = if d.damping {
-                format!(" ({})", d.reason)
-            } else {
-                String::new()
-            };
-            tracing::info!("robot agent {}: mode {new_mode}{why}", cfg.robot_id);
-            mode = (new_mode, d.reason.clone());
-        }
-        let tele = serde_json::json!({
-            "t_s": msg.stamp_s,
-            "mode": new_mode,
-            "reason": d.reason,
-            "policy_version": msg.policy_version,
-            "joint_target_rad": msg.joint_pos_target_rad,
-            "joint_pos_rad": state.as_ref().ok().map(|s| s.joint_pos_rad),
-            "cmd_vel": [command.lin_vel_x_m_s, command.lin_vel_y_m_s, command.yaw_rate_rad_s],
-            "inference_us": d.inference_us,
-        });
-        let _ = telemetry.put(tele.to_string()).wait();
-        recorder.write(&tele);
+        mode.note(&d);
+        links.record(&mut recorder, &msg, &d, &state, &command);
         let tick = TickTimes {
-            jitter_us,
+            jitter_us: (woke - deadline).as_secs_f64() * 1e6,
             tick_us: woke.elapsed().as_secs_f64() * 1e6,
             inference_us: d.inference_us,
             swap_us,
-            missed: Instant::now() > deadline + period,
+            missed: Instant::now() > deadline + clock.period,
         };
         shared.count_tick(&tick, &d, robot.states_refused(), recorder.errors);
-        k += 1;
-        // After an overrun, skip the deadlines already past instead of bursting to catch up.
-        let due = (start.elapsed().as_secs_f64() / dt).floor() as u64;
-        if due > k {
-            k = due;
-        }
+        clock.advance();
     }
-    // Stopped (a signal, `seconds`, or the caller): the robot is left in damping, never at the
-    // policy's last target.
-    let hold = match robot.read_state() {
-        Ok(s) => s.joint_pos_rad,
-        Err(_) => std::array::from_fn(|j| sim.control.default_angle_rad[j % 6]),
-    };
-    let last = JointTargets {
-        sequence: k,
-        stamp_s: start.elapsed().as_secs_f64(),
-        joint_pos_target_rad: hold,
-        damping: true,
-        policy_version: controller.policy_version(),
-    };
-    let final_damping = match robot.send(&last) {
-        Ok(()) => true,
-        Err(e) => {
-            tracing::warn!("robot agent: final damping command failed: {e}");
-            false
-        }
-    };
+    let final_damping = leave_damping(robot.as_mut(), &sim, &controller, &clock);
     shared
         .report
         .lock()
@@ -404,6 +324,189 @@ pub fn run_with(
     intake.stop();
     recorder.finish();
     Ok(shared.snapshot())
+}
+
+/// The loop's deadlines: tick `k` is due at `start + k·period`; after an overrun the deadlines
+/// already past are skipped instead of bursting to catch up.
+struct TickClock {
+    start: Instant,
+    period: Duration,
+    k: u64,
+}
+
+impl TickClock {
+    fn new(rate_hz: f64) -> Self {
+        Self {
+            start: Instant::now(),
+            period: Duration::from_secs_f64(1.0 / rate_hz),
+            k: 0,
+        }
+    }
+
+    fn elapsed_s(&self) -> f64 {
+        self.start.elapsed().as_secs_f64()
+    }
+
+    /// Sleeps until this tick's deadline; the deadline and the wake-up.
+    fn wait(&self) -> (Instant, Instant) {
+        let deadline = self.start + self.period.mul_f64(self.k as f64);
+        sleep_until(deadline);
+        (deadline, Instant::now())
+    }
+
+    fn stamp_s(&self, t: Instant) -> f64 {
+        t.duration_since(self.start).as_secs_f64()
+    }
+
+    fn advance(&mut self) {
+        self.k += 1;
+        let due = (self.elapsed_s() / self.period.as_secs_f64()).floor() as u64;
+        self.k = self.k.max(due);
+    }
+}
+
+/// Logs each change of mode (policy, or damping and why) once, not every tick.
+struct ModeLog {
+    robot_id: String,
+    mode: (&'static str, String),
+}
+
+impl ModeLog {
+    fn new(robot_id: &str) -> Self {
+        Self {
+            robot_id: robot_id.to_string(),
+            mode: ("damping", "no weights yet".to_string()),
+        }
+    }
+
+    fn note(&mut self, d: &Decision) {
+        let new_mode = if d.damping { "damping" } else { "policy" };
+        if new_mode != self.mode.0 || (d.damping && d.reason != self.mode.1) {
+            let why = if d.damping {
+                format!(" ({})", d.reason)
+            } else {
+                String::new()
+            };
+            tracing::info!("robot agent {}: mode {new_mode}{why}", self.robot_id);
+            self.mode = (new_mode, d.reason.clone());
+        }
+    }
+}
+
+/// SCHED_FIFO for the loop's thread when asked, saying what it got.
+fn request_realtime(robot_id: &str, realtime: bool) {
+    if !realtime {
+        return;
+    }
+    match make_realtime() {
+        Ok(()) => tracing::info!("robot agent {robot_id}: loop thread runs SCHED_FIFO"),
+        Err(e) => tracing::warn!(
+            "robot agent {robot_id}: no real-time scheduling ({e}); jitter will follow the load"
+        ),
+    }
+}
+
+/// Stopped (a signal, `seconds`, or the caller): the robot is left in damping at its measured
+/// pose, never at the policy's last target. Whether the robot took the command.
+fn leave_damping(
+    robot: &mut dyn RobotInterface,
+    sim: &SimConfig,
+    controller: &Controller,
+    clock: &TickClock,
+) -> bool {
+    let hold = match robot.read_state() {
+        Ok(s) => s.joint_pos_rad,
+        Err(_) => std::array::from_fn(|j| sim.control.default_angle_rad[j % 6]),
+    };
+    let last = JointTargets {
+        sequence: clock.k,
+        stamp_s: clock.elapsed_s(),
+        joint_pos_target_rad: hold,
+        damping: true,
+        policy_version: controller.policy_version(),
+    };
+    match robot.send(&last) {
+        Ok(()) => true,
+        Err(e) => {
+            tracing::warn!("robot agent: final damping command failed: {e}");
+            false
+        }
+    }
+}
+
+/// The agent's Zenoh side besides weights: velocity commands in, status answered, telemetry
+/// out, and its liveliness token (`keyest/<run>/status/robot/<id>`).
+struct Links {
+    cmd: Arc<Mutex<CmdVel>>,
+    telemetry: zenoh::pubsub::Publisher<'static>,
+    _cmd_sub: zenoh::pubsub::Subscriber<()>,
+    _status_q: zenoh::query::Queryable<()>,
+    _token: zenoh::liveliness::LivelinessToken,
+}
+
+impl Links {
+    fn declare(cfg: &AgentConfig, session: &zenoh::Session, shared: &Arc<Shared>) -> Result<Self> {
+        let cmd = Arc::new(Mutex::new(CmdVel {
+            lin_vel_x_m_s: 0.0,
+            lin_vel_y_m_s: 0.0,
+            yaw_rate_rad_s: 0.0,
+        }));
+        let _cmd_sub = declare_commands(session, &cfg.robot_id, &cmd, shared)?;
+        let shared_q = shared.clone();
+        let _status_q = session
+            .declare_queryable(keys::robot(&cfg.robot_id, "status"))
+            .callback(move |q| {
+                let body = serde_json::to_string(&shared_q.snapshot()).unwrap_or_default();
+                let _ = q.reply(q.key_expr().clone(), body).wait();
+            })
+            .wait()
+            .map_err(zenoh_error)?;
+        let telemetry = session
+            .declare_publisher(keys::robot(&cfg.robot_id, "telemetry"))
+            .wait()
+            .map_err(zenoh_error)?;
+        let _token = session
+            .liveliness()
+            .declare_token(keys::status(&cfg.run, "robot", &cfg.robot_id))
+            .wait()
+            .map_err(zenoh_error)?;
+        Ok(Self {
+            cmd,
+            telemetry,
+            _cmd_sub,
+            _status_q,
+            _token,
+        })
+    }
+
+    /// The newest velocity command.
+    fn command(&self) -> CmdVel {
+        *self.cmd.lock().unwrap_or_else(|p| p.into_inner())
+    }
+
+    /// The tick as telemetry (published) and in the MCAP recording (if any). A failed publish
+    /// or write is counted by the recorder, never a reason to leave the loop.
+    fn record(
+        &self,
+        recorder: &mut Recorder,
+        msg: &JointTargets,
+        d: &Decision,
+        state: &std::result::Result<keyest_proto::wire::RobotState, crate::interface::RobotError>,
+        command: &CmdVel,
+    ) {
+        let tele = serde_json::json!({
+            "t_s": msg.stamp_s,
+            "mode": if d.damping { "damping" } else { "policy" },
+            "reason": d.reason,
+            "policy_version": msg.policy_version,
+            "joint_target_rad": msg.joint_pos_target_rad,
+            "joint_pos_rad": state.as_ref().ok().map(|s| s.joint_pos_rad),
+            "cmd_vel": [command.lin_vel_x_m_s, command.lin_vel_y_m_s, command.yaw_rate_rad_s],
+            "inference_us": d.inference_us,
+        });
+        let _ = self.telemetry.put(tele.to_string()).wait();
+        recorder.write(&tele);
+    }
 }
 
 fn zenoh_error(e: zenoh::Error) -> anyhow::Error {
