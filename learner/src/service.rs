@@ -297,18 +297,80 @@ struct Learner {
     warn: RateLimitedLog,
 }
 
+/// What `keyest learner` refuses to start with.
+fn check_service_config(cfg: &ServiceConfig) -> Result<()> {
+    keys::check_chunk("run name", &cfg.run).map_err(anyhow::Error::msg)?;
+    cfg.train.validate()?;
+    if cfg.train.randomization_curriculum.enabled || cfg.train.command_curriculum.enabled {
+        anyhow::bail!(
+            "randomization_curriculum.enabled / command_curriculum.enabled: the cluster's \
+             actor workers sample the full randomization and command ranges; the curricula \
+             run in keyest train only"
+        );
+    }
+    Ok(())
+}
+
+/// The weights-signing key, if configured (saying which, or that weights go out unsigned).
+fn load_signer(path: Option<&std::path::Path>) -> Result<Option<WeightsSigner>> {
+    match path {
+        Some(p) => {
+            let k = WeightsSigner::load(p)?;
+            tracing::info!("learner: weights signed by {}", k.public_hex());
+            Ok(Some(k))
+        }
+        None => {
+            tracing::warn!("learner: no signing_key: weights go out unsigned");
+            Ok(None)
+        }
+    }
+}
+
+/// The networks and their optimizer, the normalizers, the iteration reached and the metrics
+/// history: fresh, or from the run's latest checkpoint.
+struct Model {
+    ppo: Ppo,
+    frame_norm: RunningNorm,
+    privileged_norm: RunningNorm,
+    iteration: usize,
+    history: Vec<IterationMetrics>,
+}
+
+impl Model {
+    fn build_or_resume(cfg: &ServiceConfig, run_dir: &RunDir) -> Result<Self> {
+        let train = &cfg.train;
+        let device = crate::ppo::device(cfg.device)?;
+        let model = ActorCritic::new(train.variant, train.network.clone(), train.seed, &device)?;
+        let mut m = Model {
+            ppo: Ppo::new(model, train.ppo.clone())?,
+            frame_norm: RunningNorm::new(frame::DIM),
+            privileged_norm: RunningNorm::new(privileged::DIM),
+            iteration: 0,
+            history: Vec::new(),
+        };
+        if cfg.resume {
+            let ck_dir = run_dir.checkpoints();
+            let ck = Checkpoint::load(&ck_dir, &device, train.variant, &train.network)
+                .context("resuming (start without --resume for a fresh run)")?;
+            ck.restore_optimization(&mut m.ppo)?;
+            m.frame_norm = ck.weights.frame_norm.clone();
+            m.privileged_norm = ck.weights.privileged_norm.clone();
+            m.iteration = ck.iteration;
+            m.history = ck.metrics;
+            tracing::info!(
+                "learner: resumed {} at iteration {}",
+                ck_dir.display(),
+                m.iteration
+            );
+        }
+        Ok(m)
+    }
+}
+
 impl Learner {
     /// Checks the config, writes the run's files, builds (or resumes) the model.
     fn start(cfg: ServiceConfig) -> Result<Self> {
-        keys::check_chunk("run name", &cfg.run).map_err(anyhow::Error::msg)?;
-        cfg.train.validate()?;
-        if cfg.train.randomization_curriculum.enabled || cfg.train.command_curriculum.enabled {
-            anyhow::bail!(
-                "randomization_curriculum.enabled / command_curriculum.enabled: the cluster's \
-                 actor workers sample the full randomization and command ranges; the curricula \
-                 run in keyest train only"
-            );
-        }
+        check_service_config(&cfg)?;
         let train = &cfg.train;
         let run_dir = RunDir::create(cfg.runs_dir.join(&cfg.run))?;
         run_dir.write_config(
@@ -316,27 +378,13 @@ impl Learner {
             &toml::to_string(&cfg).context("serializing the config")?,
         )?;
         run_dir.write_config("train.toml", &train.to_toml())?;
-        let device = crate::ppo::device(cfg.device)?;
-        let model = ActorCritic::new(train.variant, train.network.clone(), train.seed, &device)?;
-        let mut ppo = Ppo::new(model, train.ppo.clone())?;
-        let mut frame_norm = RunningNorm::new(frame::DIM);
-        let mut privileged_norm = RunningNorm::new(privileged::DIM);
-        let mut iteration = 0usize;
-        let mut history = Vec::new();
-        if cfg.resume {
-            let ck_dir = run_dir.checkpoints();
-            let ck = Checkpoint::load(&ck_dir, &device, train.variant, &train.network)
-                .context("resuming (start without --resume for a fresh run)")?;
-            ck.restore_optimization(&mut ppo)?;
-            frame_norm = ck.weights.frame_norm.clone();
-            privileged_norm = ck.weights.privileged_norm.clone();
-            iteration = ck.iteration;
-            history = ck.metrics;
-            tracing::info!(
-                "learner: resumed {} at iteration {iteration}",
-                ck_dir.display()
-            );
-        }
+        let Model {
+            ppo,
+            frame_norm,
+            privileged_norm,
+            iteration,
+            history,
+        } = Model::build_or_resume(&cfg, &run_dir)?;
         let session_id = new_session_id();
         let live = Arc::new(Mutex::new(Live {
             run: cfg.run.clone(),
@@ -358,17 +406,7 @@ impl Learner {
         let control =
             keyest_sim::config::SimConfig::from_file_or_default(cfg.sim_config.as_deref())?
                 .control_constants();
-        let signer = match &cfg.signing_key {
-            Some(p) => {
-                let k = WeightsSigner::load(p)?;
-                tracing::info!("learner: weights signed by {}", k.public_hex());
-                Some(k)
-            }
-            None => {
-                tracing::warn!("learner: no signing_key: weights go out unsigned");
-                None
-            }
-        };
+        let signer = load_signer(cfg.signing_key.as_deref())?;
         let mut behaviour = BTreeMap::new();
         behaviour.insert(
             iteration as u64,

@@ -358,24 +358,28 @@ fn checkpoints_that_cut_episodes_before_their_time_out_are_flagged() {
 }
 
 /// Every config the repository ships loads: training configs (most extend the preset's
-/// `key2-cpu.toml`) and simulator configs, each validated.
+/// `key2-cpu.toml`) and simulator configs, presets and recipes in `configs/` and single
+/// experiments in `configs/experiments/`, each validated.
 #[test]
 fn every_shipped_config_loads() {
-    let dir = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
+    let root = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs");
     let mut n = 0;
-    for entry in std::fs::read_dir(&dir).expect("configs/") {
-        let p = entry.expect("entry").path();
-        if p.extension().and_then(|e| e.to_str()) != Some("toml") {
-            continue;
+    for dir in [root.clone(), root.join("experiments")] {
+        for entry in std::fs::read_dir(&dir).expect("configs/") {
+            let p = entry.expect("entry").path();
+            if p.extension().and_then(|e| e.to_str()) != Some("toml") {
+                continue;
+            }
+            let name = p.file_name().and_then(|n| n.to_str()).unwrap_or_default();
+            if name.starts_with("key2-") {
+                let c = TrainConfig::from_file(&p).unwrap_or_else(|e| panic!("{name}: {e}"));
+                assert_eq!(c.variant, keyest_policy::Variant::Key2, "{name}");
+            } else {
+                keyest_sim::config::SimConfig::from_file(&p)
+                    .unwrap_or_else(|e| panic!("{name}: {e}"));
+            }
+            n += 1;
         }
-        let name = p.file_name().and_then(|n| n.to_str()).unwrap_or_default();
-        if name.starts_with("key2-") {
-            let c = TrainConfig::from_file(&p).unwrap_or_else(|e| panic!("{name}: {e}"));
-            assert_eq!(c.variant, keyest_policy::Variant::Key2, "{name}");
-        } else {
-            keyest_sim::config::SimConfig::from_file(&p).unwrap_or_else(|e| panic!("{name}: {e}"));
-        }
-        n += 1;
     }
     assert!(n >= 20, "{n} configs");
 }
