@@ -137,6 +137,7 @@ impl PolicyWeights {
     }
 
     /// Parses and checks safetensors bytes; `expect` pins the variant and layer sizes.
+    /// Everything the metadata says is checked before anything it sizes is allocated.
     pub fn from_bytes(
         bytes: &[u8],
         device: &Device,
@@ -146,105 +147,25 @@ impl PolicyWeights {
             .map_err(|e| WeightsError::Safetensors(e.to_string()))?;
         let st = safetensors::SafeTensors::deserialize(bytes)
             .map_err(|e| WeightsError::Safetensors(e.to_string()))?;
-        let meta = header.metadata().clone().unwrap_or_default();
-        let get = |k: &str| {
-            meta.get(k)
-                .cloned()
-                .ok_or_else(|| WeightsError::Metadata(format!("missing key {k:?}")))
-        };
-        if get("format")? != FORMAT {
-            return Err(WeightsError::Metadata(format!(
-                "format is {:?}, not {FORMAT:?}",
-                get("format")?
-            )));
-        }
-        let version = get("format_version")?;
-        if version != FORMAT_VERSION.to_string() {
-            return Err(WeightsError::Version { found: version });
-        }
-        let variant: Variant = get("variant")?
-            .parse()
-            .map_err(|e: crate::variant::UnknownVariant| WeightsError::Metadata(e.to_string()))?;
-        let network: NetworkConfig = serde_json::from_str(&get("network")?)
-            .map_err(|e| WeightsError::Metadata(format!("network: {e}")))?;
-        let policy_version: u64 = get("policy_version")?
-            .parse()
-            .map_err(|_| WeightsError::Metadata("policy_version is not an integer".into()))?;
-        let clip: f32 = get("normalizer_clip")?
-            .parse()
-            .map_err(|_| WeightsError::Metadata("normalizer_clip is not a number".into()))?;
-        // `f32::clamp` panics on a NaN or negative bound: the clip is checked here, once.
-        if !(clip.is_finite() && clip > 0.0) {
-            return Err(WeightsError::Metadata(format!(
-                "normalizer_clip = {clip} must be finite and > 0"
-            )));
-        }
-        // Layer sizes come from the file: bound them before anything is allocated, and a file
-        // must hold four bytes for every parameter its metadata announces.
-        network
-            .validate()
-            .map_err(|e| WeightsError::Metadata(format!("network: {e}")))?;
-        let announced = network.num_parameters(variant);
-        if announced.saturating_mul(4) > bytes.len() {
-            return Err(WeightsError::Metadata(format!(
-                "network metadata announces {announced} parameters but the file has only {} bytes",
-                bytes.len()
-            )));
-        }
-        if let Some(r) = meta.get(BASE_HEIGHT_REFERENCE_KEY) {
-            if r.parse::<f32>().ok() != Some(privileged::BASE_HEIGHT_REFERENCE_M) {
-                return Err(WeightsError::Metadata(format!(
-                    "{BASE_HEIGHT_REFERENCE_KEY} is {r:?}; this build centres the base height on {} m",
-                    privileged::BASE_HEIGHT_REFERENCE_M
-                )));
-            }
-        }
-        let control = match meta.get(CONTROL_KEY) {
-            Some(j) => Some(
-                serde_json::from_str::<ControlConstants>(j)
-                    .map_err(|e| WeightsError::Metadata(format!("{CONTROL_KEY}: {e}")))?,
-            ),
-            None => None,
-        };
+        let h = Header::parse(&header.metadata().clone().unwrap_or_default(), bytes.len())?;
         if let Some((v, n)) = expect {
-            if v != variant {
+            if v != h.variant {
                 return Err(WeightsError::VariantMismatch {
-                    found: variant,
+                    found: h.variant,
                     expected: v,
                 });
             }
-            if n != &network {
+            if n != &h.network {
                 return Err(WeightsError::NetworkMismatch {
-                    found: format!("{network:?}"),
+                    found: format!("{:?}", h.network),
                     expected: format!("{n:?}"),
                 });
             }
         }
-        let model = ActorCritic::zeroed(variant, network, device)?;
+        let model = ActorCritic::zeroed(h.variant, h.network.clone(), device)?;
         let mut seen = std::collections::BTreeSet::new();
-        let load = |name: &str| -> Result<Tensor, WeightsError> {
-            let view = st.tensor(name).map_err(|_| WeightsError::Tensor {
-                name: name.to_string(),
-                what: "missing".into(),
-            })?;
-            // Finite check on the raw little-endian bytes, before any tensor is built.
-            if view.dtype() == safetensors::Dtype::F32 {
-                if let Some(i) = view
-                    .data()
-                    .chunks_exact(4)
-                    .position(|b| !f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite())
-                {
-                    return Err(WeightsError::Tensor {
-                        name: name.to_string(),
-                        what: format!("contains NaN or infinity (element {i})"),
-                    });
-                }
-            }
-            let t: Tensor = candle_core::safetensors::Load::load(&view, device)?;
-            Ok(t)
-        };
         for (name, var) in model.named_parameters() {
-            let t = load(&name)?;
+            let t = load_tensor(&st, &name, device)?;
             if t.dims() != var.as_tensor().dims() || t.dtype() != DType::F32 {
                 return Err(WeightsError::Tensor {
                     name,
@@ -259,41 +180,14 @@ impl PolicyWeights {
             var.set(&t)?;
             seen.insert(name);
         }
-        let norm = |prefix: &str,
-                    dim: usize,
-                    seen: &mut std::collections::BTreeSet<String>|
-         -> Result<RunningNorm, WeightsError> {
-            let mut read = |k: &str, len: usize| -> Result<Vec<f64>, WeightsError> {
-                let name = format!("{prefix}.{k}");
-                let v = load(&name)?
-                    .to_dtype(DType::F64)?
-                    .flatten_all()?
-                    .to_vec1::<f64>()?;
-                if v.len() != len || v.iter().any(|x| !x.is_finite()) {
-                    return Err(WeightsError::Tensor {
-                        name,
-                        what: format!("expected {len} finite values, got {}", v.len()),
-                    });
-                }
-                // Variances and counts are never negative (a square root follows).
-                if k != "mean" && v.iter().any(|x| *x < 0.0) {
-                    return Err(WeightsError::Tensor {
-                        name,
-                        what: "holds a negative value".into(),
-                    });
-                }
-                seen.insert(name);
-                Ok(v)
-            };
-            Ok(RunningNorm {
-                mean: read("mean", dim)?,
-                var: read("var", dim)?,
-                count: read("count", 1)?[0],
-                clip,
-            })
-        };
-        let frame_norm = norm("normalizer.frame", frame::DIM, &mut seen)?;
-        let privileged_norm = norm("normalizer.privileged", privileged::DIM, &mut seen)?;
+        let frame_norm = read_norm(&st, "normalizer.frame", frame::DIM, h.clip, &mut seen)?;
+        let privileged_norm = read_norm(
+            &st,
+            "normalizer.privileged",
+            privileged::DIM,
+            h.clip,
+            &mut seen,
+        )?;
         if let Some(extra) = st.names().into_iter().find(|n| !seen.contains(*n)) {
             return Err(WeightsError::Tensor {
                 name: extra.to_string(),
@@ -304,8 +198,8 @@ impl PolicyWeights {
             model,
             frame_norm,
             privileged_norm,
-            policy_version,
-            control,
+            policy_version: h.policy_version,
+            control: h.control,
         })
     }
 
@@ -346,4 +240,149 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> std::io::Result<()> {
         f.sync_all()?;
     }
     std::fs::rename(&tmp, path)
+}
+/// A weights file's metadata, every field checked.
+struct Header {
+    variant: Variant,
+    network: NetworkConfig,
+    policy_version: u64,
+    clip: f32,
+    control: Option<ControlConstants>,
+}
+
+impl Header {
+    /// Checks the metadata of a file of `file_len` bytes.
+    fn parse(
+        meta: &std::collections::HashMap<String, String>,
+        file_len: usize,
+    ) -> Result<Self, WeightsError> {
+        let get = |k: &str| {
+            meta.get(k)
+                .cloned()
+                .ok_or_else(|| WeightsError::Metadata(format!("missing key {k:?}")))
+        };
+        if get("format")? != FORMAT {
+            return Err(WeightsError::Metadata(format!(
+                "format is {:?}, not {FORMAT:?}",
+                get("format")?
+            )));
+        }
+        let version = get("format_version")?;
+        if version != FORMAT_VERSION.to_string() {
+            return Err(WeightsError::Version { found: version });
+        }
+        let variant: Variant = get("variant")?
+            .parse()
+            .map_err(|e: crate::variant::UnknownVariant| WeightsError::Metadata(e.to_string()))?;
+        let network: NetworkConfig = serde_json::from_str(&get("network")?)
+            .map_err(|e| WeightsError::Metadata(format!("network: {e}")))?;
+        let policy_version: u64 = get("policy_version")?
+            .parse()
+            .map_err(|_| WeightsError::Metadata("policy_version is not an integer".into()))?;
+        let clip: f32 = get("normalizer_clip")?
+            .parse()
+            .map_err(|_| WeightsError::Metadata("normalizer_clip is not a number".into()))?;
+        // `f32::clamp` panics on a NaN or negative bound: the clip is checked here, once.
+        if !(clip.is_finite() && clip > 0.0) {
+            return Err(WeightsError::Metadata(format!(
+                "normalizer_clip = {clip} must be finite and > 0"
+            )));
+        }
+        // Layer sizes come from the file: bound them before anything is allocated, and a file
+        // must hold four bytes for every parameter its metadata announces.
+        network
+            .validate()
+            .map_err(|e| WeightsError::Metadata(format!("network: {e}")))?;
+        let announced = network.num_parameters(variant);
+        if announced.saturating_mul(4) > file_len {
+            return Err(WeightsError::Metadata(format!(
+                "network metadata announces {announced} parameters but the file has only {file_len} bytes"
+            )));
+        }
+        if let Some(r) = meta.get(BASE_HEIGHT_REFERENCE_KEY) {
+            if r.parse::<f32>().ok() != Some(privileged::BASE_HEIGHT_REFERENCE_M) {
+                return Err(WeightsError::Metadata(format!(
+                    "{BASE_HEIGHT_REFERENCE_KEY} is {r:?}; this build centres the base height on {} m",
+                    privileged::BASE_HEIGHT_REFERENCE_M
+                )));
+            }
+        }
+        let control = match meta.get(CONTROL_KEY) {
+            Some(j) => Some(
+                serde_json::from_str::<ControlConstants>(j)
+                    .map_err(|e| WeightsError::Metadata(format!("{CONTROL_KEY}: {e}")))?,
+            ),
+            None => None,
+        };
+        Ok(Self {
+            variant,
+            network,
+            policy_version,
+            clip,
+            control,
+        })
+    }
+}
+
+/// Tensor `name` of the file, its raw bytes checked finite before any tensor is built.
+fn load_tensor(
+    st: &safetensors::SafeTensors,
+    name: &str,
+    device: &Device,
+) -> Result<Tensor, WeightsError> {
+    let view = st.tensor(name).map_err(|_| WeightsError::Tensor {
+        name: name.to_string(),
+        what: "missing".into(),
+    })?;
+    if view.dtype() == safetensors::Dtype::F32 {
+        if let Some(i) = view
+            .data()
+            .chunks_exact(4)
+            .position(|b| !f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite())
+        {
+            return Err(WeightsError::Tensor {
+                name: name.to_string(),
+                what: format!("contains NaN or infinity (element {i})"),
+            });
+        }
+    }
+    Ok(candle_core::safetensors::Load::load(&view, device)?)
+}
+
+/// A normalizer (`<prefix>.{mean,var,count}`) of `dim` values: all finite, variances and
+/// counts never negative (a square root follows). Its tensors are marked `seen`.
+fn read_norm(
+    st: &safetensors::SafeTensors,
+    prefix: &str,
+    dim: usize,
+    clip: f32,
+    seen: &mut std::collections::BTreeSet<String>,
+) -> Result<RunningNorm, WeightsError> {
+    let mut read = |k: &str, len: usize| -> Result<Vec<f64>, WeightsError> {
+        let name = format!("{prefix}.{k}");
+        let v = load_tensor(st, &name, &Device::Cpu)?
+            .to_dtype(DType::F64)?
+            .flatten_all()?
+            .to_vec1::<f64>()?;
+        if v.len() != len || v.iter().any(|x| !x.is_finite()) {
+            return Err(WeightsError::Tensor {
+                name,
+                what: format!("expected {len} finite values, got {}", v.len()),
+            });
+        }
+        if k != "mean" && v.iter().any(|x| *x < 0.0) {
+            return Err(WeightsError::Tensor {
+                name,
+                what: "holds a negative value".into(),
+            });
+        }
+        seen.insert(name);
+        Ok(v)
+    };
+    Ok(RunningNorm {
+        mean: read("mean", dim)?,
+        var: read("var", dim)?,
+        count: read("count", 1)?[0],
+        clip,
+    })
 }
