@@ -139,136 +139,19 @@ impl Robot {
         params: &RobotParams,
         base_pose: Pose,
     ) -> Result<Self, RobotError> {
-        let mut bodies = Vec::with_capacity(model.bodies.len());
-        let mut world_poses: Vec<Pose> = Vec::with_capacity(model.bodies.len());
-        let groups = InteractionGroups::new(
-            ROBOT_GROUP,
-            if cfg.physics.self_collisions {
-                ROBOT_GROUP | TERRAIN_GROUP
-            } else {
-                TERRAIN_GROUP
-            },
-            InteractionTestMode::And,
-        );
-        let mut feet = [None; 2];
-        let mut links = Vec::new();
-        let mut mass_kg = 0.0;
-        for (i, b) in model.bodies.iter().enumerate() {
-            let pose = match b.parent {
-                Some(p) => world_poses[p] * b.origin_in_parent,
-                None => base_pose,
-            };
-            world_poses.push(pose);
-            let mut mp = b.mass_properties;
-            if i == 0 {
-                let new_mass = (mp.mass() + params.payload_kg).max(1.0);
-                mp.set_mass(new_mass, true);
-                mp.local_com += params.base_com_offset_m;
-            }
-            mass_kg += mp.mass();
-            let rb = RigidBodyBuilder::dynamic()
-                .pose(pose)
-                .additional_mass_properties(mp)
-                .can_sleep(false)
-                .build();
-            let h = world.bodies.insert(rb);
-            for c in &b.collisions {
-                let (shape, fix) = shape_of(&c.geometry);
-                let col = ColliderBuilder::new(shape)
-                    .position(c.pose * fix)
-                    .density(0.0)
-                    .friction(params.friction)
-                    .friction_combine_rule(CoefficientCombineRule::Multiply)
-                    .collision_groups(groups)
-                    .build();
-                let ch = world
-                    .colliders
-                    .insert_with_parent(col, h, &mut world.bodies);
-                if let Some(k) = FOOT_LINKS.iter().position(|f| *f == c.source_link) {
-                    feet[k] = Some(ch);
-                } else {
-                    let sphere = world.colliders[ch].shape().compute_local_bounding_sphere();
-                    links.push(LinkCollider {
-                        handle: Some(ch),
-                        parked: None,
-                        body: h,
-                        center: sphere.center(),
-                        radius: sphere.radius(),
-                        forbidden: cfg.episode.forbidden_contact_links.contains(&c.source_link),
-                    });
-                }
-            }
-            bodies.push(h);
-        }
-        // Joints, parents first (the model is in topological order).
-        for (i, b) in model.bodies.iter().enumerate() {
-            let Some(p) = b.parent else { continue };
-            let frame = GenericJoint::complete_ang_frame(b.joint_axis);
-            let mut joint = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
-                .local_frame1(b.origin_in_parent * Pose::from_rotation(frame))
-                .local_frame2(Pose::from_rotation(frame));
-            if let Some(l) = b.joint_limits {
-                joint = joint.limits(JointAxis::AngX, [l.lower_rad, l.upper_rad]);
-            }
-            world
-                .multibody_joints
-                .insert(bodies[p], bodies[i], joint.build(), true);
-        }
-        let link_of = |h: RigidBodyHandle| world.multibody_joints.rigid_body_link(h).copied();
-        let Some(root_link) = link_of(bodies[0]) else {
-            return Err(RobotError::MissingJoint(JOINT_NAMES[0]));
-        };
-        let multibody = root_link.multibody;
-        let per_type = |k: usize| k % 6;
-        let mut actuators = Vec::with_capacity(NUM_JOINTS);
-        for (k, name) in JOINT_NAMES.iter().enumerate() {
-            let bi = model
-                .body_of_joint(name)
-                .ok_or(RobotError::MissingJoint(name))?;
-            let body = &model.bodies[bi];
-            let link = link_of(bodies[bi]).ok_or(RobotError::MissingJoint(name))?;
-            let mb = &world.multibody_joints[multibody];
-            let dof = mb.link(link.id).map(|l| l.assembly_id()).unwrap_or(0);
-            let j = per_type(k);
-            actuators.push(Actuator {
-                child: bodies[bi],
-                parent: bodies[body.parent.unwrap_or(0)],
-                dof,
-                link: link.id,
-                axis_local: body.joint_axis,
-                limits: body.joint_limits.ok_or(RobotError::MissingJoint(name))?,
-                kp: cfg.control.kp_nm_rad[j] * params.kp_factor,
-                kd: cfg.control.kd_nms_rad[j] * params.kd_factor,
-            });
-        }
-        let actuators: [Actuator; NUM_JOINTS] = actuators
-            .try_into()
-            .map_err(|_| RobotError::MissingJoint(JOINT_NAMES[0]))?;
+        let Links {
+            bodies,
+            feet,
+            links,
+            mass_kg,
+        } = insert_links(world, model, cfg, params, base_pose);
+        insert_joints(world, model, &bodies);
+        let (multibody, actuators) = actuators_of(world, model, cfg, params, &bodies)?;
         let feet = [
             feet[0].ok_or(RobotError::MissingFoot(FOOT_LINKS[0]))?,
             feet[1].ok_or(RobotError::MissingFoot(FOOT_LINKS[1]))?,
         ];
-        // Multibody defaults that bite: per-DoF damping 0.1, coordinates at 0, self-contacts.
-        let Some(mb) = world.multibody_joints.get_multibody_mut(multibody) else {
-            return Err(RobotError::MissingJoint(JOINT_NAMES[0]));
-        };
-        mb.set_self_contacts_enabled(cfg.physics.self_collisions);
-        let ndofs = mb.ndofs();
-        let mut disp = vec![0.0; ndofs];
-        for (k, a) in actuators.iter().enumerate() {
-            mb.damping_mut()[a.dof] = cfg.physics.joint_damping_nms;
-            mb.armature_mut()[a.dof] = cfg.physics.armature_kg_m2;
-            disp[a.dof] = cfg.control.default_angle_rad[per_type(k)];
-        }
-        for d in 0..6.min(ndofs) {
-            mb.damping_mut()[d] = 0.0;
-        }
-        mb.apply_displacements(&disp);
-        mb.forward_kinematics(&world.bodies, true);
-        mb.update_rigid_bodies(&mut world.bodies, false);
-        world.integration_parameters.num_solver_iterations = cfg.physics.solver_iterations;
-        world.integration_parameters.dt = cfg.physics.dt_s;
-        world.gravity = Vector::new(0.0, 0.0, -cfg.physics.gravity_m_s2);
+        settle_multibody(world, multibody, cfg, &actuators)?;
         Ok(Self {
             bodies,
             body_names: model.bodies.iter().map(|b| b.name.clone()).collect(),
@@ -443,4 +326,179 @@ impl Robot {
             world.bodies[a.parent].add_torque(-axis_world * tau[k], false);
         }
     }
+}
+/// The links as rigid bodies with their colliders, before any joint.
+struct Links {
+    bodies: Vec<RigidBodyHandle>,
+    feet: [Option<ColliderHandle>; 2],
+    links: Vec<LinkCollider>,
+    mass_kg: Real,
+}
+
+/// Every link of `model` as a dynamic body at its pose under `base_pose`, with its colliders
+/// (the feet found by name) and this episode's payload and CoM offset on the base.
+fn insert_links(
+    world: &mut PhysicsWorld,
+    model: &RobotModel,
+    cfg: &SimConfig,
+    params: &RobotParams,
+    base_pose: Pose,
+) -> Links {
+    let mut bodies = Vec::with_capacity(model.bodies.len());
+    let mut world_poses: Vec<Pose> = Vec::with_capacity(model.bodies.len());
+    let groups = InteractionGroups::new(
+        ROBOT_GROUP,
+        if cfg.physics.self_collisions {
+            ROBOT_GROUP | TERRAIN_GROUP
+        } else {
+            TERRAIN_GROUP
+        },
+        InteractionTestMode::And,
+    );
+    let mut feet = [None; 2];
+    let mut links = Vec::new();
+    let mut mass_kg = 0.0;
+    for (i, b) in model.bodies.iter().enumerate() {
+        let pose = match b.parent {
+            Some(p) => world_poses[p] * b.origin_in_parent,
+            None => base_pose,
+        };
+        world_poses.push(pose);
+        let mut mp = b.mass_properties;
+        if i == 0 {
+            let new_mass = (mp.mass() + params.payload_kg).max(1.0);
+            mp.set_mass(new_mass, true);
+            mp.local_com += params.base_com_offset_m;
+        }
+        mass_kg += mp.mass();
+        let rb = RigidBodyBuilder::dynamic()
+            .pose(pose)
+            .additional_mass_properties(mp)
+            .can_sleep(false)
+            .build();
+        let h = world.bodies.insert(rb);
+        for c in &b.collisions {
+            let (shape, fix) = shape_of(&c.geometry);
+            let col = ColliderBuilder::new(shape)
+                .position(c.pose * fix)
+                .density(0.0)
+                .friction(params.friction)
+                .friction_combine_rule(CoefficientCombineRule::Multiply)
+                .collision_groups(groups)
+                .build();
+            let ch = world
+                .colliders
+                .insert_with_parent(col, h, &mut world.bodies);
+            if let Some(k) = FOOT_LINKS.iter().position(|f| *f == c.source_link) {
+                feet[k] = Some(ch);
+            } else {
+                let sphere = world.colliders[ch].shape().compute_local_bounding_sphere();
+                links.push(LinkCollider {
+                    handle: Some(ch),
+                    parked: None,
+                    body: h,
+                    center: sphere.center(),
+                    radius: sphere.radius(),
+                    forbidden: cfg.episode.forbidden_contact_links.contains(&c.source_link),
+                });
+            }
+        }
+        bodies.push(h);
+    }
+    Links {
+        bodies,
+        feet,
+        links,
+        mass_kg,
+    }
+}
+
+/// Each link's revolute joint to its parent, parents first (the model is in topological order).
+fn insert_joints(world: &mut PhysicsWorld, model: &RobotModel, bodies: &[RigidBodyHandle]) {
+    for (i, b) in model.bodies.iter().enumerate() {
+        let Some(p) = b.parent else { continue };
+        let frame = GenericJoint::complete_ang_frame(b.joint_axis);
+        let mut joint = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
+            .local_frame1(b.origin_in_parent * Pose::from_rotation(frame))
+            .local_frame2(Pose::from_rotation(frame));
+        if let Some(l) = b.joint_limits {
+            joint = joint.limits(JointAxis::AngX, [l.lower_rad, l.upper_rad]);
+        }
+        world
+            .multibody_joints
+            .insert(bodies[p], bodies[i], joint.build(), true);
+    }
+}
+
+/// The multibody the joints formed and its 12 actuated joints, in action order, with this
+/// episode's PD gains.
+fn actuators_of(
+    world: &PhysicsWorld,
+    model: &RobotModel,
+    cfg: &SimConfig,
+    params: &RobotParams,
+    bodies: &[RigidBodyHandle],
+) -> Result<(MultibodyIndex, [Actuator; NUM_JOINTS]), RobotError> {
+    let link_of = |h: RigidBodyHandle| world.multibody_joints.rigid_body_link(h).copied();
+    let Some(root_link) = link_of(bodies[0]) else {
+        return Err(RobotError::MissingJoint(JOINT_NAMES[0]));
+    };
+    let multibody = root_link.multibody;
+    let per_type = |k: usize| k % 6;
+    let mut actuators = Vec::with_capacity(NUM_JOINTS);
+    for (k, name) in JOINT_NAMES.iter().enumerate() {
+        let bi = model
+            .body_of_joint(name)
+            .ok_or(RobotError::MissingJoint(name))?;
+        let body = &model.bodies[bi];
+        let link = link_of(bodies[bi]).ok_or(RobotError::MissingJoint(name))?;
+        let mb = &world.multibody_joints[multibody];
+        let dof = mb.link(link.id).map(|l| l.assembly_id()).unwrap_or(0);
+        let j = per_type(k);
+        actuators.push(Actuator {
+            child: bodies[bi],
+            parent: bodies[body.parent.unwrap_or(0)],
+            dof,
+            link: link.id,
+            axis_local: body.joint_axis,
+            limits: body.joint_limits.ok_or(RobotError::MissingJoint(name))?,
+            kp: cfg.control.kp_nm_rad[j] * params.kp_factor,
+            kd: cfg.control.kd_nms_rad[j] * params.kd_factor,
+        });
+    }
+    let actuators: [Actuator; NUM_JOINTS] = actuators
+        .try_into()
+        .map_err(|_| RobotError::MissingJoint(JOINT_NAMES[0]))?;
+    Ok((multibody, actuators))
+}
+
+/// Multibody defaults that bite: per-DoF damping 0.1, coordinates at 0, self-contacts. Sets
+/// the joints' damping and armature, puts them at the default pose, and the world's solver.
+fn settle_multibody(
+    world: &mut PhysicsWorld,
+    multibody: MultibodyIndex,
+    cfg: &SimConfig,
+    actuators: &[Actuator; NUM_JOINTS],
+) -> Result<(), RobotError> {
+    let Some(mb) = world.multibody_joints.get_multibody_mut(multibody) else {
+        return Err(RobotError::MissingJoint(JOINT_NAMES[0]));
+    };
+    mb.set_self_contacts_enabled(cfg.physics.self_collisions);
+    let ndofs = mb.ndofs();
+    let mut disp = vec![0.0; ndofs];
+    for (k, a) in actuators.iter().enumerate() {
+        mb.damping_mut()[a.dof] = cfg.physics.joint_damping_nms;
+        mb.armature_mut()[a.dof] = cfg.physics.armature_kg_m2;
+        disp[a.dof] = cfg.control.default_angle_rad[k % 6];
+    }
+    for d in 0..6.min(ndofs) {
+        mb.damping_mut()[d] = 0.0;
+    }
+    mb.apply_displacements(&disp);
+    mb.forward_kinematics(&world.bodies, true);
+    mb.update_rigid_bodies(&mut world.bodies, false);
+    world.integration_parameters.num_solver_iterations = cfg.physics.solver_iterations;
+    world.integration_parameters.dt = cfg.physics.dt_s;
+    world.gravity = Vector::new(0.0, 0.0, -cfg.physics.gravity_m_s2);
+    Ok(())
 }
