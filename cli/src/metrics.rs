@@ -37,20 +37,31 @@ impl Item {
     }
 }
 
-/// A tool's client session to the learner or router at `connect`.
-fn tool_session(
-    connect: &str,
-    zenoh_config: &Option<std::path::PathBuf>,
-) -> Result<keyest_net::zenoh::Session> {
-    keyest_net::open_client(
-        &NetConfig {
-            connect: vec![connect.to_string()],
-            zenoh_config: zenoh_config.clone(),
-            ..Default::default()
-        },
-        TOOL_CONNECT_TIMEOUT,
-    )
-    .with_context(|| format!("nothing answered at {connect}"))
+/// Where a tool (`metrics`, `status`) asks: one learner or router, as a Zenoh client.
+#[derive(Args, Debug)]
+pub struct ToolNet {
+    /// The learner's (or a router's) endpoint.
+    #[arg(long, env = "KEYEST_ZENOH_CONNECT", default_value = keyest_net::DEFAULT_LEARNER_ENDPOINT)]
+    connect: String,
+    /// Zenoh config file (JSON5) for the session, e.g. a role's mutual-TLS config from
+    /// `keyest certs`.
+    #[arg(long, env = "ZENOH_CONFIG")]
+    zenoh_config: Option<std::path::PathBuf>,
+}
+
+impl ToolNet {
+    /// A client session that gives up when nothing takes the connection within 5 s.
+    fn session(&self) -> Result<keyest_net::zenoh::Session> {
+        keyest_net::open_client(
+            &NetConfig {
+                connect: vec![self.connect.clone()],
+                zenoh_config: self.zenoh_config.clone(),
+                ..Default::default()
+            },
+            TOOL_CONNECT_TIMEOUT,
+        )
+        .with_context(|| format!("nothing answered at {}", self.connect))
+    }
 }
 
 /// How long a tool waits for the learner or router it asks to take the connection.
@@ -60,16 +71,11 @@ const TOOL_CONNECT_TIMEOUT: Duration = Duration::from_secs(5);
 pub struct Metrics {
     #[command(flatten)]
     run: RunName,
-    /// The learner's (or a router's) endpoint.
-    #[arg(long, env = "KEYEST_ZENOH_CONNECT", default_value = keyest_net::DEFAULT_LEARNER_ENDPOINT)]
-    connect: String,
+    #[command(flatten)]
+    net: ToolNet,
     /// Which metrics.
     #[arg(long, value_enum, default_value = "all")]
     item: Item,
-    /// Zenoh config file (JSON5) for the session, e.g. a role's mutual-TLS config from
-    /// `keyest certs`.
-    #[arg(long, env = "ZENOH_CONFIG")]
-    zenoh_config: Option<std::path::PathBuf>,
     /// Print the raw JSON instead of tables.
     #[arg(long)]
     json: bool,
@@ -78,7 +84,7 @@ pub struct Metrics {
 pub fn metrics(a: Metrics) -> Result<()> {
     let run = a.run.run.unwrap_or_else(|| "local".into());
     keys::check_chunk("run name", &run).map_err(anyhow::Error::msg)?;
-    let session = tool_session(&a.connect, &a.zenoh_config)?;
+    let session = a.net.session()?;
     let key = match a.item {
         Item::All => keys::metrics_query(&run),
         item => keys::metrics_item(&run, item.key_name()),
@@ -88,7 +94,7 @@ pub fn metrics(a: Metrics) -> Result<()> {
     if answers.is_empty() {
         anyhow::bail!(
             "no learner answered {key} via {} (is it running?)",
-            a.connect
+            a.net.connect
         );
     }
     answers.sort();
@@ -185,12 +191,8 @@ fn print_item(item: &str, v: &serde_json::Value) -> Result<()> {
 pub struct Status {
     #[command(flatten)]
     run: RunName,
-    /// The learner's (or a router's) endpoint.
-    #[arg(long, env = "KEYEST_ZENOH_CONNECT", default_value = keyest_net::DEFAULT_LEARNER_ENDPOINT)]
-    connect: String,
-    /// Zenoh config file (JSON5) for the session, e.g. a role's mutual-TLS config.
-    #[arg(long, env = "ZENOH_CONFIG")]
-    zenoh_config: Option<std::path::PathBuf>,
+    #[command(flatten)]
+    net: ToolNet,
     /// Check one process: the learner (it answers its metrics), a worker (the learner counts
     /// it alive), a robot agent (it answers its status) or the router at --connect (it takes
     /// the connection). Absent: exit 1.
@@ -221,7 +223,7 @@ pub fn status(a: Status) -> Result<()> {
     if let Some(id) = &id {
         keys::check_chunk("id", id).map_err(anyhow::Error::msg)?;
     }
-    let session = tool_session(&a.connect, &a.zenoh_config)?;
+    let session = a.net.session()?;
     let ask = |key: String| -> Result<Option<serde_json::Value>> {
         let replies = query_json(&session, &key, a.attempts.max(1))?;
         Ok(replies
@@ -241,18 +243,18 @@ pub fn status(a: Status) -> Result<()> {
                 std::thread::sleep(Duration::from_millis(100));
             };
             if routers == 0 {
-                anyhow::bail!("no router took the connection at {}", a.connect);
+                anyhow::bail!("no router took the connection at {}", a.net.connect);
             }
-            println!("router at {}: connected", a.connect);
+            println!("router at {}: connected", a.net.connect);
         }
         (Some("learner"), _) => match ask(keys::metrics_item(&run, "latest"))? {
             Some(v) => println!("learner of {run}: policy version {}", v["policy_version"]),
-            None => anyhow::bail!("no learner of run {run} answered via {}", a.connect),
+            None => anyhow::bail!("no learner of run {run} answered via {}", a.net.connect),
         },
         (Some("worker"), Some(id)) => {
             let w = workers()?.map(|v| v[&id].clone()).unwrap_or_default();
             if w["alive"].as_bool() != Some(true) {
-                anyhow::bail!("no live worker {id} in run {run} via {}", a.connect);
+                anyhow::bail!("no live worker {id} in run {run} via {}", a.net.connect);
             }
             println!(
                 "worker {id} of {run}: alive, {} chunks accepted",
@@ -261,13 +263,13 @@ pub fn status(a: Status) -> Result<()> {
         }
         (Some("robot"), Some(id)) => match ask(keys::robot(&id, "status"))? {
             Some(v) => println!("robot {id}: {} ({})", v["mode"], v["mode_reason"]),
-            None => anyhow::bail!("no robot agent {id} answered via {}", a.connect),
+            None => anyhow::bail!("no robot agent {id} answered via {}", a.net.connect),
         },
         (Some(role), _) => anyhow::bail!("--role {role} needs --id or --id-from-hostname"),
         (None, _) => {
             let latest = ask(keys::metrics_item(&run, "latest"))?;
             let Some(latest) = latest else {
-                anyhow::bail!("no learner of run {run} answered via {}", a.connect);
+                anyhow::bail!("no learner of run {run} answered via {}", a.net.connect);
             };
             println!(
                 "learner of {run}: policy version {}",
