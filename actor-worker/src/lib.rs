@@ -76,7 +76,8 @@ fn work(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> {
     let sim = cfg.sim_config()?;
     let control = sim.control_constants();
     let shared = EnvShared::wukong4(sim)?;
-    let env = VecEnv::new(shared, cfg.num_envs, cfg.seed)?;
+    let mut env = VecEnv::new(shared, cfg.num_envs, cfg.seed)?;
+    env.stagger_episode_clocks();
     let mut collector = Collector::new(env, &cfg);
     let counters = Arc::new(WorkerCounters::default());
     let links = Links::declare(&cfg, control, &counters)?;

@@ -61,7 +61,8 @@ pub fn run(
     dir.write_config("sim.toml", &job.sim.to_toml())?;
     let policy_dt = job.sim.policy_dt_s() as f64;
     let shared = EnvShared::wukong4(job.sim.clone())?;
-    let env = VecEnv::new(shared, cfg.ppo.num_envs, cfg.seed)?;
+    let mut env = VecEnv::new(shared, cfg.ppo.num_envs, cfg.seed)?;
+    env.stagger_episode_clocks();
     let device = crate::ppo::device(job.device)?;
     let checkpoints = dir.checkpoints();
     let mut runner = if job.resume {

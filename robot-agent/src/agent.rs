@@ -118,6 +118,9 @@ pub struct AgentReport {
     pub cmd_vel_refused: u64,
     /// Malformed robot states refused (Zenoh bridge).
     pub states_refused: u64,
+    /// Policy periods the simulated robot fell behind the wall clock on its own thread (its
+    /// physics, not the agent's loop; 0 for a real robot).
+    pub robot_late_steps: u64,
     /// The loop's last command, once stopped, was damping (sent to the robot).
     pub final_damping: bool,
     /// Telemetry records that could not be written (disk full, read-only directory): counted
@@ -312,7 +315,7 @@ pub fn run_with(
             swap_us,
             missed: Instant::now() > deadline + clock.period,
         };
-        shared.count_tick(&tick, &d, robot.states_refused(), recorder.errors);
+        shared.count_tick(&tick, &d, robot.as_ref(), recorder.errors);
         clock.advance();
     }
     let final_damping = leave_damping(robot.as_mut(), &sim, &controller, &clock);
@@ -524,7 +527,13 @@ struct TickTimes {
 
 impl Shared {
     /// One tick into the timing windows and the report.
-    fn count_tick(&self, t: &TickTimes, d: &Decision, states_refused: u64, record_errors: u64) {
+    fn count_tick(
+        &self,
+        t: &TickTimes,
+        d: &Decision,
+        robot: &dyn RobotInterface,
+        record_errors: u64,
+    ) {
         {
             let mut w = self.timing.lock().unwrap_or_else(|p| p.into_inner());
             push_bounded(&mut w.jitter_us, t.jitter_us as f32);
@@ -538,7 +547,8 @@ impl Shared {
         }
         let mut rep = self.report.lock().unwrap_or_else(|p| p.into_inner());
         rep.ticks += 1;
-        rep.states_refused = states_refused;
+        rep.states_refused = robot.states_refused();
+        rep.robot_late_steps = robot.late_steps();
         rep.record_errors = record_errors;
         rep.mode = if d.damping { "damping" } else { "policy" }.into();
         rep.mode_reason = d.reason.clone();

@@ -1,6 +1,7 @@
 //! What the control loop needs from a robot: its measured state, and a place to send joint
-//! targets. Two implementations: [`SimRobot`] (the simulator with its own randomization, the
-//! default) and [`ZenohRobot`] (a bridge to a real robot's driver process).
+//! targets. Two implementations: [`SimRobot`] (the simulator with its own randomization, on a
+//! thread of its own; the default) and [`ZenohRobot`] (a bridge to a real robot's driver
+//! process). Either way the robot moves on its own clock and the loop only samples it.
 
 use keyest_net::zenoh::{self, Wait};
 use keyest_proto::keys;
@@ -9,7 +10,7 @@ use keyest_proto::NUM_JOINTS;
 use keyest_sim::config::SimConfig;
 use keyest_sim::env::Env;
 use keyest_sim::EnvShared;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -26,17 +27,43 @@ pub enum RobotError {
 pub trait RobotInterface: Send {
     /// The newest measured state.
     fn read_state(&mut self) -> Result<RobotState, RobotError>;
-    /// Sends joint targets. The simulated robot advances one policy period here.
+    /// Sends joint targets.
     fn send(&mut self, targets: &JointTargets) -> Result<(), RobotError>;
     fn name(&self) -> &'static str;
     /// Malformed states refused so far (a bridge's decoder).
     fn states_refused(&self) -> u64 {
         0
     }
+    /// Policy periods the robot itself fell behind the wall clock (the simulated robot on a
+    /// busy machine; 0 for a real one, whose physics never waits).
+    fn late_steps(&self) -> u64 {
+        0
+    }
 }
 
-/// The simulator as a robot: the same model, PD and randomization as training.
+/// The simulator as a robot: the same model, PD and randomization as training, advancing in
+/// real time on a thread of its own, as a real robot's body and driver do beside its
+/// controller. The agent's loop only reads the newest state and leaves targets; a policy
+/// period whose physics runs long (many contacts once the robot lies on the ground, a machine
+/// busy with training) delays the simulated robot, counted in [`RobotInterface::late_steps`],
+/// never the controller's deadline. Targets that arrive during a step take effect at the next
+/// one: 0–1 policy steps of latency, inside the 0–2 steps training randomizes.
 pub struct SimRobot {
+    plant: Arc<Plant>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+/// What the agent and the simulated robot's thread share.
+struct Plant {
+    state: Mutex<RobotState>,
+    targets: Mutex<Option<JointTargets>>,
+    stop: AtomicBool,
+    late_steps: AtomicU64,
+    failed: Mutex<Option<String>>,
+}
+
+/// The simulated robot's own side: its env, and the mapping from targets to the env's action.
+struct SimBody {
     env: Env,
     default_rad: [f32; NUM_JOINTS],
     scale: [f32; NUM_JOINTS],
@@ -44,60 +71,136 @@ pub struct SimRobot {
     t_s: f64,
 }
 
-impl SimRobot {
-    pub fn new(cfg: SimConfig, seed: u64) -> anyhow::Result<Self> {
-        let default_rad = std::array::from_fn(|k| cfg.control.default_angle_rad[k % 6]);
-        let scale = std::array::from_fn(|k| cfg.control.action_scale[k % 6]);
-        let shared = EnvShared::wukong4(cfg)?;
-        let env = Env::new(shared, seed)?;
-        Ok(Self {
-            env,
-            default_rad,
-            scale,
-            sequence: 0,
-            t_s: 0.0,
-        })
-    }
-    pub fn env(&self) -> &Env {
-        &self.env
-    }
-}
-
-impl RobotInterface for SimRobot {
-    fn read_state(&mut self) -> Result<RobotState, RobotError> {
+impl SimBody {
+    fn state(&mut self) -> RobotState {
         let (g, w) = self.env.imu();
         let js = self.env.robot().joint_state(self.env.world());
         self.sequence += 1;
-        Ok(RobotState {
+        RobotState {
             sequence: self.sequence,
             stamp_s: self.t_s,
             base_ang_vel_rad_s: w,
             projected_gravity: g,
             joint_pos_rad: js.pos_rad,
             joint_vel_rad_s: js.vel_rad_s,
-        })
+        }
     }
 
-    fn send(&mut self, t: &JointTargets) -> Result<(), RobotError> {
-        let target = if t.damping {
-            // Target = where the joint is: the PD becomes pure damping (τ = −Kd·q̇).
-            self.env.robot().joint_state(self.env.world()).pos_rad
-        } else {
-            t.joint_pos_target_rad
+    /// One policy period of physics toward `t` (damping, or no targets yet: hold where the
+    /// joints are, so the PD becomes pure damping, τ = −Kd·q̇).
+    fn step(&mut self, t: Option<&JointTargets>) -> Result<(), String> {
+        let target = match t {
+            Some(t) if !t.damping => t.joint_pos_target_rad,
+            _ => self.env.robot().joint_state(self.env.world()).pos_rad,
         };
         self.env.step_physics(&target);
         let act: [f32; NUM_JOINTS] =
             std::array::from_fn(|k| (target[k] - self.default_rad[k]) / self.scale[k]);
         // A fall resets the simulated robot (a new episode with new randomization).
-        self.env
-            .finish_step_with(&act)
-            .map_err(|e| RobotError::Other(e.to_string()))?;
+        self.env.finish_step_with(&act).map_err(|e| e.to_string())?;
         self.t_s += self.env.config().policy_dt_s() as f64;
+        Ok(())
+    }
+}
+
+impl SimRobot {
+    pub fn new(cfg: SimConfig, seed: u64) -> anyhow::Result<Self> {
+        let default_rad = std::array::from_fn(|k| cfg.control.default_angle_rad[k % 6]);
+        let scale = std::array::from_fn(|k| cfg.control.action_scale[k % 6]);
+        let period = Duration::from_secs_f64(cfg.policy_dt_s() as f64);
+        let shared = EnvShared::wukong4(cfg)?;
+        let mut body = SimBody {
+            env: Env::new(shared, seed)?,
+            default_rad,
+            scale,
+            sequence: 0,
+            t_s: 0.0,
+        };
+        let plant = Arc::new(Plant {
+            state: Mutex::new(body.state()),
+            targets: Mutex::new(None),
+            stop: AtomicBool::new(false),
+            late_steps: AtomicU64::new(0),
+            failed: Mutex::new(None),
+        });
+        let p = plant.clone();
+        let thread = std::thread::Builder::new()
+            .name("sim-robot".into())
+            .spawn(move || advance_in_real_time(body, &p, period))?;
+        Ok(Self {
+            plant,
+            thread: Some(thread),
+        })
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+/// The simulated robot's loop: one policy period of physics every period of wall time, toward
+/// the newest targets; after a step that ran past its period the deadlines already past are
+/// skipped (the robot falls behind the wall clock, it does not burst). Once stopped it takes
+/// one more step, so the agent's last command (damping) reaches the physics.
+fn advance_in_real_time(mut body: SimBody, plant: &Plant, period: Duration) {
+    let start = Instant::now();
+    let mut k: u64 = 1;
+    loop {
+        let deadline = start + period.mul_f64(k as f64);
+        if let Some(wait) = deadline.checked_duration_since(Instant::now()) {
+            std::thread::sleep(wait);
+        }
+        let stopping = plant.stop.load(Ordering::Relaxed);
+        let targets = lock(&plant.targets).clone();
+        if let Err(e) = body.step(targets.as_ref()) {
+            *lock(&plant.failed) = Some(e);
+            return;
+        }
+        *lock(&plant.state) = body.state();
+        if stopping {
+            return;
+        }
+        let due = (start.elapsed().as_secs_f64() / period.as_secs_f64()).floor() as u64;
+        if due > k {
+            plant.late_steps.fetch_add(due - k, Ordering::Relaxed);
+        }
+        k = (k + 1).max(due);
+    }
+}
+
+impl RobotInterface for SimRobot {
+    fn read_state(&mut self) -> Result<RobotState, RobotError> {
+        if let Some(e) = lock(&self.plant.failed).as_ref() {
+            return Err(RobotError::Other(format!("simulated robot stopped: {e}")));
+        }
+        Ok(lock(&self.plant.state).clone())
+    }
+
+    fn send(&mut self, t: &JointTargets) -> Result<(), RobotError> {
+        if let Some(e) = lock(&self.plant.failed).as_ref() {
+            return Err(RobotError::Other(format!("simulated robot stopped: {e}")));
+        }
+        *lock(&self.plant.targets) = Some(t.clone());
         Ok(())
     }
 
     fn name(&self) -> &'static str {
         "sim"
+    }
+
+    fn late_steps(&self) -> u64 {
+        self.plant.late_steps.load(Ordering::Relaxed)
+    }
+}
+
+impl Drop for SimRobot {
+    fn drop(&mut self) {
+        self.plant.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            if t.join().is_err() {
+                tracing::warn!("the simulated robot's thread panicked");
+            }
+        }
     }
 }
 

@@ -69,3 +69,48 @@ fn with_weights_the_loop_runs_the_policy() {
     let e = run(c, &AtomicBool::new(false)).unwrap_err().to_string();
     assert!(e.contains("missing.safetensors"), "{e}");
 }
+
+/// Polls `f` every 10 ms for up to 5 s.
+fn eventually(what: &str, mut f: impl FnMut() -> bool) {
+    let t0 = std::time::Instant::now();
+    while t0.elapsed() < std::time::Duration::from_secs(5) {
+        if f() {
+            return;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    panic!("not within 5 s: {what}");
+}
+
+#[test]
+fn the_simulated_robot_moves_on_its_own_clock_toward_the_newest_targets() {
+    use keyest_proto::wire::JointTargets;
+    use keyest_robot_agent::{RobotInterface, SimRobot};
+    let sim = keyest_sim::config::SimConfig::default();
+    let default_rad: [f32; keyest_proto::NUM_JOINTS] =
+        std::array::from_fn(|j| sim.control.default_angle_rad[j % 6]);
+    let mut robot = SimRobot::new(sim, 3).expect("robot");
+    let s0 = robot.read_state().expect("state");
+    // Nobody sends: the robot still advances (damping), as a body does between commands.
+    eventually("ten policy periods pass without a command", || {
+        let s = robot.read_state().expect("state");
+        s.sequence >= s0.sequence + 10 && s.stamp_s >= s0.stamp_s + 0.09
+    });
+    // A target for one knee: the physics follows it once sent, from the agent's thread.
+    let mut target = default_rad;
+    target[3] += 0.15;
+    robot
+        .send(&JointTargets {
+            sequence: 1,
+            stamp_s: 0.0,
+            joint_pos_target_rad: target,
+            damping: false,
+            policy_version: 0,
+        })
+        .expect("send");
+    eventually("the knee bends toward its target", || {
+        let s = robot.read_state().expect("state");
+        s.joint_pos_rad[3] - default_rad[3] > 0.07
+    });
+    assert_eq!(robot.name(), "sim");
+}

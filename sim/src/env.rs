@@ -182,6 +182,9 @@ pub struct Env {
     pub command: Command,
     gait_phase: f32,
     step_in_episode: usize,
+    /// Policy steps the current episode's time-out clock started ahead (see
+    /// `stagger_episode_clock`); 0 after every reset.
+    clock_offset_steps: usize,
     level: usize,
     tile_type: usize,
     spawn_xy: [f32; 2],
@@ -255,6 +258,7 @@ impl Env {
             command: Command::default(),
             gait_phase: 0.0,
             step_in_episode: 0,
+            clock_offset_steps: 0,
             level,
             tile_type,
             spawn_xy: [0.0; 2],
@@ -317,6 +321,16 @@ impl Env {
     /// Policy steps since the episode began.
     pub fn step_in_episode(&self) -> usize {
         self.step_in_episode
+    }
+    /// Starts the current episode's time-out clock at a uniform draw from the episode's length
+    /// (this env's own RNG), so that envs created together do not time out together: without
+    /// it the survivors of a vector stay in phase, and the window of finished episodes that
+    /// training statistics and the curricula judge alternates between bursts of falls and bursts
+    /// of time-outs. The episode itself is not changed, and it reports the steps it really ran;
+    /// the next reset clears the offset.
+    pub fn stagger_episode_clock(&mut self) {
+        let steps = self.shared.cfg.episode_steps().max(1);
+        self.clock_offset_steps = self.rng.gen_range(0..steps);
     }
     /// Joint targets of the last step, rad.
     pub fn target_rad(&self) -> &[f32; NUM_JOINTS] {
@@ -453,6 +467,7 @@ impl Env {
         self.world = world;
         self.spawn_xy = xy;
         self.step_in_episode = 0;
+        self.clock_offset_steps = 0;
         self.commanded_m = 0.0;
         self.sq_vel_error_sum = 0.0;
         self.gait_phase = 0.0;
@@ -696,7 +711,7 @@ impl Env {
             || up.z.clamp(-1.0, 1.0).acos() > cfg.episode.fall_tilt_rad
         {
             Some(EndReason::Fall)
-        } else if self.step_in_episode >= cfg.episode_steps() {
+        } else if self.step_in_episode + self.clock_offset_steps >= cfg.episode_steps() {
             Some(EndReason::TimeOut)
         } else if !shared
             .terrain

@@ -47,6 +47,14 @@ impl VecEnv {
         Ok(Self { envs })
     }
 
+    /// Staggers every env's time-out clock (`Env::stagger_episode_clock`): for training, where
+    /// envs are created together; evaluations keep full first episodes.
+    pub fn stagger_episode_clocks(&mut self) {
+        for env in &mut self.envs {
+            env.stagger_episode_clock();
+        }
+    }
+
     pub fn len(&self) -> usize {
         self.envs.len()
     }

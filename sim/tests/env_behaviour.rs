@@ -621,3 +621,44 @@ fn a_config_extends_its_base_and_overrides_only_what_it_sets() {
         .to_string();
     assert!(e.contains("gone.toml"), "{e}");
 }
+
+#[test]
+fn staggered_clocks_spread_the_first_time_outs_and_leave_later_episodes_whole() {
+    let mut cfg = flat_nominal();
+    cfg.episode.length_s = 0.3;
+    let shared = EnvShared::wukong4(cfg).expect("shared");
+    let n = 8;
+    let mut v = VecEnv::new(shared, n, 5).expect("vec");
+    v.stagger_episode_clocks();
+    let mut first = vec![None; n];
+    let mut second = vec![None; n];
+    for _ in 0..60 {
+        let s = v.step(&[0.0; 8 * NUM_JOINTS]).expect("step");
+        for (i, ep) in s.episodes {
+            assert_eq!(ep.reason, EndReason::TimeOut, "env {i} stands for 0.3 s");
+            let slot = if first[i].is_none() {
+                &mut first
+            } else {
+                &mut second
+            };
+            slot[i].get_or_insert(ep.length_steps);
+        }
+    }
+    let first: Vec<usize> = first
+        .into_iter()
+        .map(|l| l.expect("a first episode"))
+        .collect();
+    assert!(first.iter().all(|&l| (1..=30).contains(&l)), "{first:?}");
+    let distinct: std::collections::BTreeSet<_> = first.iter().collect();
+    assert!(
+        distinct.len() >= 4,
+        "first time-outs spread over the episode: {first:?}"
+    );
+    for l in second {
+        assert_eq!(
+            l,
+            Some(30),
+            "after the first reset an episode runs its whole length"
+        );
+    }
+}
