@@ -87,8 +87,8 @@ if a.baseline:
         old = [x["rate"] for x in results if x["binary"] == "baseline" and x["robot"] == robot]
         print(f"\n{'with' if robot else 'without'} robot: this build / baseline = "
               f"{sum(new) / len(new):,.0f} / {sum(old) / len(old):,.0f} = {sum(new) / sum(old):.2f}×")
-print("\n| binary | repeat | ticks | deadline misses | jitter p99 µs | tick p99 µs | inference p50 / p99 µs | swaps | swap p99 ms |")
-print("|---|---|---|---|---|---|---|---|---|")
+print("\n| binary | repeat | ticks | deadline misses | jitter p99 µs | tick p99 µs | inference p50 / p99 µs | swaps | swap p99 ms | simulated robot behind, periods |")
+print("|---|---|---|---|---|---|---|---|---|---|")
 for x in results:
     if not x["robot"]:
         continue
@@ -96,4 +96,5 @@ for x in results:
     print(f"| {x['binary']} | {x['repeat']} | {rp['ticks']:,} | {rp['deadline_misses']} "
           f"({100.0 * rp['deadline_misses'] / max(1, rp['ticks']):.2f} %) | {rp['loop_jitter']['p99_us']:.0f} | "
           f"{rp['tick']['p99_us']:.0f} | {rp['inference']['p50_us']:.0f} / {rp['inference']['p99_us']:.0f} | "
-          f"{rp['weights_swapped']} | {rp['weight_swap_latency']['p99_us'] / 1e3:.1f} |")
+          f"{rp['weights_swapped']} | {rp['weight_swap_latency']['p99_us'] / 1e3:.1f} | "
+          f"{rp.get('robot_late_steps', 'in the tick')} |")

@@ -200,6 +200,8 @@ impl CompareJob {
     }
 
     /// Trains, evaluates and tabulates what is not done yet; `say` gets progress lines.
+    /// Each run is three steps, each skipped when its output is there and current: train,
+    /// evaluate, and (FullEst) saliency.
     pub fn run(&self, mut say: impl FnMut(&str)) -> Result<CompareReport> {
         self.check_plan()?;
         let mut report = CompareReport::default();
@@ -207,72 +209,9 @@ impl CompareJob {
         for &v in &self.variants {
             for &seed in &self.seeds {
                 let name = run_name(v, seed);
-                let dir = self.run_dir(&name);
-                let done = dir.join("done.json");
-                let mut did_something = false;
-                if !done.exists() {
-                    let mut cfg = self.train.clone();
-                    cfg.variant = v;
-                    cfg.seed = seed;
-                    cfg.iterations = self.iterations;
-                    let resume = dir.join("checkpoints").join("latest").exists();
-                    let job = TrainJob {
-                        cfg,
-                        sim: self.sim.clone(),
-                        run_dir: dir.clone(),
-                        resume,
-                        minutes: None,
-                        device: self.device,
-                        stop: None,
-                    };
-                    let progress = std::cell::RefCell::new(&mut say);
-                    let out = train::run(
-                        &job,
-                        |line, it| {
-                            (progress.borrow_mut())(&format!(
-                                "{name}: {line} (from iteration {it})"
-                            ))
-                        },
-                        |m| {
-                            if m.iteration.is_multiple_of(PROGRESS_EVERY) {
-                                (progress.borrow_mut())(&format!(
-                                    "{name}: iteration {} return {:.1} episode {:.2} s",
-                                    m.iteration, m.mean_return, m.mean_episode_length_s
-                                ));
-                            }
-                        },
-                    )
-                    .with_context(|| format!("training {name}"))?;
-                    write_json(
-                        &done,
-                        &Done {
-                            iteration: out.iteration,
-                        },
-                    )?;
-                    report.trained.push(name.clone());
-                    did_something = true;
-                }
-                let weights_path = train::weights_path(&dir);
+                let trained = self.train_one(v, seed, &name, &mut say)?;
+                let weights_path = train::weights_path(&self.run_dir(&name));
                 let sha = sha256_file(&weights_path)?;
-                let eval_path = dir.join("eval.json");
-                let cached = match eval_path
-                    .exists()
-                    .then(|| read_json::<Evaluation>(&eval_path))
-                {
-                    Some(Ok(e)) => Some(e),
-                    Some(Err(err)) => {
-                        say(&format!(
-                            "{name}: measuring again, the stored evaluation is unreadable: {err:#}"
-                        ));
-                        None
-                    }
-                    None => None,
-                }
-                .filter(|e| {
-                    e.weights_sha256 == sha
-                        && e.config == self.eval
-                        && e.protocol_version == protocol::PROTOCOL_VERSION
-                });
                 let weights = || {
                     PolicyWeights::load(
                         &weights_path,
@@ -281,69 +220,167 @@ impl CompareJob {
                     )
                     .with_context(|| format!("loading {}", weights_path.display()))
                 };
-                let evaluation = match cached {
-                    Some(e) => e,
-                    None => {
-                        say(&format!("{name}: evaluating"));
-                        let metrics = read_metrics(&dir)?;
-                        let e = protocol::evaluate(
-                            &weights()?,
-                            sha.clone(),
-                            &self.sim,
-                            &self.eval,
-                            Some(&metrics),
-                        )?;
-                        write_json(&eval_path, &e)?;
-                        report.evaluated.push(name.clone());
-                        did_something = true;
-                        e
-                    }
-                };
-                if v == Variant::FullEst {
-                    let path = self.out_dir.join(format!("saliency-{name}.json"));
-                    let fresh = path.exists()
-                        && read_json::<SaliencyStored>(&path).is_ok_and(|s| {
-                            s.weights_sha256 == sha && s.report.importance_nominal.is_some()
-                        });
-                    if !fresh {
-                        say(&format!("{name}: saliency"));
-                        let c = &self.saliency;
-                        let r = saliency::policy_saliency(
-                            &weights()?,
-                            &self.sim,
-                            c.samples,
-                            c.num_envs,
-                            c.seed,
-                            c.steps,
-                        )?;
-                        write_json(
-                            &path,
-                            &SaliencyStored {
-                                weights_sha256: sha.clone(),
-                                report: r,
-                            },
-                        )?;
-                        report.saliency.push(name.clone());
-                        did_something = true;
+                let (evaluation, evaluated) = self.evaluate_one(&name, &sha, weights, &mut say)?;
+                let saliency =
+                    v == Variant::FullEst && self.saliency_one(&name, &sha, weights, &mut say)?;
+                for (did, list) in [
+                    (trained, &mut report.trained),
+                    (evaluated, &mut report.evaluated),
+                    (saliency, &mut report.saliency),
+                ] {
+                    if did {
+                        list.push(name.clone());
                     }
                 }
-                if !did_something {
+                if !(trained || evaluated || saliency) {
                     report.skipped.push(name.clone());
                 }
                 evaluations.push((v, evaluation));
             }
         }
-        let table = Table::new(&self.variants, &evaluations);
-        report.table_markdown = table.markdown();
-        keyest_policy::weights::write_atomic(
-            &self.out_dir.join("table.md"),
-            report.table_markdown.as_bytes(),
+        report.table_markdown = self.write_table(&evaluations)?;
+        Ok(report)
+    }
+
+    /// Trains run `name` (resuming its checkpoints) unless its `done.json` says it finished;
+    /// whether it trained.
+    fn train_one(
+        &self,
+        v: Variant,
+        seed: u64,
+        name: &str,
+        say: &mut dyn FnMut(&str),
+    ) -> Result<bool> {
+        let dir = self.run_dir(name);
+        let done = dir.join("done.json");
+        if done.exists() {
+            return Ok(false);
+        }
+        let mut cfg = self.train.clone();
+        cfg.variant = v;
+        cfg.seed = seed;
+        cfg.iterations = self.iterations;
+        let job = TrainJob {
+            cfg,
+            sim: self.sim.clone(),
+            run_dir: dir.clone(),
+            resume: dir.join("checkpoints").join("latest").exists(),
+            minutes: None,
+            device: self.device,
+            stop: None,
+        };
+        let progress = std::cell::RefCell::new(say);
+        let out = train::run(
+            &job,
+            |line, it| (progress.borrow_mut())(&format!("{name}: {line} (from iteration {it})")),
+            |m| {
+                if m.iteration.is_multiple_of(PROGRESS_EVERY) {
+                    (progress.borrow_mut())(&format!(
+                        "{name}: iteration {} return {:.1} episode {:.2} s",
+                        m.iteration, m.mean_return, m.mean_episode_length_s
+                    ));
+                }
+            },
+        )
+        .with_context(|| format!("training {name}"))?;
+        write_json(
+            &done,
+            &Done {
+                iteration: out.iteration,
+            },
         )?;
+        Ok(true)
+    }
+
+    /// The run's evaluation: the stored one when it is of these weights, this protocol and
+    /// these settings, else measured and stored; whether it was measured.
+    fn evaluate_one(
+        &self,
+        name: &str,
+        sha: &str,
+        weights: impl Fn() -> Result<PolicyWeights>,
+        say: &mut dyn FnMut(&str),
+    ) -> Result<(Evaluation, bool)> {
+        let dir = self.run_dir(name);
+        let eval_path = dir.join("eval.json");
+        let stored = match eval_path
+            .exists()
+            .then(|| read_json::<Evaluation>(&eval_path))
+        {
+            Some(Ok(e)) => Some(e),
+            Some(Err(err)) => {
+                say(&format!(
+                    "{name}: measuring again, the stored evaluation is unreadable: {err:#}"
+                ));
+                None
+            }
+            None => None,
+        };
+        if let Some(e) = stored.filter(|e| {
+            e.weights_sha256 == sha
+                && e.config == self.eval
+                && e.protocol_version == protocol::PROTOCOL_VERSION
+        }) {
+            return Ok((e, false));
+        }
+        say(&format!("{name}: evaluating"));
+        let metrics = read_metrics(&dir)?;
+        let e = protocol::evaluate(
+            &weights()?,
+            sha.to_string(),
+            &self.sim,
+            &self.eval,
+            Some(&metrics),
+        )?;
+        write_json(&eval_path, &e)?;
+        Ok((e, true))
+    }
+
+    /// FullEst's saliency, unless a stored one describes these weights; whether it ran.
+    fn saliency_one(
+        &self,
+        name: &str,
+        sha: &str,
+        weights: impl Fn() -> Result<PolicyWeights>,
+        say: &mut dyn FnMut(&str),
+    ) -> Result<bool> {
+        let path = self.out_dir.join(format!("saliency-{name}.json"));
+        let fresh = path.exists()
+            && read_json::<SaliencyStored>(&path)
+                .is_ok_and(|s| s.weights_sha256 == sha && s.report.importance_nominal.is_some());
+        if fresh {
+            return Ok(false);
+        }
+        say(&format!("{name}: saliency"));
+        let c = &self.saliency;
+        let r = saliency::policy_saliency(
+            &weights()?,
+            &self.sim,
+            c.samples,
+            c.num_envs,
+            c.seed,
+            c.steps,
+        )?;
+        write_json(
+            &path,
+            &SaliencyStored {
+                weights_sha256: sha.to_string(),
+                report: r,
+            },
+        )?;
+        Ok(true)
+    }
+
+    /// Writes `table.md` and `table.csv`; the Markdown.
+    fn write_table(&self, evaluations: &[(Variant, Evaluation)]) -> Result<String> {
+        let table = Table::new(&self.variants, evaluations);
+        let markdown = table.markdown();
+        keyest_policy::weights::write_atomic(&self.out_dir.join("table.md"), markdown.as_bytes())?;
         keyest_policy::weights::write_atomic(
             &self.out_dir.join("table.csv"),
             table.csv().as_bytes(),
         )?;
-        Ok(report)
+        Ok(markdown)
     }
 }
 

@@ -21,7 +21,7 @@
 use crate::driver::Driver;
 use crate::AnalysisError;
 use keyest_learner::metrics::IterationMetrics;
-use keyest_policy::PolicyWeights;
+use keyest_policy::{Estimate, PolicyWeights};
 use keyest_proto::privileged;
 use keyest_sim::config::{SimConfig, TerrainKind};
 use keyest_sim::env::{Command, EndReason};
@@ -389,15 +389,9 @@ fn base_velocity(env: &keyest_sim::Env) -> [f32; 2] {
     [p[f.offset] / f.scale, p[f.offset + 1] / f.scale]
 }
 
-/// Velocity tracking over random constant commands.
-pub fn tracking(
-    weights: &PolicyWeights,
-    base: &SimConfig,
-    cfg: &EvalConfig,
-) -> Result<TrackingResult, AnalysisError> {
-    let sim = eval_sim(base, cfg, TerrainKind::Flat);
-    let dt = sim.policy_dt_s();
-    let trial_steps = (cfg.tracking_duration_s / dt).round() as usize;
+/// The tracking protocol's constant commands (sagittal, coronal), m/s: uniform in the
+/// configured ranges, from the evaluation's seed.
+fn tracking_commands(cfg: &EvalConfig) -> Vec<[f32; 2]> {
     let mut rng = Pcg64::seed_from_u64(cfg.seed ^ 0x7_2AC4);
     let draw = |rng: &mut Pcg64, r: [f32; 2]| {
         if r[1] > r[0] {
@@ -406,31 +400,75 @@ pub fn tracking(
             r[0]
         }
     };
-    let commands: Vec<[f32; 2]> = (0..cfg.tracking_commands)
+    (0..cfg.tracking_commands)
         .map(|_| {
             [
                 draw(&mut rng, cfg.tracking_lin_vel_x_m_s),
                 draw(&mut rng, cfg.tracking_lin_vel_y_m_s),
             ]
         })
-        .collect();
+        .collect()
+}
+
+/// A tracking trial under way in one env: its command's index, upright steps, and the
+/// velocity errors of those steps.
+#[derive(Clone, Copy, Default)]
+struct TrialUnderWay {
+    index: usize,
+    steps: usize,
+    sagittal: Rms,
+    coronal: Rms,
+}
+
+impl TrialUnderWay {
+    fn new(index: usize) -> Self {
+        Self {
+            index,
+            ..Default::default()
+        }
+    }
+
+    fn finish(&self, command_m_s: [f32; 2], fell: bool, dt: f32) -> TrackingTrial {
+        let mut planar = self.sagittal;
+        planar.merge(&self.coronal);
+        planar.count = self.sagittal.count;
+        TrackingTrial {
+            command_m_s,
+            upright_s: self.steps as f32 * dt,
+            fell,
+            rms_sagittal_m_s: self.sagittal.value(),
+            rms_coronal_m_s: self.coronal.value(),
+            rms_planar_m_s: planar.value(),
+        }
+    }
+}
+
+/// Velocity tracking over random constant commands: each env runs trials one after another
+/// (a trial ends with a fall or after `tracking_duration_s`) until every command is tried.
+pub fn tracking(
+    weights: &PolicyWeights,
+    base: &SimConfig,
+    cfg: &EvalConfig,
+) -> Result<TrackingResult, AnalysisError> {
+    let sim = eval_sim(base, cfg, TerrainKind::Flat);
+    let dt = sim.policy_dt_s();
+    let trial_steps = (cfg.tracking_duration_s / dt).round() as usize;
+    let commands = tracking_commands(cfg);
     let n = cfg.num_envs.min(commands.len());
     let mut d = driver(weights, sim, cfg, n, cfg.seed)?;
     let estimates = weights.model.variant.estimates();
     let mut est_rms = vec![Rms::default(); estimates.len()];
-    // Per env: (trial index, steps, sagittal, coronal).
-    let mut active: Vec<Option<(usize, usize, Rms, Rms)>> = vec![None; n];
+    let mut active: Vec<Option<TrialUnderWay>> = vec![None; n];
     let mut next = 0;
     let mut trials: Vec<Option<TrackingTrial>> = vec![None; commands.len()];
-    let start = |d: &mut Driver, e: usize, i: usize| -> Result<(), AnalysisError> {
+    let start = |d: &mut Driver, e: usize, i: usize| -> Result<TrialUnderWay, AnalysisError> {
         d.reset_env(e)?;
         let c = command(&d.env.envs()[e], commands[i]);
         d.set_command(e, c);
-        Ok(())
+        Ok(TrialUnderWay::new(i))
     };
     for (e, slot) in active.iter_mut().enumerate() {
-        start(&mut d, e, next)?;
-        *slot = Some((next, 0, Rms::default(), Rms::default()));
+        *slot = Some(start(&mut d, e, next)?);
         next += 1;
     }
     while active.iter().any(Option::is_some) {
@@ -439,49 +477,62 @@ pub fn tracking(
         let (p, s) = d.step(false)?;
         let est_dim = weights.model.variant.estimate_dim();
         for e in 0..n {
-            let Some((i, steps, sx, sy)) = active[e].as_mut() else {
+            let Some(trial) = active[e].as_mut() else {
                 continue;
             };
-            let mut off = 0;
-            for (k, est) in estimates.iter().enumerate() {
-                let f = est.field();
-                for j in 0..f.len {
-                    let pred = p.estimates[e * est_dim + off + j];
-                    est_rms[k].push(((pred - truth[e][f.offset + j]) / f.scale) as f64);
-                }
-                off += f.len;
-            }
+            push_estimate_errors(
+                &mut est_rms,
+                estimates,
+                &p.estimates[e * est_dim..(e + 1) * est_dim],
+                &truth[e],
+            );
             let fell = s.terminated[e];
+            let c = commands[trial.index];
             if !fell {
                 let v = base_velocity(&d.env.envs()[e]);
-                sx.push((commands[*i][0] - v[0]) as f64);
-                sy.push((commands[*i][1] - v[1]) as f64);
-                *steps += 1;
+                trial.sagittal.push((c[0] - v[0]) as f64);
+                trial.coronal.push((c[1] - v[1]) as f64);
+                trial.steps += 1;
             }
-            if fell || *steps >= trial_steps {
-                let mut planar = *sx;
-                planar.merge(sy);
-                planar.count = sx.count;
-                trials[*i] = Some(TrackingTrial {
-                    command_m_s: commands[*i],
-                    upright_s: *steps as f32 * dt,
-                    fell,
-                    rms_sagittal_m_s: sx.value(),
-                    rms_coronal_m_s: sy.value(),
-                    rms_planar_m_s: planar.value(),
-                });
-                if next < commands.len() {
-                    start(&mut d, e, next)?;
-                    active[e] = Some((next, 0, Rms::default(), Rms::default()));
+            if fell || trial.steps >= trial_steps {
+                trials[trial.index] = Some(trial.finish(c, fell, dt));
+                active[e] = if next < commands.len() {
                     next += 1;
+                    Some(start(&mut d, e, next - 1)?)
                 } else {
-                    active[e] = None;
-                }
+                    None
+                };
             }
         }
     }
     let trials: Vec<TrackingTrial> = trials.into_iter().flatten().collect();
-    // Pooled over every upright step of every trial.
+    Ok(tracking_result(trials, estimates, &est_rms, dt))
+}
+
+/// One env's estimate errors (unscaled) into each estimate's RMS.
+fn push_estimate_errors(
+    est_rms: &mut [Rms],
+    estimates: &[Estimate],
+    predicted: &[f32],
+    truth: &[f32; privileged::DIM],
+) {
+    let mut off = 0;
+    for (k, est) in estimates.iter().enumerate() {
+        let f = est.field();
+        for j in 0..f.len {
+            est_rms[k].push(((predicted[off + j] - truth[f.offset + j]) / f.scale) as f64);
+        }
+        off += f.len;
+    }
+}
+
+/// The trials' errors pooled over every upright step of every trial, and the fall fraction.
+fn tracking_result(
+    trials: Vec<TrackingTrial>,
+    estimates: &[Estimate],
+    est_rms: &[Rms],
+    dt: f32,
+) -> TrackingResult {
     let pooled = |f: &dyn Fn(&TrackingTrial) -> f64| {
         let (mut sum, mut count) = (0.0, 0.0);
         for t in &trials {
@@ -495,18 +546,18 @@ pub fn tracking(
             0.0
         }
     };
-    Ok(TrackingResult {
+    TrackingResult {
         rms_sagittal_m_s: pooled(&|t| t.rms_sagittal_m_s),
         rms_coronal_m_s: pooled(&|t| t.rms_coronal_m_s),
         rms_planar_m_s: pooled(&|t| t.rms_planar_m_s),
         fall_fraction: trials.iter().filter(|t| t.fell).count() as f64 / trials.len() as f64,
         estimate_rms: estimates
             .iter()
-            .zip(&est_rms)
+            .zip(est_rms)
             .map(|(e, r)| (e.name().to_string(), r.value()))
             .collect(),
         trials,
-    })
+    }
 }
 
 /// Orientation fluctuation on the template trajectory.

@@ -219,10 +219,10 @@ pub struct Agent {
     /// The robot driven [config: interface; default: sim].
     #[arg(long, value_enum)]
     interface: Option<Interface>,
-    /// Simulator config of the simulated robot and of the control constants; it must match
-    /// the training run's [config: sim_config].
-    #[arg(long, env = "KEYEST_SIM_CONFIG")]
-    sim_config: Option<PathBuf>,
+    /// The simulated robot's simulator and the control constants; they must match the
+    /// training run's [config: sim_config, terrain].
+    #[command(flatten)]
+    sim: SimArgs,
     /// Stop after this many seconds (0: run until stopped) [config: seconds].
     #[arg(long)]
     seconds: Option<f64>,
@@ -253,8 +253,11 @@ pub fn agent(a: Agent) -> Result<()> {
         Some(Interface::ZenohBridge) => cfg.interface = InterfaceKind::ZenohBridge,
         None => {}
     }
-    if a.sim_config.is_some() {
-        cfg.sim_config = a.sim_config;
+    if a.sim.sim_config.is_some() {
+        cfg.sim_config = a.sim.sim_config;
+    }
+    if a.sim.terrain.is_some() {
+        cfg.terrain = a.sim.terrain;
     }
     if let Some(v) = a.seconds {
         cfg.seconds = v;

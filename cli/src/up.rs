@@ -75,6 +75,16 @@ fn service_config(a: &Up, endpoint: &str, cores: usize) -> Result<ServiceConfig>
     })
 }
 
+/// The ground of the workers and of the simulated robot: flat unless a simulator config or
+/// `--terrain` says otherwise.
+fn terrain(a: &Up) -> Option<TerrainKind> {
+    match (a.sim.terrain, &a.sim.sim_config) {
+        (Some(t), _) => Some(t),
+        (None, None) => Some(TerrainKind::Flat),
+        (None, Some(_)) => None,
+    }
+}
+
 fn worker_config(
     a: &Up,
     cfg: &ServiceConfig,
@@ -82,12 +92,6 @@ fn worker_config(
     endpoint: &str,
     threads: usize,
 ) -> WorkerConfig {
-    // Flat ground unless a simulator config or --terrain says otherwise.
-    let terrain = match (a.sim.terrain, &a.sim.sim_config) {
-        (Some(t), _) => Some(t),
-        (None, None) => Some(TerrainKind::Flat),
-        (None, Some(_)) => None,
-    };
     WorkerConfig {
         run: cfg.run.clone(),
         worker_id: format!("worker-{i}"),
@@ -101,7 +105,7 @@ fn worker_config(
         steps_per_chunk: cfg.train.ppo.steps_per_env,
         seed: cfg.train.seed + 1 + i as u64,
         sim_config: a.sim.sim_config.clone(),
-        terrain,
+        terrain: terrain(a),
         threads,
         ..Default::default()
     }
@@ -137,6 +141,7 @@ pub fn up(a: Up) -> Result<()> {
             mode: keyest_net::Mode::Peer,
         },
         sim_config: a.sim.sim_config.clone(),
+        terrain: terrain(&a),
         trusted_keys: vec![keys.public()],
         ..Default::default()
     });

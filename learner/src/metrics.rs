@@ -118,8 +118,14 @@ impl IterationMetrics {
         ])
     }
 
+    /// The table's header: a legend with the units, then the column names.
     pub fn header() -> String {
-        format!(
+        const LEGEND: &str = "# return: mean episode return | len_s: mean episode length, s | \
+            t/o: fraction of episodes timed out | vel_err: RMS velocity error, m/s | \
+            dr, cmd: randomization and command curriculum scales | value, surr: value and \
+            surrogate losses | kl: approximate KL | lr: mean learning rate | std: action std | \
+            collect/s, learn/s: samples per second";
+        let columns = format!(
             "{:>5} {:>9} {:>8} {:>6} {:>7} {:>5} {:>5} {:>8} {:>8} {:>8} {:>7} {:>8} {:>9} {:>9}",
             "iter",
             "return",
@@ -135,7 +141,8 @@ impl IterationMetrics {
             "std",
             "collect/s",
             "learn/s"
-        )
+        );
+        format!("{LEGEND}\n{columns}")
     }
 
     pub fn row(&self) -> String {

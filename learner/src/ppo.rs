@@ -16,9 +16,10 @@ use crate::backprop::{self, FlatNetworks, HostBatch, LossValues};
 use crate::config::PpoConfig;
 use crate::optimizer::{self, Adam};
 use crate::storage::Rollout;
+use candle_core::Var;
 use candle_core::{Device, Result, Tensor, D};
 use keyest_policy::networks::{CRITIC_PREFIX, DECODER_PREFIX, ENCODER_PREFIX, HISTORY_DIM};
-use keyest_policy::{ActorCritic, Estimate};
+use keyest_policy::{ActorCritic, Estimate, Variant};
 use keyest_proto::{frame, obs, privileged, NUM_JOINTS};
 use rand::seq::SliceRandom;
 use rand::Rng;
@@ -331,32 +332,14 @@ impl Ppo {
     }
 
     /// Epochs × mini-batches of updates over one rollout.
+    /// One PPO update: `learning_epochs` passes over shuffled mini-batches, each a loss and
+    /// its gradient (by hand on the CPU, else candle's autograd), the KL-adaptive learning
+    /// rate, the gradient clipped by norm, and one Adam step over the flat parameters.
     pub fn update(&mut self, r: &Rollout, rng: &mut Pcg64) -> Result<UpdateStats> {
         let n = r.len();
-        // Advantages normalized over the whole batch (rsl_rl).
-        let mean = r.advantages.iter().map(|&a| a as f64).sum::<f64>() / n as f64;
-        let var = r
-            .advantages
-            .iter()
-            .map(|&a| (a as f64 - mean).powi(2))
-            .sum::<f64>()
-            / n as f64;
-        let adv: Vec<f32> = r
-            .advantages
-            .iter()
-            .map(|&a| ((a as f64 - mean) / (var.sqrt() + 1e-8)) as f32)
-            .collect();
+        let adv = normalized_advantages(&r.advantages);
         let mb_size = n / self.cfg.mini_batches;
-        let mut stats = UpdateStats::default();
-        let mut est_sums: Vec<(String, f64)> = self
-            .model
-            .variant
-            .estimates()
-            .iter()
-            .map(|e| (e.name().to_string(), 0.0))
-            .collect();
-        let mut count = 0.0;
-        let mut lr_sum = 0.0;
+        let mut sums = StatSums::new(self.model.variant);
         let params = self.model.named_parameters();
         let by_hand = self.gradients == Gradients::ByHand && self.model.device.is_cpu();
         let net = FlatNetworks::new(&self.model, &self.optimizer.segments);
@@ -370,23 +353,10 @@ impl Ppo {
                 let l = if by_hand {
                     backprop::loss_and_gradient(&net, &flat, &self.cfg, &host, &mut grad)
                 } else {
-                    let mb = MiniBatch::from_host(host, &self.model)?;
-                    let l = losses(&self.model, &self.cfg, &mb)?;
-                    let grads = l.total.backward()?;
-                    grad.clear();
-                    for (_, v) in &params {
-                        match grads.get(v.as_tensor()) {
-                            Some(t) => grad.extend(t.flatten_all()?.to_vec1::<f32>()?),
-                            None => {
-                                grad.extend(std::iter::repeat_n(0.0, v.as_tensor().elem_count()))
-                            }
-                        }
-                    }
-                    l.values()?
+                    self.autograd_loss_and_gradient(host, &params, &mut grad)?
                 };
-                let kl = l.approx_kl;
-                self.learning_rate = adapt_learning_rate(self.learning_rate, kl, &self.cfg);
-                lr_sum += self.learning_rate;
+                self.learning_rate =
+                    adapt_learning_rate(self.learning_rate, l.approx_kl, &self.cfg);
                 let norm = backprop::sum_of_squares(&grad).sqrt();
                 let scale = if norm > self.cfg.max_grad_norm {
                     self.cfg.max_grad_norm / (norm + 1e-6)
@@ -400,44 +370,120 @@ impl Ppo {
                 if !by_hand {
                     optimizer::unflatten_into(&params, &flat)?;
                 }
-                stats.surrogate += l.surrogate;
-                stats.value += l.value;
-                stats.entropy += l.entropy;
-                stats.approx_kl += kl;
-                stats.grad_norm += norm;
-                stats.reconstruction += l.reconstruction.unwrap_or(0.0);
-                stats.vae_kl += l.vae_kl.unwrap_or(0.0);
-                for (k, (_, v)) in l.estimation.iter().enumerate() {
-                    est_sums[k].1 += v;
-                }
-                count += 1.0;
+                sums.add(&l, norm, self.learning_rate);
             }
         }
         if by_hand {
             optimizer::unflatten_into(&params, &flat)?;
         }
-        for v in [
-            &mut stats.surrogate,
-            &mut stats.value,
-            &mut stats.entropy,
-            &mut stats.approx_kl,
-            &mut stats.grad_norm,
-            &mut stats.reconstruction,
-            &mut stats.vae_kl,
-        ] {
-            *v /= count;
-        }
-        stats.estimation_mse = est_sums.into_iter().map(|(n, s)| (n, s / count)).collect();
-        stats.learning_rate = self.learning_rate;
-        stats.mean_learning_rate = lr_sum / count;
-        stats.action_std = self
+        let action_std = self
             .model
             .log_std
             .as_tensor()
             .exp()?
             .mean_all()?
             .to_scalar::<f32>()? as f64;
-        Ok(stats)
+        Ok(sums.mean(self.learning_rate, action_std))
+    }
+
+    /// The losses of one mini-batch and their gradient into `grad` (flat, in the order of
+    /// `params`; zero for a parameter the losses do not reach), by candle's autograd.
+    fn autograd_loss_and_gradient(
+        &self,
+        host: HostBatch,
+        params: &[(String, Var)],
+        grad: &mut Vec<f32>,
+    ) -> Result<LossValues> {
+        let mb = MiniBatch::from_host(host, &self.model)?;
+        let l = losses(&self.model, &self.cfg, &mb)?;
+        let grads = l.total.backward()?;
+        grad.clear();
+        for (_, v) in params {
+            match grads.get(v.as_tensor()) {
+                Some(t) => grad.extend(t.flatten_all()?.to_vec1::<f32>()?),
+                None => grad.extend(std::iter::repeat_n(0.0, v.as_tensor().elem_count())),
+            }
+        }
+        l.values()
+    }
+}
+
+/// Advantages normalized over the whole batch (rsl_rl), in f64 for the sums.
+fn normalized_advantages(advantages: &[f32]) -> Vec<f32> {
+    let n = advantages.len().max(1) as f64;
+    let mean = advantages.iter().map(|&a| a as f64).sum::<f64>() / n;
+    let var = advantages
+        .iter()
+        .map(|&a| (a as f64 - mean).powi(2))
+        .sum::<f64>()
+        / n;
+    advantages
+        .iter()
+        .map(|&a| ((a as f64 - mean) / (var.sqrt() + 1e-8)) as f32)
+        .collect()
+}
+
+/// Sums of an update's per-mini-batch figures, for their means.
+struct StatSums {
+    stats: UpdateStats,
+    estimation: Vec<(String, f64)>,
+    learning_rate: f64,
+    count: f64,
+}
+
+impl StatSums {
+    fn new(variant: Variant) -> Self {
+        Self {
+            stats: UpdateStats::default(),
+            estimation: variant
+                .estimates()
+                .iter()
+                .map(|e| (e.name().to_string(), 0.0))
+                .collect(),
+            learning_rate: 0.0,
+            count: 0.0,
+        }
+    }
+
+    fn add(&mut self, l: &LossValues, grad_norm: f64, learning_rate: f64) {
+        let s = &mut self.stats;
+        s.surrogate += l.surrogate;
+        s.value += l.value;
+        s.entropy += l.entropy;
+        s.approx_kl += l.approx_kl;
+        s.grad_norm += grad_norm;
+        s.reconstruction += l.reconstruction.unwrap_or(0.0);
+        s.vae_kl += l.vae_kl.unwrap_or(0.0);
+        for (k, (_, v)) in l.estimation.iter().enumerate() {
+            self.estimation[k].1 += v;
+        }
+        self.learning_rate += learning_rate;
+        self.count += 1.0;
+    }
+
+    fn mean(self, learning_rate: f64, action_std: f64) -> UpdateStats {
+        let count = self.count;
+        let mut s = self.stats;
+        for v in [
+            &mut s.surrogate,
+            &mut s.value,
+            &mut s.entropy,
+            &mut s.approx_kl,
+            &mut s.grad_norm,
+            &mut s.reconstruction,
+            &mut s.vae_kl,
+        ] {
+            *v /= count;
+        }
+        s.estimation_mse = self
+            .estimation
+            .into_iter()
+            .map(|(n, v)| (n, v / count))
+            .collect();
+        s.learning_rate = learning_rate;
+        s.mean_learning_rate = self.learning_rate / count;
+        s.action_std = action_std;
+        s
     }
 }
 

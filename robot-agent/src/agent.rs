@@ -10,7 +10,7 @@ use keyest_policy::{PolicyWeights, Refusal, SingleStepActor, Variant, WeightsGat
 use keyest_proto::keys;
 use keyest_proto::sign::TrustedKeys;
 use keyest_proto::wire::{unix_ns, CmdVel, JointTargets};
-use keyest_sim::config::SimConfig;
+use keyest_sim::config::{SimConfig, TerrainKind};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -48,6 +48,9 @@ pub struct AgentConfig {
     /// Simulator config of the simulated robot and of the control constants (default pose,
     /// action scale, clip, gait): it must match the training run's.
     pub sim_config: Option<PathBuf>,
+    /// Ground of the simulated robot, overriding the simulator config's (as the workers'
+    /// `terrain`: a robot should walk where its policy trains).
+    pub terrain: Option<TerrainKind>,
     pub seed: u64,
     /// Record 100 Hz telemetry to this MCAP file.
     pub record: Option<PathBuf>,
@@ -78,6 +81,7 @@ impl Default for AgentConfig {
             stale_after_ms: 30.0,
             variant: None,
             sim_config: None,
+            terrain: None,
             seed: 7,
             record: None,
             weights_file: None,
@@ -256,7 +260,10 @@ pub fn run(cfg: AgentConfig, stop: &AtomicBool) -> Result<AgentReport> {
     if !(cfg.rate_hz.is_finite() && cfg.rate_hz > 0.0 && cfg.rate_hz <= 1000.0) {
         anyhow::bail!("rate_hz = {} must be in (0, 1000]", cfg.rate_hz);
     }
-    let sim = SimConfig::from_file_or_default(cfg.sim_config.as_deref())?;
+    let mut sim = SimConfig::from_file_or_default(cfg.sim_config.as_deref())?;
+    if let Some(kind) = cfg.terrain {
+        sim.terrain.kind = kind;
+    }
     let session = keyest_net::open(&cfg.net)?;
     let robot: Box<dyn RobotInterface> = match cfg.interface {
         InterfaceKind::Sim => Box::new(SimRobot::new(sim.clone(), cfg.seed)?),

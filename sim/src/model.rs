@@ -208,129 +208,144 @@ fn parse(text: &str) -> Result<Urdf, ModelError> {
     let mut joints = Vec::new();
     for node in robot.children().filter(|n| n.is_element()) {
         if node.has_tag_name("link") {
-            let lname = node.attribute("name").unwrap_or_default().to_string();
-            let mut mass = MassProperties::default();
-            if let Some(inertial) = node.children().find(|n| n.has_tag_name("inertial")) {
-                let origin = parse_origin(inertial, &lname)?;
-                let m = inertial
-                    .children()
-                    .find(|n| n.has_tag_name("mass"))
-                    .map(|n| attr_f(n, "value", "mass", &lname))
-                    .transpose()?
-                    .unwrap_or(0.0);
-                if let Some(i) = inertial.children().find(|n| n.has_tag_name("inertia")) {
-                    let g = |k| attr_f(i, k, "inertia", &lname);
-                    let (ixx, iyy, izz) = (g("ixx")?, g("iyy")?, g("izz")?);
-                    let (ixy, ixz, iyz) = (g("ixy")?, g("ixz")?, g("iyz")?);
-                    let inertia = rapier3d::math::Matrix::from_cols(
-                        Vector::new(ixx, ixy, ixz),
-                        Vector::new(ixy, iyy, iyz),
-                        Vector::new(ixz, iyz, izz),
-                    );
-                    // The inertia is given in the inertial frame; rotate it into the link frame.
-                    let r = rapier3d::math::Matrix::from_quat(origin.rotation);
-                    let inertia = r * inertia * r.transpose();
-                    if m > 0.0 {
-                        mass = MassProperties::with_inertia_matrix(origin.translation, m, inertia);
-                    }
-                }
-            }
-            let mut collisions = Vec::new();
-            for c in node.children().filter(|n| n.has_tag_name("collision")) {
-                let pose = parse_origin(c, &lname)?;
-                let Some(geo) = c.children().find(|n| n.has_tag_name("geometry")) else {
-                    continue;
-                };
-                let Some(shape) = geo.children().find(|n| n.is_element()) else {
-                    continue;
-                };
-                let geometry = match shape.tag_name().name() {
-                    "box" => Geometry::Box {
-                        half_extents: parse_vec3(
-                            shape.attribute("size"),
-                            Vector::ZERO,
-                            "box",
-                            &lname,
-                        )? * 0.5,
-                    },
-                    "cylinder" => Geometry::Cylinder {
-                        radius: attr_f(shape, "radius", "cylinder", &lname)?,
-                        length: attr_f(shape, "length", "cylinder", &lname)?,
-                    },
-                    "sphere" => Geometry::Sphere {
-                        radius: attr_f(shape, "radius", "sphere", &lname)?,
-                    },
-                    other => {
-                        return Err(ModelError::Invalid {
-                            element: "geometry",
-                            owner: lname,
-                            what: format!(
-                                "unsupported collision geometry <{other}> (primitives only)"
-                            ),
-                        })
-                    }
-                };
-                collisions.push(CollisionShape {
-                    pose,
-                    geometry,
-                    source_link: lname.clone(),
-                });
-            }
-            links.push(UrdfLink {
-                name: lname,
-                mass,
-                collisions,
-            });
+            links.push(parse_link(node)?);
         } else if node.has_tag_name("joint") {
-            let jname = node.attribute("name").unwrap_or_default().to_string();
-            let kind = node.attribute("type").unwrap_or_default();
-            let revolute = match kind {
-                "revolute" => true,
-                "fixed" => false,
-                other => return Err(ModelError::JointType(jname, other.to_string())),
-            };
-            let link_of = |tag: &str| -> Result<String, ModelError> {
-                node.children()
-                    .find(|n| n.has_tag_name(tag))
-                    .and_then(|n| n.attribute("link"))
-                    .map(str::to_string)
-                    .ok_or_else(|| ModelError::Invalid {
-                        element: "joint",
-                        owner: jname.clone(),
-                        what: format!("missing <{tag} link=..>"),
-                    })
-            };
-            let axis_node = node.children().find(|n| n.has_tag_name("axis"));
-            let axis = parse_vec3(
-                axis_node.and_then(|n| n.attribute("xyz")),
-                Vector::X,
-                "axis",
-                &jname,
-            )?;
-            let limits = match node.children().find(|n| n.has_tag_name("limit")) {
-                Some(l) if revolute => Some(JointLimits {
-                    lower_rad: attr_f(l, "lower", "limit", &jname)?,
-                    upper_rad: attr_f(l, "upper", "limit", &jname)?,
-                    effort_nm: attr_f(l, "effort", "limit", &jname)?,
-                    velocity_rad_s: attr_f(l, "velocity", "limit", &jname)?,
-                }),
-                _ => None,
-            };
-            joints.push(UrdfJoint {
-                origin: parse_origin(node, &jname)?,
-                parent: link_of("parent")?,
-                child: link_of("child")?,
-                name: jname,
-                revolute,
-                axis: axis.normalize_or(Vector::X),
-                limits,
-            });
+            joints.push(parse_joint(node)?);
         }
     }
     Ok(Urdf {
         name,
         links,
         joints,
+    })
+}
+
+/// `<link>`: its mass properties and primitive collision shapes.
+fn parse_link(node: roxmltree::Node) -> Result<UrdfLink, ModelError> {
+    let lname = node.attribute("name").unwrap_or_default().to_string();
+    let mass = match node.children().find(|n| n.has_tag_name("inertial")) {
+        Some(inertial) => parse_inertial(inertial, &lname)?,
+        None => MassProperties::default(),
+    };
+    let mut collisions = Vec::new();
+    for c in node.children().filter(|n| n.has_tag_name("collision")) {
+        let pose = parse_origin(c, &lname)?;
+        let Some(geo) = c.children().find(|n| n.has_tag_name("geometry")) else {
+            continue;
+        };
+        let Some(shape) = geo.children().find(|n| n.is_element()) else {
+            continue;
+        };
+        collisions.push(CollisionShape {
+            pose,
+            geometry: parse_geometry(shape, &lname)?,
+            source_link: lname.clone(),
+        });
+    }
+    Ok(UrdfLink {
+        name: lname,
+        mass,
+        collisions,
+    })
+}
+
+/// `<inertial>`: mass at the origin's translation, the inertia rotated from the inertial
+/// frame into the link frame. No mass: the default (massless) properties.
+fn parse_inertial(inertial: roxmltree::Node, lname: &str) -> Result<MassProperties, ModelError> {
+    let origin = parse_origin(inertial, lname)?;
+    let m = inertial
+        .children()
+        .find(|n| n.has_tag_name("mass"))
+        .map(|n| attr_f(n, "value", "mass", lname))
+        .transpose()?
+        .unwrap_or(0.0);
+    let Some(i) = inertial.children().find(|n| n.has_tag_name("inertia")) else {
+        return Ok(MassProperties::default());
+    };
+    let g = |k| attr_f(i, k, "inertia", lname);
+    let (ixx, iyy, izz) = (g("ixx")?, g("iyy")?, g("izz")?);
+    let (ixy, ixz, iyz) = (g("ixy")?, g("ixz")?, g("iyz")?);
+    let inertia = rapier3d::math::Matrix::from_cols(
+        Vector::new(ixx, ixy, ixz),
+        Vector::new(ixy, iyy, iyz),
+        Vector::new(ixz, iyz, izz),
+    );
+    let r = rapier3d::math::Matrix::from_quat(origin.rotation);
+    let inertia = r * inertia * r.transpose();
+    Ok(if m > 0.0 {
+        MassProperties::with_inertia_matrix(origin.translation, m, inertia)
+    } else {
+        MassProperties::default()
+    })
+}
+
+/// A collision `<geometry>`'s shape: box, cylinder or sphere (meshes are refused).
+fn parse_geometry(shape: roxmltree::Node, lname: &str) -> Result<Geometry, ModelError> {
+    Ok(match shape.tag_name().name() {
+        "box" => Geometry::Box {
+            half_extents: parse_vec3(shape.attribute("size"), Vector::ZERO, "box", lname)? * 0.5,
+        },
+        "cylinder" => Geometry::Cylinder {
+            radius: attr_f(shape, "radius", "cylinder", lname)?,
+            length: attr_f(shape, "length", "cylinder", lname)?,
+        },
+        "sphere" => Geometry::Sphere {
+            radius: attr_f(shape, "radius", "sphere", lname)?,
+        },
+        other => {
+            return Err(ModelError::Invalid {
+                element: "geometry",
+                owner: lname.to_string(),
+                what: format!("unsupported collision geometry <{other}> (primitives only)"),
+            })
+        }
+    })
+}
+
+/// `<joint>`: revolute (with its limits) or fixed; other types are refused.
+fn parse_joint(node: roxmltree::Node) -> Result<UrdfJoint, ModelError> {
+    let jname = node.attribute("name").unwrap_or_default().to_string();
+    let kind = node.attribute("type").unwrap_or_default();
+    let revolute = match kind {
+        "revolute" => true,
+        "fixed" => false,
+        other => return Err(ModelError::JointType(jname, other.to_string())),
+    };
+    let link_of = |tag: &str| -> Result<String, ModelError> {
+        node.children()
+            .find(|n| n.has_tag_name(tag))
+            .and_then(|n| n.attribute("link"))
+            .map(str::to_string)
+            .ok_or_else(|| ModelError::Invalid {
+                element: "joint",
+                owner: jname.clone(),
+                what: format!("missing <{tag} link=..>"),
+            })
+    };
+    let axis_node = node.children().find(|n| n.has_tag_name("axis"));
+    let axis = parse_vec3(
+        axis_node.and_then(|n| n.attribute("xyz")),
+        Vector::X,
+        "axis",
+        &jname,
+    )?;
+    let limits = match node.children().find(|n| n.has_tag_name("limit")) {
+        Some(l) if revolute => Some(JointLimits {
+            lower_rad: attr_f(l, "lower", "limit", &jname)?,
+            upper_rad: attr_f(l, "upper", "limit", &jname)?,
+            effort_nm: attr_f(l, "effort", "limit", &jname)?,
+            velocity_rad_s: attr_f(l, "velocity", "limit", &jname)?,
+        }),
+        _ => None,
+    };
+    Ok(UrdfJoint {
+        origin: parse_origin(node, &jname)?,
+        parent: link_of("parent")?,
+        child: link_of("child")?,
+        name: jname,
+        revolute,
+        axis: axis.normalize_or(Vector::X),
+        limits,
     })
 }
 
