@@ -11,6 +11,9 @@
 //! the joints where they are: τ = −Kd·q̇) and says why; it leaves a NaN damping only for new
 //! weights. It keeps running on the last good weights when the learner is gone.
 //!
+//! The simulated robot advances on its own thread in real time, as a body does beside its
+//! controller: the tick's work is the agent's alone.
+//!
 //! Owns: the loop, the robot interface trait with its simulated and Zenoh-bridge
 //! implementations, telemetry, status and timing statistics. Does not own the policy
 //! (`keyest-policy`), the physics (`keyest-sim`) or the messages (`keyest-proto`).

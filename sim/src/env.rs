@@ -640,6 +640,8 @@ impl Env {
         [t.x, t.y]
     }
 
+    /// After the physics of a policy step: the reward, the episode's end (or the next
+    /// observation) and the command's resampling, in that order.
     fn finish_step(&mut self, act: &[f32; NUM_JOINTS]) -> Result<StepResult, EnvError> {
         let shared = self.shared.clone();
         let cfg = &shared.cfg;
@@ -647,80 +649,11 @@ impl Env {
         self.step_in_episode += 1;
         self.gait_phase = (self.gait_phase + self.command.gait_frequency_hz * dt).rem_euclid(1.0);
         let (pose, linvel, angvel) = self.base_state();
-        let inv = pose.rotation.inverse();
-        let v_b = inv * linvel;
-        let w_b = inv * angvel;
-        let up = pose.rotation * Vector::Z;
         let joint = self.robot.joint_state(&self.world);
-        let ground = shared
-            .terrain
-            .height_at(pose.translation.x, pose.translation.y);
-        let base_height = pose.translation.z - ground;
-        let feet_speed = [0usize, 1].map(|k| {
-            let c = &self.world.colliders[self.robot.feet[k]];
-            c.parent()
-                .map(|h| self.world.bodies[h].linvel().length())
-                .unwrap_or(0.0)
-        });
-        let swing = self.swing();
-        let power = self.mean_power_w;
-        let inputs = RewardInputs {
-            cmd_lin_vel: [self.command.lin_vel_x_m_s, self.command.lin_vel_y_m_s, 0.0],
-            cmd_ang_vel: [0.0, 0.0, self.command.yaw_rate_rad_s],
-            base_lin_vel: v_b.to_array(),
-            base_ang_vel: w_b.to_array(),
-            r22: up.z,
-            base_height_m: base_height,
-            base_height_target_m: cfg.episode.base_height_target_m,
-            foot_speed_m_s: feet_speed,
-            foot_force_n: self.foot_force_n,
-            prev_foot_force_n: self.prev_foot_force_n,
-            swing,
-            torque_nm: self.torque_nm,
-            prev_torque_nm: self.prev_torque_nm,
-            joint_vel_rad_s: joint.vel_rad_s,
-            prev_joint_vel_rad_s: self.prev_joint_vel,
-            abs_power_w: power,
-            weight_n: self.robot.mass_kg * cfg.physics.gravity_m_s2,
-        };
-        let (terms, reward) = rewards::compute(&cfg.rewards, &inputs);
-        self.last_terms = terms;
-        for (s, t) in self.term_sums.iter_mut().zip(&terms) {
-            *s += t;
-        }
-        self.return_sum += reward;
-        let cmd_speed = self.command.lin_vel_x_m_s.hypot(self.command.lin_vel_y_m_s);
-        self.commanded_m += cmd_speed * dt;
-        self.sq_vel_error_sum += (self.command.lin_vel_x_m_s - v_b.x).powi(2)
-            + (self.command.lin_vel_y_m_s - v_b.y).powi(2);
-        self.prev_action = *act;
-        self.prev_torque_nm = self.torque_nm;
-        self.prev_joint_vel = joint.vel_rad_s;
-        self.prev_foot_force_n = self.foot_force_n;
-
+        let inputs = self.reward_inputs(&pose, linvel, angvel, &joint.vel_rad_s);
+        let reward = self.account_reward(&inputs, act, &joint.vel_rad_s, dt);
         let finite = pose.translation.is_finite() && linvel.is_finite() && angvel.is_finite();
-        let reason = if !finite {
-            Some(EndReason::NonFinite)
-        } else if self
-            .robot
-            .forbidden_colliders()
-            .any(|c| self.touches_anything(c))
-        {
-            Some(EndReason::ForbiddenContact)
-        } else if base_height < cfg.episode.fall_height_m
-            || up.z.clamp(-1.0, 1.0).acos() > cfg.episode.fall_tilt_rad
-        {
-            Some(EndReason::Fall)
-        } else if self.step_in_episode + self.clock_offset_steps >= cfg.episode_steps() {
-            Some(EndReason::TimeOut)
-        } else if !shared
-            .terrain
-            .contains(pose.translation.x, pose.translation.y)
-        {
-            Some(EndReason::OutOfBounds)
-        } else {
-            None
-        };
+        let reason = self.end_reason(finite, &pose, inputs.base_height_m, inputs.r22);
         let resample_steps = (cfg.commands.resample_interval_s / dt).round().max(1.0) as usize;
         if reason.is_none() && self.step_in_episode.is_multiple_of(resample_steps) {
             self.resample_command();
@@ -738,6 +671,111 @@ impl Env {
             truncated: reason.is_some_and(|r| r.is_truncation()),
             episode,
         })
+    }
+
+    /// What the reward terms read of this step: base velocities in the base frame, the base's
+    /// height above the ground, feet, torques and joint velocities against the last step's.
+    fn reward_inputs(
+        &self,
+        pose: &Pose,
+        linvel: Vector,
+        angvel: Vector,
+        joint_vel_rad_s: &[f32; NUM_JOINTS],
+    ) -> RewardInputs {
+        let cfg = &self.shared.cfg;
+        let inv = pose.rotation.inverse();
+        let up = pose.rotation * Vector::Z;
+        let ground = self
+            .shared
+            .terrain
+            .height_at(pose.translation.x, pose.translation.y);
+        let foot_speed_m_s = [0usize, 1].map(|k| {
+            let c = &self.world.colliders[self.robot.feet[k]];
+            c.parent()
+                .map(|h| self.world.bodies[h].linvel().length())
+                .unwrap_or(0.0)
+        });
+        RewardInputs {
+            cmd_lin_vel: [self.command.lin_vel_x_m_s, self.command.lin_vel_y_m_s, 0.0],
+            cmd_ang_vel: [0.0, 0.0, self.command.yaw_rate_rad_s],
+            base_lin_vel: (inv * linvel).to_array(),
+            base_ang_vel: (inv * angvel).to_array(),
+            r22: up.z,
+            base_height_m: pose.translation.z - ground,
+            base_height_target_m: cfg.episode.base_height_target_m,
+            foot_speed_m_s,
+            foot_force_n: self.foot_force_n,
+            prev_foot_force_n: self.prev_foot_force_n,
+            swing: self.swing(),
+            torque_nm: self.torque_nm,
+            prev_torque_nm: self.prev_torque_nm,
+            joint_vel_rad_s: *joint_vel_rad_s,
+            prev_joint_vel_rad_s: self.prev_joint_vel,
+            abs_power_w: self.mean_power_w,
+            weight_n: self.robot.mass_kg * cfg.physics.gravity_m_s2,
+        }
+    }
+
+    /// The step's reward into the episode's sums (terms, return, tracking), and this step's
+    /// action, torques, joint velocities and foot forces kept as the next step's "previous".
+    fn account_reward(
+        &mut self,
+        inputs: &RewardInputs,
+        act: &[f32; NUM_JOINTS],
+        joint_vel_rad_s: &[f32; NUM_JOINTS],
+        dt: f32,
+    ) -> f32 {
+        let (terms, reward) = rewards::compute(&self.shared.cfg.rewards, inputs);
+        self.last_terms = terms;
+        for (s, t) in self.term_sums.iter_mut().zip(&terms) {
+            *s += t;
+        }
+        self.return_sum += reward;
+        let cmd_speed = self.command.lin_vel_x_m_s.hypot(self.command.lin_vel_y_m_s);
+        self.commanded_m += cmd_speed * dt;
+        let v_b = inputs.base_lin_vel;
+        self.sq_vel_error_sum += (self.command.lin_vel_x_m_s - v_b[0]).powi(2)
+            + (self.command.lin_vel_y_m_s - v_b[1]).powi(2);
+        self.prev_action = *act;
+        self.prev_torque_nm = self.torque_nm;
+        self.prev_joint_vel = *joint_vel_rad_s;
+        self.prev_foot_force_n = self.foot_force_n;
+        reward
+    }
+
+    /// Why the episode ends after this step, if it does: first non-finite state, then a
+    /// forbidden contact, a fall (height or tilt), the time-out, leaving the terrain.
+    fn end_reason(
+        &self,
+        finite: bool,
+        pose: &Pose,
+        base_height_m: f32,
+        up_z: f32,
+    ) -> Option<EndReason> {
+        let cfg = &self.shared.cfg;
+        if !finite {
+            Some(EndReason::NonFinite)
+        } else if self
+            .robot
+            .forbidden_colliders()
+            .any(|c| self.touches_anything(c))
+        {
+            Some(EndReason::ForbiddenContact)
+        } else if base_height_m < cfg.episode.fall_height_m
+            || up_z.clamp(-1.0, 1.0).acos() > cfg.episode.fall_tilt_rad
+        {
+            Some(EndReason::Fall)
+        } else if self.step_in_episode + self.clock_offset_steps >= cfg.episode_steps() {
+            Some(EndReason::TimeOut)
+        } else if !self
+            .shared
+            .terrain
+            .contains(pose.translation.x, pose.translation.y)
+        {
+            Some(EndReason::OutOfBounds)
+        } else {
+            None
+        }
     }
 
     fn end_episode(&mut self, reason: EndReason) -> Result<EpisodeInfo, EnvError> {
