@@ -141,8 +141,7 @@ pub fn play(
     let estimates = weights.model.variant.estimates();
     let (mut falls, mut sq, mut n) = (0usize, 0f64, 0usize);
     for k in 0..steps {
-        let t = k as f32 * dt;
-        let [vx, vy, yaw] = command_at(script, t);
+        let [vx, vy, yaw] = command_at(script, k as f32 * dt);
         let c = Command {
             lin_vel_x_m_s: vx,
             lin_vel_y_m_s: vy,
@@ -154,7 +153,8 @@ pub fn play(
         let (p, s) = d.step(false)?;
         let t_s = ((k + 1) as f32 * dt) as f64;
         let env = &d.env.envs()[0];
-        if s.terminated[0] {
+        let fell = s.terminated[0];
+        if fell {
             falls += 1;
         } else {
             let (pose, linvel, _) = env.base_state();
@@ -168,17 +168,9 @@ pub fn play(
             "/command",
             t_s,
             &json!({"timestamp": stamp, "lin_vel_x_m_s": vx, "lin_vel_y_m_s": vy,
-                    "yaw_rate_rad_s": yaw, "fell": s.terminated[0]}),
+                    "yaw_rate_rad_s": yaw, "fell": fell}),
         )?;
-        let mut by_name = serde_json::Map::new();
-        let mut off = 0;
-        for est in estimates {
-            let f = est.field();
-            let value: Vec<f32> = (0..f.len).map(|j| p.estimates[off + j] / f.scale).collect();
-            let real: Vec<f32> = (0..f.len).map(|j| truth[f.offset + j] / f.scale).collect();
-            by_name.insert(est.name().into(), json!({"estimate": value, "truth": real}));
-            off += f.len;
-        }
+        let by_name = estimates_against_truth(estimates, &p.estimates, &truth);
         rec.write(
             "/estimates",
             t_s,
@@ -196,6 +188,24 @@ pub fn play(
         },
         seconds,
     })
+}
+
+/// Each estimate of one step beside its privileged truth, unscaled: `{name: {estimate, truth}}`.
+fn estimates_against_truth(
+    estimates: &[keyest_policy::Estimate],
+    predicted: &[f32],
+    truth: &[f32],
+) -> serde_json::Map<String, serde_json::Value> {
+    let mut by_name = serde_json::Map::new();
+    let mut off = 0;
+    for est in estimates {
+        let f = est.field();
+        let value: Vec<f32> = (0..f.len).map(|j| predicted[off + j] / f.scale).collect();
+        let real: Vec<f32> = (0..f.len).map(|j| truth[f.offset + j] / f.scale).collect();
+        by_name.insert(est.name().into(), json!({"estimate": value, "truth": real}));
+        off += f.len;
+    }
+    by_name
 }
 
 #[cfg(test)]
