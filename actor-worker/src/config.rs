@@ -63,8 +63,8 @@ impl Default for WorkerConfig {
 }
 
 impl WorkerConfig {
-    pub fn from_file(path: &std::path::Path) -> Result<Self, keyest_sim::config::ConfigError> {
-        keyest_sim::config::read_toml(path)
+    pub fn from_file(path: &std::path::Path) -> Result<Self, keyest_config::ConfigError> {
+        keyest_config::read_toml(path)
     }
 
     pub fn validate(&self) -> Result<(), String> {

@@ -308,7 +308,7 @@ where
     T: serde::de::DeserializeOwned + Default,
 {
     Ok(match path {
-        Some(p) => keyest_sim::config::read_toml::<T>(p)?,
+        Some(p) => keyest_config::read_toml::<T>(p)?,
         None => T::default(),
     })
 }

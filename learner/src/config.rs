@@ -9,7 +9,7 @@ use std::path::Path;
 
 /// Why a training configuration was refused (the simulator's config error: same loading,
 /// same messages).
-pub use keyest_sim::config::ConfigError as TrainConfigError;
+pub use keyest_config::ConfigError as TrainConfigError;
 
 pub use crate::curriculum::{CommandCurriculumConfig, RandomizationCurriculumConfig};
 
@@ -187,13 +187,13 @@ impl TrainConfig {
     }
 
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Self, TrainConfigError> {
-        let c: TrainConfig = keyest_sim::config::parse_toml(text, origin)?;
+        let c: TrainConfig = keyest_config::parse_toml(text, origin)?;
         c.validate()?;
         Ok(c)
     }
 
     pub fn from_file(path: &Path) -> Result<Self, TrainConfigError> {
-        let c: TrainConfig = keyest_sim::config::read_toml(path)?;
+        let c: TrainConfig = keyest_config::read_toml(path)?;
         c.validate()?;
         Ok(c)
     }
