@@ -112,7 +112,9 @@ impl Collector {
             rewards.extend_from_slice(&s.rewards);
             terminated.extend_from_slice(&s.terminated);
             truncated.extend_from_slice(&s.truncated);
-            for (env, info) in s.episodes {
+            // A staggered first episode ended early by design: the learner's statistics and
+            // curricula judge whole episodes (its steps are in the chunk all the same).
+            for (env, info) in s.episodes.into_iter().filter(|(_, e)| !e.staggered) {
                 episodes.push(EpisodeSummary {
                     env: env as u32,
                     return_sum: info.return_sum,

@@ -47,7 +47,8 @@ pub trait TrainEnv {
     fn privileged(&self) -> Vec<f32>;
     /// Steps every env with `n × 12` actions.
     fn step(&mut self, actions: &[f32]) -> anyhow::Result<Transition>;
-    /// Starts a fresh episode in every env, seeded from `seed` (checkpoint boundaries).
+    /// Starts a fresh episode in every env, seeded from `seed`, with staggered time-out
+    /// clocks (checkpoint boundaries).
     fn reset_all(&mut self, seed: u64) -> anyhow::Result<()>;
     /// Per-env curriculum levels (for metrics and checkpoints).
     fn terrain_levels(&self) -> Vec<usize> {
@@ -91,9 +92,12 @@ impl TrainEnv for keyest_sim::VecEnv {
             rewards: s.rewards,
             terminated: s.terminated,
             truncated: s.truncated,
+            // A first episode whose clock was staggered ended early by design: the
+            // statistics and the curricula judge whole episodes only.
             episodes: s
                 .episodes
                 .into_iter()
+                .filter(|(_, e)| !e.staggered)
                 .map(|(env, e)| EpisodeEnd {
                     env,
                     return_sum: e.return_sum,
@@ -118,7 +122,14 @@ impl TrainEnv for keyest_sim::VecEnv {
         self.envs_mut()
             .par_iter_mut()
             .enumerate()
-            .try_for_each(|(i, e)| e.reseed_and_reset(keyest_sim::vec_env::seed_for(seed, i)))?;
+            .try_for_each(|(i, e)| {
+                e.reseed_and_reset(keyest_sim::vec_env::seed_for(seed, i))?;
+                // Every env restarts here: staggered clocks keep their time-outs from all
+                // falling at once 20 s later (from the env's own seed, so a resumed run
+                // still repeats the uninterrupted one).
+                e.stagger_episode_clock();
+                Ok::<_, keyest_sim::env::EnvError>(())
+            })?;
         Ok(())
     }
     fn terrain_levels(&self) -> Vec<usize> {

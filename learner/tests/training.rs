@@ -258,8 +258,10 @@ fn the_behaviour_policy_recorded_in_a_rollout_is_the_policy_the_update_sees() {
 
 #[test]
 fn the_randomization_curriculum_widens_on_long_episodes_and_resumes_exactly() {
-    // 5-step episodes time out inside every 8-step rollout, so each iteration ends ≥ 4.
+    // 5-step episodes in 16-step rollouts: after a checkpoint's cut each env's first episode
+    // is staggered (left out of the statistics), and at least two whole ones follow.
     let mut cfg = tiny_cfg(Variant::EstNet);
+    cfg.ppo.steps_per_env = 16;
     cfg.randomization_curriculum = keyest_learner::config::RandomizationCurriculumConfig {
         enabled: true,
         initial_scale: 0.0,

@@ -135,6 +135,9 @@ pub struct EpisodeInfo {
     /// The command scale the episode's first command was drawn at (a command curriculum
     /// judges a scale by the episodes begun under it).
     pub command_scale: f32,
+    /// Its time-out clock started ahead (`Env::stagger_episode_clock`): a time-out came early,
+    /// so its length says less than a whole episode's and statistics leave it out.
+    pub staggered: bool,
 }
 
 /// Result of one policy step.
@@ -798,6 +801,7 @@ impl Env {
             rms_lin_vel_error_m_s: (self.sq_vel_error_sum / steps as f32).sqrt(),
             randomization_scale: self.params.randomization_scale,
             command_scale: self.episode_command_scale,
+            staggered: self.clock_offset_steps > 0,
         };
         let t = &self.shared.cfg.terrain;
         if t.kind == TerrainKind::Curriculum {
