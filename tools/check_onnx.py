@@ -22,6 +22,13 @@ ref = json.load(open(a.reference))
 n = ref["samples"]
 history = np.asarray(ref["history"], dtype=np.float32).reshape(n, -1)
 sess = ort.InferenceSession(a.model, providers=["CPUExecutionProvider"])
+meta = sess.get_modelmeta().custom_metadata_map
+for key in ("keyest.frame_layout", "keyest.control"):
+    assert key in meta, f"{a.model}: no {key} metadata (how to drive the model)"
+layout = json.loads(meta["keyest.frame_layout"])
+assert layout["frame_dim"] * layout["history_frames"] == sess.get_inputs()[0].shape[1], layout
+print(f"metadata: control constants and frame layout ({len(layout['obs'])} observation fields, "
+      f"{len(layout['command'])} command fields, {layout['history_frames']} frames)")
 names = [o.name for o in sess.get_outputs()]
 out = dict(zip(names, sess.run(names, {"history": history})))
 worst = 0.0

@@ -50,12 +50,21 @@ pub struct Certs {
     /// `<role>.key` and `<role>.json5`, a Zenoh config for mutual TLS to give to that role's
     /// `--zenoh-config`, with access control by certificate name (only the learner may put
     /// weights and metrics or answer their queries; only workers may put chunks to the
-    /// learner). Existing files are never replaced.
+    /// learner; a worker or agent with a certificate of its own only its own keys; a
+    /// certificate named here by no one gets nothing). Existing files are never replaced.
     #[arg(long)]
     out: PathBuf,
-    /// One certificate per role (comma-separated).
+    /// One certificate per role (comma-separated), which every process of that role may share.
     #[arg(long, value_delimiter = ',', default_value = "learner,worker,agent")]
     roles: Vec<String>,
+    /// Also a certificate of its own per worker id (comma-separated; files `worker-<id>.*`):
+    /// a worker holding it may put chunks only under its own id (`keyest worker --id <id>`).
+    #[arg(long, value_delimiter = ',')]
+    workers: Vec<String>,
+    /// Also a certificate of its own per robot id (comma-separated; files `agent-<id>.*`): an
+    /// agent holding it may put only that robot's telemetry, targets and status.
+    #[arg(long, value_delimiter = ',')]
+    agents: Vec<String>,
     /// Host names and IP addresses every certificate is valid for, beside `localhost`,
     /// `127.0.0.1` and the role's own name (comma-separated; e.g. the hosts of a deployment).
     #[arg(long, value_delimiter = ',')]
@@ -84,12 +93,55 @@ fn write_new(path: &Path, text: &str, secret: bool) -> Result<()> {
         .with_context(|| format!("writing {}", path.display()))
 }
 
+/// Who a certificate names, for access control.
+#[derive(Debug, Clone, PartialEq)]
+enum Identity {
+    /// A role (`learner`, `router`, `worker`, `agent`, `operator`, …): one certificate that
+    /// any number of processes of that role may share (e.g. compose's `--scale worker=N`).
+    Role(String),
+    /// One worker by its id: it may put only its own chunks and status.
+    Worker(String),
+    /// One robot agent by its robot id: it may put only its own telemetry, joint targets
+    /// and status.
+    Agent(String),
+}
+
+impl Identity {
+    /// File stem of its certificate, key and Zenoh config.
+    fn stem(&self) -> String {
+        match self {
+            Identity::Role(r) => r.clone(),
+            Identity::Worker(id) => format!("worker-{id}"),
+            Identity::Agent(id) => format!("agent-{id}"),
+        }
+    }
+    /// The certificate's common name, which access control matches.
+    fn common_name(&self) -> String {
+        match self {
+            Identity::Role(r) => format!("keyest {r}"),
+            Identity::Worker(id) => format!("keyest worker {id}"),
+            Identity::Agent(id) => format!("keyest agent {id}"),
+        }
+    }
+    fn is_role(&self, name: &str) -> bool {
+        matches!(self, Identity::Role(r) if r == name)
+    }
+    /// The learner, and a router, which forwards for everyone and so is denied nothing.
+    fn publishes_weights(&self) -> bool {
+        self.is_role("learner") || self.is_role("router")
+    }
+    fn puts_chunks(&self) -> bool {
+        self.publishes_weights() || self.is_role("worker") || matches!(self, Identity::Worker(_))
+    }
+}
+
 /// A Zenoh config for mutual TLS with the certificates in `dir`, and access control by the
-/// peers' certificates among `roles`.
-fn zenoh_tls_config(dir: &Path, role: &str, roles: &[String]) -> String {
+/// peers' certificates among `all`.
+fn zenoh_tls_config(dir: &Path, me: &Identity, all: &[Identity]) -> String {
     let p = |name: String| dir.join(name).display().to_string();
+    let stem = me.stem();
     format!(
-        "// Mutual TLS for the keyest {role}: it presents {role}.pem and accepts only peers\n\
+        "// Mutual TLS for the keyest {stem}: it presents {stem}.pem and accepts only peers\n\
          // whose certificate the keyest CA signed. Endpoints come from keyest (tls/HOST:PORT).\n\
          {{\n  transport: {{\n    link: {{\n\
          \x20     // TLS links only: a plain TCP link carries no certificate, so access control\n\
@@ -103,78 +155,157 @@ fn zenoh_tls_config(dir: &Path, role: &str, roles: &[String]) -> String {
          \x20       connect_private_key: {key:?},\n\
          \x20       enable_mtls: true,\n\
          \x20       verify_name_on_connect: true,\n\
-         \x20     }},\n    }},\n  }},\n{acl}}}\n",
+         \x20     }},\n    }},\n  }},\n\
+         \x20 // Access control by the peers' certificate names (`keyest certs`).\n\
+         \x20 access_control: {acl},\n}}\n",
         ca = p("ca.pem".into()),
-        cert = p(format!("{role}.pem")),
-        key = p(format!("{role}.key")),
-        acl = access_control(role, roles),
+        cert = p(format!("{stem}.pem")),
+        key = p(format!("{stem}.key")),
+        acl = access_control(me, all),
     )
 }
 
-/// The certificate common name of a role.
-fn common_name(role: &str) -> String {
-    format!("keyest {role}")
-}
+/// Every message kind Zenoh's access control knows.
+const ALL_MESSAGES: [&str; 9] = [
+    "put",
+    "delete",
+    "declare_subscriber",
+    "query",
+    "reply",
+    "declare_queryable",
+    "liveliness_token",
+    "liveliness_query",
+    "declare_liveliness_subscriber",
+];
 
-/// Zenoh access control for `role` (by the peers' certificate names): only the learner may
-/// put weights and metrics or answer their queries; at the learner (and at a router, which
-/// checks for the learner behind it), only workers may put trajectory chunks. A role named
-/// `router` forwards for the others, so no rule denies it: it applies them at its own ingress.
-/// Everything else is allowed (the cluster's CA already vouches for every peer); a rule with
-/// no other role to deny is left out.
-fn access_control(role: &str, roles: &[String]) -> String {
-    let names = |keep: &dyn Fn(&str) -> bool| -> Vec<String> {
-        roles
-            .iter()
-            .filter(|r| keep(r))
-            .map(|r| format!("{:?}", common_name(r)))
-            .collect()
+/// Zenoh access control for the process `me`, by the peers' certificate names. Whatever is
+/// not allowed is denied (a certificate of the CA that no subject names gets nothing), and
+/// deny rules win over allow rules (Zenoh checks them first):
+/// - a role certificate may do anything, except that only the learner (and a router, which
+///   forwards for it) may put weights and metrics or answer their queries, and at the learner
+///   and a router only workers may put trajectory chunks;
+/// - a worker's own certificate may read (subscribe, query) and put only its own chunks,
+///   status and liveliness token; an agent's only its robot's telemetry, joint targets,
+///   status queryable and token. What a process sends to them is not restricted.
+fn access_control(me: &Identity, all: &[Identity]) -> String {
+    use serde_json::json;
+    let rule = |id: &str, permission: &str, flows: &[&str], messages: &[&str], keys: &[String]| {
+        json!({ "id": id, "permission": permission, "flows": flows, "messages": messages,
+                "key_exprs": keys })
     };
-    let not_learner = names(&|r| r != "learner" && r != "router");
-    let not_worker = names(&|r| r != "learner" && r != "worker" && r != "router");
-    let mut rules = Vec::new();
+    let chunk_gate = me.publishes_weights();
+    let mut rules = vec![
+        rule(
+            "anything",
+            "allow",
+            &["ingress", "egress"],
+            &ALL_MESSAGES,
+            &["**".into()],
+        ),
+        rule(
+            "send-anything",
+            "allow",
+            &["egress"],
+            &ALL_MESSAGES,
+            &["**".into()],
+        ),
+        rule(
+            "read",
+            "allow",
+            &["ingress"],
+            &[
+                "declare_subscriber",
+                "query",
+                "liveliness_query",
+                "declare_liveliness_subscriber",
+            ],
+            &["**".into()],
+        ),
+        rule(
+            "learner-only",
+            "deny",
+            &["ingress"],
+            &["put", "delete", "declare_queryable", "reply"],
+            &[
+                "keyest/*/weights",
+                "keyest/*/weights/**",
+                "keyest/*/metrics",
+                "keyest/*/metrics/**",
+            ]
+            .map(String::from),
+        ),
+    ];
+    if chunk_gate {
+        rules.push(rule(
+            "workers-only",
+            "deny",
+            &["ingress"],
+            &["put", "delete"],
+            &["keyest/*/traj/**".into()],
+        ));
+    }
     let mut subjects = Vec::new();
     let mut policies = Vec::new();
-    if !not_learner.is_empty() {
-        rules.push(
-            "      { id: \"learner-only\", permission: \"deny\", flows: [\"ingress\"],\n\
-             \x20       messages: [\"put\", \"delete\", \"declare_queryable\", \"reply\"],\n\
-             \x20       key_exprs: [\"keyest/*/weights\", \"keyest/*/weights/**\", \
-             \"keyest/*/metrics\", \"keyest/*/metrics/**\"] },\n"
-                .to_string(),
-        );
-        subjects.push(format!(
-            "      {{ id: \"not-learner\", cert_common_names: [{}] }},\n",
-            not_learner.join(", ")
-        ));
-        policies.push(
-            "      { rules: [\"learner-only\"], subjects: [\"not-learner\"] },\n".to_string(),
-        );
+    for who in all {
+        let stem = who.stem();
+        subjects.push(json!({ "id": stem, "cert_common_names": [who.common_name()] }));
+        let mut granted: Vec<String> = match who {
+            Identity::Role(_) => vec!["anything".into()],
+            Identity::Worker(id) => {
+                let own = format!("own-{stem}");
+                rules.push(rule(
+                    &own,
+                    "allow",
+                    &["ingress"],
+                    &["put", "delete", "liveliness_token"],
+                    &[
+                        keyest_proto::keys::traj("*", id),
+                        keyest_proto::keys::status("*", "worker", id),
+                    ],
+                ));
+                vec!["send-anything".into(), "read".into(), own]
+            }
+            Identity::Agent(id) => {
+                let own = format!("own-{stem}");
+                rules.push(rule(
+                    &own,
+                    "allow",
+                    &["ingress"],
+                    &[
+                        "put",
+                        "delete",
+                        "declare_queryable",
+                        "reply",
+                        "liveliness_token",
+                    ],
+                    &[
+                        keyest_proto::keys::robot(id, "telemetry"),
+                        keyest_proto::keys::robot(id, "joint_targets"),
+                        keyest_proto::keys::robot(id, "status"),
+                        keyest_proto::keys::status("*", "robot", id),
+                    ],
+                ));
+                vec!["send-anything".into(), "read".into(), own]
+            }
+        };
+        if !who.publishes_weights() {
+            granted.push("learner-only".into());
+        }
+        if chunk_gate && !who.puts_chunks() {
+            granted.push("workers-only".into());
+        }
+        policies.push(json!({ "id": format!("for-{stem}"), "rules": granted, "subjects": [stem] }));
     }
-    if (role == "learner" || role == "router") && !not_worker.is_empty() {
-        rules.push(
-            "      { id: \"workers-only\", permission: \"deny\", flows: [\"ingress\"],\n\
-             \x20       messages: [\"put\", \"delete\"], key_exprs: [\"keyest/*/traj/**\"] },\n"
-                .to_string(),
-        );
-        subjects.push(format!(
-            "      {{ id: \"not-worker\", cert_common_names: [{}] }},\n",
-            not_worker.join(", ")
-        ));
-        policies
-            .push("      { rules: [\"workers-only\"], subjects: [\"not-worker\"] },\n".to_string());
-    }
-    if rules.is_empty() {
-        return String::new();
-    }
-    format!(
-        "  // Access control by the peers' certificate names (`keyest certs`).\n\
-         \x20 access_control: {{\n    enabled: true,\n    default_permission: \"allow\",\n\
-         \x20   rules: [\n{}    ],\n    subjects: [\n{}    ],\n    policies: [\n{}    ],\n  }},\n",
-        rules.concat(),
-        subjects.concat(),
-        policies.concat()
-    )
+    let acl = json!({
+        "enabled": true,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": subjects,
+        "policies": policies,
+    });
+    serde_json::to_string_pretty(&acl)
+        .unwrap_or_default()
+        .replace('\n', "\n  ")
 }
 
 pub fn certs(a: Certs) -> Result<()> {
@@ -189,6 +320,20 @@ pub fn certs(a: Certs) -> Result<()> {
     for r in &a.roles {
         keyest_proto::keys::check_chunk("role", r).map_err(anyhow::Error::msg)?;
     }
+    for id in a.workers.iter().chain(&a.agents) {
+        keyest_proto::keys::check_chunk("id", id).map_err(anyhow::Error::msg)?;
+    }
+    let all: Vec<Identity> = (a.roles.iter().cloned().map(Identity::Role))
+        .chain(a.workers.iter().cloned().map(Identity::Worker))
+        .chain(a.agents.iter().cloned().map(Identity::Agent))
+        .collect();
+    if let Some(dup) = all
+        .iter()
+        .enumerate()
+        .find(|(i, x)| all[..*i].iter().any(|y| y.stem() == x.stem()))
+    {
+        anyhow::bail!("{} is named twice", dup.1.stem());
+    }
     let mut ca = CertificateParams::new(Vec::<String>::new())?;
     ca.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);
     ca.distinguished_name
@@ -198,27 +343,28 @@ pub fn certs(a: Certs) -> Result<()> {
     let ca_cert = ca.self_signed(&ca_key)?;
     write_new(&dir.join("ca.pem"), &ca_cert.pem(), false)?;
     write_new(&dir.join("ca.key"), &ca_key.serialize_pem(), true)?;
-    for role in &a.roles {
-        let mut names = vec!["localhost".to_string(), "127.0.0.1".into(), role.clone()];
+    for who in &all {
+        let stem = who.stem();
+        let mut names = vec!["localhost".to_string(), "127.0.0.1".into(), stem.clone()];
         names.extend(a.san.iter().cloned());
         let mut p = CertificateParams::new(names)?;
         p.distinguished_name
-            .push(DnType::CommonName, common_name(role));
+            .push(DnType::CommonName, who.common_name());
         p.extended_key_usages = vec![
             ExtendedKeyUsagePurpose::ServerAuth,
             ExtendedKeyUsagePurpose::ClientAuth,
         ];
         let key = KeyPair::generate()?;
         let cert = p.signed_by(&key, &ca_cert, &ca_key)?;
-        write_new(&dir.join(format!("{role}.pem")), &cert.pem(), false)?;
-        write_new(&dir.join(format!("{role}.key")), &key.serialize_pem(), true)?;
+        write_new(&dir.join(format!("{stem}.pem")), &cert.pem(), false)?;
+        write_new(&dir.join(format!("{stem}.key")), &key.serialize_pem(), true)?;
         write_new(
-            &dir.join(format!("{role}.json5")),
-            &zenoh_tls_config(&named, role, &a.roles),
+            &dir.join(format!("{stem}.json5")),
+            &zenoh_tls_config(&named, who, &all),
             false,
         )?;
         println!(
-            "{role}: {0}/{role}.pem, {0}/{role}.key, {0}/{role}.json5 (naming the files in {1})",
+            "{stem}: {0}/{stem}.pem, {0}/{stem}.key, {0}/{stem}.json5 (naming the files in {1})",
             dir.display(),
             named.display()
         );

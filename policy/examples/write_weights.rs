@@ -14,7 +14,19 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         frame_norm: RunningNorm::new(keyest_proto::frame::DIM),
         privileged_norm: RunningNorm::new(keyest_proto::privileged::DIM),
         policy_version: 1,
-        control: None,
+        // Placeholder constants (not the robot's): the export must carry whatever the file says.
+        control: Some(keyest_proto::control::ControlConstants {
+            default_angle_rad: [0.0; keyest_proto::NUM_JOINTS],
+            action_scale: [0.25; keyest_proto::NUM_JOINTS],
+            kp_nm_rad: [100.0; keyest_proto::NUM_JOINTS],
+            kd_nms_rad: [2.0; keyest_proto::NUM_JOINTS],
+            action_clip: 10.0,
+            policy_hz: 100.0,
+            pd_hz: 1000.0,
+            gait_frequency_hz: [1.5, 1.5],
+            swing_ratio: [0.4, 0.4],
+            layout_sha256: keyest_proto::control::layout_sha256(),
+        }),
     };
     w.save(std::path::Path::new(&path))?;
     println!("wrote {path}");

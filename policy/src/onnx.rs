@@ -6,7 +6,10 @@
 //! `[current frame | latent mean | estimates]` to the 12 action means (no sampling).
 //! Input `history` `[N, 2450]` (oldest frame first); outputs `action_mean` `[N, 12]` and, for
 //! variants with explicit estimates, `estimates` `[N, E]` in the privileged layout's scaled
-//! units. Opset 13, only Sub, Mul, Clip, Gemm, Elu, Slice and Concat.
+//! units. Opset 13, only Sub, Mul, Clip, Gemm, Elu, Slice and Concat. The model's metadata
+//! says how to drive it: the weights' control constants (`keyest.control`: default pose,
+//! action scale and clip, PD gains, rates, gait ranges) and the frame layout
+//! (`keyest.frame_layout`: each field's offset and scale), which `tools/sim2sim_mujoco.py` reads.
 //!
 //! ONNX files are protocol buffers; the few messages needed are written here by hand
 //! (field numbers of onnx.proto) rather than pulling in a protobuf code generator.
@@ -241,7 +244,51 @@ pub fn export_actor(w: &PolicyWeights) -> candle_core::Result<Vec<u8>> {
         .str(3, env!("CARGO_PKG_VERSION"))
         .msg(7, &graph)
         .msg(8, &opset);
+    for (key, value) in driving_metadata(w) {
+        let mut entry = Msg::default();
+        entry.str(1, &key).str(2, &value);
+        m.msg(14, &entry);
+    }
     Ok(m.0)
+}
+
+/// Metadata key of the control constants in an exported model (JSON, as in weights files).
+pub const CONTROL_METADATA_KEY: &str = "keyest.control";
+/// Metadata key of the frame layout (JSON: each observation and command field's name,
+/// offset, length and scale, the joint order and the history length).
+pub const LAYOUT_METADATA_KEY: &str = "keyest.frame_layout";
+
+/// What a runtime outside keyest needs to build the history the model takes and to turn
+/// its actions into joint targets: the file's control constants (when it has them) and the
+/// frame layout of this build (the one `layout_sha256` names).
+fn driving_metadata(w: &PolicyWeights) -> Vec<(String, String)> {
+    use keyest_proto::{command, obs, Field};
+    let fields = |fs: &[Field]| -> Vec<serde_json::Value> {
+        fs.iter()
+            .map(|f| {
+                serde_json::json!({
+                    "name": f.name, "offset": f.offset, "len": f.len, "scale": f.scale,
+                })
+            })
+            .collect()
+    };
+    let layout = serde_json::json!({
+        "obs": fields(&obs::FIELDS),
+        "command": fields(&command::FIELDS),
+        "command_offset": frame::COMMAND_OFFSET,
+        "frame_dim": frame::DIM,
+        "history_frames": HISTORY_DIM / frame::DIM,
+        "joint_names": keyest_proto::JOINT_NAMES,
+        "layout_sha256": keyest_proto::control::layout_sha256(),
+        "variant": w.model.variant.name(),
+    });
+    let mut out = vec![(LAYOUT_METADATA_KEY.to_string(), layout.to_string())];
+    if let Some(c) = &w.control {
+        if let Ok(j) = serde_json::to_string(c) {
+            out.push((CONTROL_METADATA_KEY.to_string(), j));
+        }
+    }
+    out
 }
 
 /// What keyest itself computes for raw `histories` (`n × 2450`): the action means (the robot

@@ -117,8 +117,13 @@ fn a_robot_runs_only_the_signed_newest_weights_of_its_learner() {
 }
 
 fn certs(dir: &std::path::Path, out: &str, roles: &str) {
+    certs_with(dir, &["--out", out, "--roles", roles]);
+}
+
+fn certs_with(dir: &std::path::Path, args: &[&str]) {
     let o = std::process::Command::new(bin("keyest"))
-        .args(["certs", "--out", out, "--roles", roles])
+        .arg("certs")
+        .args(args)
         .current_dir(dir)
         .output()
         .expect("keyest certs");
@@ -140,13 +145,24 @@ fn tls_session(
 
 /// Worker w0 connecting to `endpoint` with the worker's certificate, and `extra` flags.
 fn tls_worker(run: &str, port: u16, endpoint: &str, dir: &std::path::Path, extra: &[&str]) -> Proc {
+    tls_worker_with(run, port, endpoint, dir, "certs/worker.json5", extra)
+}
+
+fn tls_worker_with(
+    run: &str,
+    port: u16,
+    endpoint: &str,
+    dir: &std::path::Path,
+    zenoh_config: &str,
+    extra: &[&str],
+) -> Proc {
     let mut wargs = worker_args(run, port, "w0", dir);
     let at = wargs
         .iter()
         .position(|a| a == "--connect")
         .expect("--connect");
     wargs[at + 1] = endpoint.to_string();
-    wargs.extend(["--zenoh-config", "certs/worker.json5"].map(String::from));
+    wargs.extend(["--zenoh-config", zenoh_config].map(String::from));
     wargs.extend(extra.iter().map(|s| s.to_string()));
     Proc::spawn("w0", "worker", &wargs, dir)
 }
@@ -220,6 +236,117 @@ fn mutual_tls_admits_only_peers_certified_by_the_cluster_ca() {
         &as_worker,
         &[&learner, &worker],
         "the observer's chunks were refused by access control before the learner saw them",
+    );
+}
+
+/// Workers and robot agents with certificates of their own (`keyest certs --workers
+/// --agents`): worker w0 trains with its own certificate (the default-deny policy allows all
+/// it needs); a peer holding w1's certificate has its chunks counted under w1 but never under
+/// w0; a peer holding agent r1's certificate delivers robot r1's telemetry but not robot r2's.
+#[test]
+fn a_worker_or_agent_with_its_own_certificate_puts_only_its_own_keys() {
+    let run = "ownkeys";
+    let dir = scratch(run);
+    certs_with(
+        &dir,
+        &[
+            "--out",
+            "certs",
+            "--roles",
+            "learner,observer",
+            "--workers",
+            "w0,w1",
+            "--agents",
+            "r1,r2",
+        ],
+    );
+    let port = free_port();
+    let endpoint = format!("tls/127.0.0.1:{port}");
+    let mut largs = learner_args(run, port, 1000, false);
+    largs.retain(|a| !a.starts_with("tcp/"));
+    let at = largs
+        .iter()
+        .position(|a| a == "--listen")
+        .expect("--listen");
+    largs.insert(at + 1, endpoint.clone());
+    largs.extend(["--zenoh-config", "certs/learner.json5"].map(String::from));
+    let learner = Proc::spawn("learner", "learner", &largs, &dir);
+    let worker = tls_worker_with(run, port, &endpoint, &dir, "certs/worker-w0.json5", &[]);
+    let observer = tls_session(&endpoint, Some(dir.join("certs/observer.json5")));
+    wait_for(
+        "training with a worker's own certificate",
+        LONG,
+        &[&learner, &worker],
+        || policy_version(&observer, run).filter(|v| *v >= 2),
+    );
+
+    // Chunks: w1's certificate under w1's id arrive (counted malformed), under w0's never.
+    // (The real w0's own chunks may be dropped as stale; only these bytes are `not_a_chunk`.)
+    let as_w1 = tls_session(&endpoint, Some(dir.join("certs/worker-w1.json5")));
+    let dropped_from = |id: &str| -> Option<u64> {
+        query(&observer, run, "dropped")?["by_worker"][id]["not_a_chunk"].as_u64()
+    };
+    let garbage = &b"not a chunk"[..];
+    wait_for(
+        "w1's malformed chunks under its own id are counted",
+        LONG,
+        &[&learner, &worker],
+        || {
+            for id in ["w1", "w0"] {
+                as_w1.put(keys::traj(run, id), garbage).wait().expect("put");
+            }
+            dropped_from("w1").filter(|n| *n >= 3)
+        },
+    );
+    assert_eq!(
+        dropped_from("w0"),
+        None,
+        "w1's certificate cannot put chunks under w0's id"
+    );
+
+    // Telemetry: a subscriber with the observer's certificate, listening; agents r1 and r2
+    // connect to it directly.
+    let sub_port = free_port();
+    let sub_endpoint = format!("tls/127.0.0.1:{sub_port}");
+    let subscriber = keyest_net::open(&keyest_net::NetConfig {
+        listen: vec![sub_endpoint.clone()],
+        connect: vec![],
+        zenoh_config: Some(dir.join("certs/observer.json5")),
+        mode: keyest_net::Mode::Peer,
+    })
+    .expect("open subscriber");
+    let telemetry = subscriber
+        .declare_subscriber("keyest/robot/*/telemetry")
+        .wait()
+        .expect("subscribe");
+    let as_r1 = tls_session(&sub_endpoint, Some(dir.join("certs/agent-r1.json5")));
+    let mut seen = std::collections::BTreeMap::<String, u32>::new();
+    wait_for(
+        "robot r1's telemetry from r1's certificate",
+        LONG,
+        &[&learner],
+        || {
+            for robot in ["r1", "r2"] {
+                as_r1
+                    .put(
+                        keys::robot(robot, "telemetry"),
+                        format!("from r1 as {robot}"),
+                    )
+                    .wait()
+                    .expect("put");
+            }
+            while let Ok(Some(s)) = telemetry.try_recv() {
+                *seen.entry(s.key_expr().to_string()).or_default() += 1;
+            }
+            seen.get(&keys::robot("r1", "telemetry"))
+                .filter(|n| **n >= 3)
+                .copied()
+        },
+    );
+    assert_eq!(
+        seen.get(&keys::robot("r2", "telemetry")),
+        None,
+        "r1's certificate cannot put robot r2's telemetry: {seen:?}"
     );
 }
 

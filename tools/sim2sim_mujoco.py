@@ -1,0 +1,259 @@
+"""sim2sim: a keyest policy driven in MuJoCo, on the same URDF with the same observation, PD and timing.
+
+Takes the ONNX actor `keyest export --onnx` writes (its metadata carries the weights' control
+constants and the frame layout) and the simulator config the policy was trained with, and runs
+the tracking protocol of `keyest eval` on flat ground in MuJoCo: constant commands held for
+10 s from a fresh reset (base at the config's initial height, joints at the default pose), no
+randomization and no observation noise. With `--keyest-eval EVAL.json` (a `keyest eval`
+output) it takes that run's commands and prints keyest's outcome of each beside MuJoCo's.
+
+What is the same as keyest's simulator: the URDF (MuJoCo's importer fuses the fixed links), the
+PD law tau = kp (target - q) - kd qdot at the physics rate clipped at the URDF effort limits
+(position actuators with an affine bias and a force range), the physics step and substeps
+(from the policy and PD rates), the rotor armature, gravity, the observation (projected
+gravity and angular velocity in the base frame, joint offsets and velocities, the previous
+clipped action, the gait phase as sin/cos, the command), the 50-frame history filled with the
+first frame, the fall rule (base height under `fall_height_m` or tilt over `fall_tilt_rad`,
+or a forbidden link touching the ground) and the error measure (commanded minus base-frame
+velocity of the base's centre of mass, RMS over upright steps). What differs is the engine:
+MuJoCo's soft contacts and joint limits against rapier's (docs/learning.md, sim2sim).
+
+Usage: python3 tools/sim2sim_mujoco.py ACTOR.onnx SIM.toml [--keyest-eval EVAL.json]
+       [--commands 64] [--seconds 10] [--out RESULT.json]
+(needs mujoco, onnxruntime and numpy from PyPI)
+"""
+import argparse
+import json
+import math
+import sys
+import tomllib
+
+import mujoco
+import numpy as np
+import onnxruntime as ort
+
+ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+ap.add_argument("onnx")
+ap.add_argument("sim_config")
+ap.add_argument("--urdf", default="sim/assets/wukong4.urdf")
+ap.add_argument("--keyest-eval", help="take the commands (and keyest's outcomes) from this eval JSON")
+ap.add_argument("--commands", type=int, default=64, help="commands drawn when no eval is given")
+ap.add_argument("--seconds", type=float, default=10.0)
+ap.add_argument("--seed", type=int, default=0)
+ap.add_argument("--out")
+a = ap.parse_args()
+
+sess = ort.InferenceSession(a.onnx, providers=["CPUExecutionProvider"])
+meta = sess.get_modelmeta().custom_metadata_map
+if "keyest.frame_layout" not in meta or "keyest.control" not in meta:
+    sys.exit(f"{a.onnx}: no keyest.frame_layout / keyest.control metadata (export it with this keyest)")
+layout = json.loads(meta["keyest.frame_layout"])
+control = json.loads(meta["keyest.control"])
+with open(a.sim_config, "rb") as f:
+    sim = tomllib.load(f)
+if sim.get("terrain", {}).get("kind", "flat") != "flat":
+    print("note: the policy trained on terrain; sim2sim runs flat ground", file=sys.stderr)
+
+JOINTS = layout["joint_names"]
+OBS = {f["name"]: f for f in layout["obs"]}
+CMD = {f["name"]: f for f in layout["command"]}
+FRAME = layout["frame_dim"]
+HISTORY = layout["history_frames"]
+PD_DT = 1.0 / control["pd_hz"]
+SUBSTEPS = int(round(control["pd_hz"] / control["policy_hz"]))
+POLICY_DT = PD_DT * SUBSTEPS
+DEFAULT = np.array(control["default_angle_rad"])
+SCALE = np.array(control["action_scale"])
+CLIP = control["action_clip"]
+ep = sim["episode"]
+FALL_H, FALL_TILT = ep["fall_height_m"], ep["fall_tilt_rad"]
+FORBIDDEN = set(ep["forbidden_contact_links"])
+GAIT_HZ = sim["gait"]["frequency_hz"][0]
+SWING = sim["gait"]["swing_ratio"][0]
+
+
+def build():
+    spec = mujoco.MjSpec.from_file(a.urdf)
+    spec.option.timestep = PD_DT
+    spec.option.gravity = [0.0, 0.0, -sim["physics"]["gravity_m_s2"]]
+    spec.body("SACRUM").add_freejoint()
+    for g in spec.geoms:
+        g.contype, g.conaffinity = 1, 0
+    for k, name in enumerate(JOINTS):
+        j = spec.joint(name)
+        j.armature = sim["physics"]["armature_kg_m2"]
+        j.damping = [sim["physics"]["joint_damping_nms"]] * 3
+        kp, kd = control["kp_nm_rad"][k], control["kd_nms_rad"][k]
+        act = spec.add_actuator()
+        act.name, act.target = name, name
+        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+        act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+        act.gainprm[0] = kp
+        act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+        act.biasprm[0], act.biasprm[1], act.biasprm[2] = 0.0, -kp, -kd
+        act.forcelimited = True
+        effort = j.actfrcrange[1] if j.actfrcrange[1] > 0 else 1e9
+        act.forcerange = [-effort, effort]
+    ground = spec.worldbody.add_geom()
+    ground.name = "ground"
+    ground.type = mujoco.mjtGeom.mjGEOM_PLANE
+    ground.size = [0, 0, 1]
+    ground.contype, ground.conaffinity = 0, 1
+    ground.friction = [1.0, 0.005, 0.0001]
+    return spec.compile()
+
+
+model = build()
+EFFORTS = [float(model.actuator_forcerange[k][1]) for k in range(len(JOINTS))]
+base = model.body("SACRUM").id
+qadr = np.array([model.jnt_qposadr[model.joint(n).id] for n in JOINTS])
+vadr = np.array([model.jnt_dofadr[model.joint(n).id] for n in JOINTS])
+ground = model.geom("ground").id
+forbidden_bodies = {model.body(n).id for n in FORBIDDEN if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) >= 0}
+
+
+def put(frame, fields, name, values, offset=0):
+    f = fields[name]
+    frame[offset + f["offset"]: offset + f["offset"] + f["len"]] = np.asarray(values) * f["scale"]
+
+
+def observe(data, prev_action, phase, cmd):
+    rot = data.xmat[base].reshape(3, 3)  # body to world
+    frame = np.zeros(FRAME, dtype=np.float32)
+    put(frame, OBS, "projected_gravity", rot.T @ np.array([0.0, 0.0, -1.0]))
+    put(frame, OBS, "base_ang_vel", data.qvel[3:6])  # a free joint's angular velocity is local
+    put(frame, OBS, "joint_pos", data.qpos[qadr] - DEFAULT)
+    put(frame, OBS, "joint_vel", data.qvel[vadr])
+    put(frame, OBS, "prev_action", prev_action)
+    c = layout["command_offset"]
+    put(frame, CMD, "gait_phase", [math.sin(2 * math.pi * phase), math.cos(2 * math.pi * phase)], c)
+    put(frame, CMD, "gait_frequency", [GAIT_HZ], c)
+    put(frame, CMD, "swing_ratio", [SWING], c)
+    put(frame, CMD, "lin_vel", cmd, c)
+    put(frame, CMD, "yaw_rate", [0.0], c)
+    return frame
+
+
+def base_velocity(data):
+    """Base-frame planar velocity of the base's centre of mass, m/s (rapier's linvel is the CoM's)."""
+    rot = data.xmat[base].reshape(3, 3)
+    w_world = rot @ data.qvel[3:6]
+    v = data.qvel[0:3] + np.cross(w_world, data.xipos[base] - data.xpos[base])
+    return (rot.T @ v)[:2]
+
+
+def fallen(data):
+    up_z = data.xmat[base].reshape(3, 3)[2, 2]
+    if data.qpos[2] < FALL_H or math.acos(max(-1.0, min(1.0, up_z))) > FALL_TILT:
+        return True
+    for c in data.contact[: data.ncon]:
+        pair = {model.geom_bodyid[c.geom1], model.geom_bodyid[c.geom2]}
+        if model.geom_bodyid[ground] in pair and pair & forbidden_bodies:
+            return True
+    return False
+
+
+def trial(cmd, yaw):
+    data = mujoco.MjData(model)
+    data.qpos[2] = ep["init_base_height_m"]
+    data.qpos[3:7] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
+    data.qpos[qadr] = DEFAULT
+    data.ctrl[:] = DEFAULT
+    mujoco.mj_forward(model, data)
+    prev = np.zeros(len(JOINTS), dtype=np.float32)
+    phase = 0.0
+    frame = observe(data, prev, phase, cmd)
+    history = np.tile(frame, HISTORY)
+    err2, upright, fell, peak_torque = [], 0, False, 0.0
+    for _ in range(int(round(a.seconds / POLICY_DT))):
+        action = sess.run(["action_mean"], {"history": history[None, :]})[0][0]
+        act = np.clip(np.nan_to_num(action), -CLIP, CLIP)
+        data.ctrl[:] = DEFAULT + SCALE * act
+        mujoco.mj_step(model, data, nstep=SUBSTEPS)
+        peak_torque = max(peak_torque, float(np.max(np.abs(data.actuator_force) / EFFORTS)))
+        phase = (phase + GAIT_HZ * POLICY_DT) % 1.0
+        prev = act.astype(np.float32)
+        frame = observe(data, prev, phase, cmd)
+        history = np.concatenate([history[FRAME:], frame])
+        if fallen(data):
+            fell = True
+            break
+        v = base_velocity(data)
+        err2.append([(cmd[0] - v[0]) ** 2, (cmd[1] - v[1]) ** 2])
+        upright += 1
+    e = np.array(err2) if err2 else np.zeros((1, 2))
+    return {
+        "command_m_s": [float(cmd[0]), float(cmd[1])],
+        "fell": fell,
+        "upright_s": upright * POLICY_DT,
+        "rms_sagittal_m_s": float(np.sqrt(e[:, 0].mean())),
+        "rms_coronal_m_s": float(np.sqrt(e[:, 1].mean())),
+        "rms_planar_m_s": float(np.sqrt(e.sum(axis=1).mean())),
+        "_sq": e.sum(axis=1).tolist(),
+        "peak_torque_of_limit": peak_torque,
+    }
+
+
+def summary(trials):
+    """Fall fraction, and the RMS error pooled over every upright step (as `keyest eval`)."""
+    sq = [x for t in trials for x in t["_sq"]]
+    return {
+        "trials": len(trials),
+        "fall_fraction": sum(t["fell"] for t in trials) / max(1, len(trials)),
+        "rms_planar_m_s": float(np.sqrt(np.mean(sq))) if sq else 0.0,
+    }
+
+
+def keyest_summary(trials):
+    steps = [round(t["upright_s"] / POLICY_DT) for t in trials]
+    sq = sum(t["rms_planar_m_s"] ** 2 * n for t, n in zip(trials, steps))
+    return {
+        "trials": len(trials),
+        "fall_fraction": sum(t["fell"] for t in trials) / max(1, len(trials)),
+        "rms_planar_m_s": math.sqrt(sq / max(1, sum(steps))),
+    }
+
+
+rng = np.random.default_rng(a.seed)
+keyest_trials = None
+if a.keyest_eval:
+    with open(a.keyest_eval) as f:
+        keyest_trials = json.load(f)["tracking"]["trials"]
+    commands = [t["command_m_s"] for t in keyest_trials]
+else:
+    commands = [[rng.uniform(-1.0, 1.2), rng.uniform(-0.3, 0.3)] for _ in range(a.commands)]
+
+trials = []
+print(f"{'command x,y m/s':>16} {'mujoco':>16} {'keyest':>16}")
+for i, cmd in enumerate(commands):
+    t = trial(np.array(cmd), rng.uniform(-math.pi, math.pi))
+    trials.append(t)
+    mj = f"{'fell' if t['fell'] else 'up'} {t['upright_s']:4.1f}s {t['rms_planar_m_s']:.2f}"
+    ks = ""
+    if keyest_trials:
+        k = keyest_trials[i]
+        ks = f"{'fell' if k['fell'] else 'up'} {k['upright_s']:4.1f}s {k['rms_planar_m_s']:.2f}"
+    print(f"{cmd[0]:7.2f},{cmd[1]:6.2f}  {mj:>16} {ks:>16}", flush=True)
+
+result = {
+    "engine": "mujoco " + mujoco.__version__,
+    "onnx": a.onnx,
+    "sim_config": a.sim_config,
+    "physics_dt_s": PD_DT,
+    "substeps": SUBSTEPS,
+    "seconds": a.seconds,
+    "all": summary(trials),
+    "forward": summary([t for t in trials if t["command_m_s"][0] >= 0]),
+    "backward": summary([t for t in trials if t["command_m_s"][0] < 0]),
+    "trials": [{k: v for k, v in t.items() if not k.startswith("_")} for t in trials],
+}
+if keyest_trials:
+    result["keyest"] = {
+        "all": keyest_summary(keyest_trials),
+        "forward": keyest_summary([t for t in keyest_trials if t["command_m_s"][0] >= 0]),
+        "backward": keyest_summary([t for t in keyest_trials if t["command_m_s"][0] < 0]),
+    }
+print(json.dumps({k: result[k] for k in ("engine", "all", "forward", "backward") + (("keyest",) if keyest_trials else ())}))
+if a.out:
+    with open(a.out, "w") as f:
+        json.dump(result, f, indent=1)
