@@ -7,7 +7,7 @@ services:
     command: ["keyest", "learner", "--run", "cluster", "--connect", "tls/router:7447", "--mode", "client",
               "--runs-dir", "/data/runs", "--iterations", "${ITERATIONS:-200}", "--num-envs", "32",
               "--resume", "auto", "--checkpoint-every", "10", "--device", "cuda",
-              "--zenoh-config", "/secrets/certs/learner.json5",
+              "--zenoh-config", "/zenoh/learner.json5",
               "--signing-key", "/secrets/learner.key"]
     deploy:
       resources:

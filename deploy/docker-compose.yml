@@ -12,13 +12,13 @@ services:
   router:
     image: keyest:local
     command: ["keyest", "router", "--listen", "tls/0.0.0.0:7447",
-              "--zenoh-config", "/secrets/certs/router.json5", "--http", "0.0.0.0:8000"]
+              "--zenoh-config", "/zenoh/router.json5", "--http", "0.0.0.0:8000"]
     ports: ["127.0.0.1:7447:7447", "127.0.0.1:8000:8000"]
-    volumes: ["./secrets:/secrets:ro"]
+    volumes: ["./secrets:/secrets:ro", "./zenoh:/zenoh:ro"]
     restart: on-failure
     healthcheck:
       test: ["CMD", "keyest", "status", "--role", "router", "--connect", "tls/127.0.0.1:7447",
-             "--zenoh-config", "/secrets/certs/operator.json5"]
+             "--zenoh-config", "/zenoh/operator.json5"]
       interval: 15s
       timeout: 10s
       retries: 3
@@ -27,14 +27,14 @@ services:
     command: ["keyest", "learner", "--run", "cluster", "--connect", "tls/router:7447", "--mode", "client",
               "--runs-dir", "/data/runs", "--iterations", "${ITERATIONS:-200}", "--num-envs", "32",
               "--resume", "auto", "--checkpoint-every", "10",
-              "--zenoh-config", "/secrets/certs/learner.json5",
+              "--zenoh-config", "/zenoh/learner.json5",
               "--signing-key", "/secrets/learner.key"]
-    volumes: ["./runs:/data/runs", "./secrets:/secrets:ro"]
+    volumes: ["./runs:/data/runs", "./secrets:/secrets:ro", "./zenoh:/zenoh:ro"]
     depends_on: [router]
     restart: on-failure
     healthcheck:
       test: ["CMD", "keyest", "status", "--run", "cluster", "--role", "learner",
-             "--connect", "tls/router:7447", "--zenoh-config", "/secrets/certs/learner.json5"]
+             "--connect", "tls/router:7447", "--zenoh-config", "/zenoh/learner.json5"]
       interval: 30s
       timeout: 15s
       retries: 3
@@ -43,16 +43,16 @@ services:
     image: keyest:local
     command: ["keyest", "worker", "--run", "cluster", "--id-from-hostname", "--num-envs", "16",
               "--terrain", "flat", "--connect", "tls/router:7447", "--mode", "client",
-              "--zenoh-config", "/secrets/certs/worker.json5",
+              "--zenoh-config", "/zenoh/worker.json5",
               "--trusted-key", "/secrets/learner.pub"]
-    volumes: ["./secrets:/secrets:ro"]
+    volumes: ["./secrets:/secrets:ro", "./zenoh:/zenoh:ro"]
     depends_on: [router]
     restart: on-failure
     healthcheck:
       # Healthy while the learner counts this worker alive.
       test: ["CMD", "keyest", "status", "--run", "cluster", "--role", "worker",
              "--id-from-hostname", "--connect", "tls/router:7447",
-             "--zenoh-config", "/secrets/certs/worker.json5"]
+             "--zenoh-config", "/zenoh/worker.json5"]
       interval: 30s
       timeout: 15s
       retries: 3
@@ -60,9 +60,9 @@ services:
     image: keyest:local
     command: ["keyest", "agent", "--run", "cluster", "--id", "sim0", "--connect", "tls/router:7447",
               "--mode", "client",
-              "--zenoh-config", "/secrets/certs/agent.json5",
+              "--zenoh-config", "/zenoh/agent.json5",
               "--trusted-key", "/secrets/learner.pub"]
-    volumes: ["./secrets:/secrets:ro"]
+    volumes: ["./secrets:/secrets:ro", "./zenoh:/zenoh:ro"]
     # SCHED_FIFO for the 100 Hz loop (granted only where the host lets containers use
     # real-time scheduling; otherwise the agent says so and runs at normal priority).
     cap_add: [SYS_NICE]
@@ -70,7 +70,7 @@ services:
     restart: on-failure
     healthcheck:
       test: ["CMD", "keyest", "status", "--role", "robot", "--id", "sim0",
-             "--connect", "tls/router:7447", "--zenoh-config", "/secrets/certs/agent.json5"]
+             "--connect", "tls/router:7447", "--zenoh-config", "/zenoh/agent.json5"]
       interval: 30s
       timeout: 15s
       retries: 3

@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # The compose cluster's secrets, made once on the host into deploy/secrets/ (ignored by git):
-# a CA and mutual-TLS certificates for router, learner, worker, agent and the host's operator, with
-# Zenoh configs that name the files where the containers mount them (/secrets), and the
-# learner's weights-signing key pair. Existing files are kept.
+# a CA and mutual-TLS certificates for router, learner, worker, agent and the host's operator
+# (the containers' Zenoh configs, which name them where they are mounted, are deploy/zenoh/),
+# the operator's config for use on the host, and the learner's weights-signing key pair.
+# Existing files are kept.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 keyest=target/release/keyest

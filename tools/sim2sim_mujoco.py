@@ -127,9 +127,9 @@ def observe(data, prev_action, phase, cmd):
     put(frame, OBS, "prev_action", prev_action)
     c = layout["command_offset"]
     put(frame, CMD, "gait_phase", [math.sin(2 * math.pi * phase), math.cos(2 * math.pi * phase)], c)
-    put(frame, CMD, "gait_frequency", [GAIT_HZ], c)
+    put(frame, CMD, "gait_frequency_hz", [GAIT_HZ], c)
     put(frame, CMD, "swing_ratio", [SWING], c)
-    put(frame, CMD, "lin_vel", cmd, c)
+    put(frame, CMD, "lin_vel_xy", cmd, c)
     put(frame, CMD, "yaw_rate", [0.0], c)
     return frame
 

@@ -73,6 +73,11 @@ pub struct Certs {
     /// container's mount point) [default: the absolute path of --out].
     #[arg(long)]
     config_dir: Option<PathBuf>,
+    /// Write only the Zenoh configs (no CA, certificates or keys): they depend on the roles,
+    /// ids and --config-dir alone, so a deployment can keep them in its repository
+    /// (`deploy/zenoh/`) and issue certificates apart.
+    #[arg(long)]
+    configs_only: bool,
 }
 
 /// Writes `text` to a new file (mode 0600 for secrets); an existing file is an error.
@@ -333,6 +338,14 @@ pub fn certs(a: Certs) -> Result<()> {
         .find(|(i, x)| all[..*i].iter().any(|y| y.stem() == x.stem()))
     {
         anyhow::bail!("{} is named twice", dup.1.stem());
+    }
+    if a.configs_only {
+        for who in &all {
+            let path = dir.join(format!("{}.json5", who.stem()));
+            write_new(&path, &zenoh_tls_config(&named, who, &all), false)?;
+            println!("{}", path.display());
+        }
+        return Ok(());
     }
     let mut ca = CertificateParams::new(Vec::<String>::new())?;
     ca.is_ca = IsCa::Ca(BasicConstraints::Unconstrained);

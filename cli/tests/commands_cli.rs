@@ -228,3 +228,31 @@ fn a_worker_takes_its_id_and_seed_from_the_host_name() {
     assert_ne!(a["seed"], b["seed"]);
     assert_eq!(print("x", &["--seed", "3"])["seed"].as_integer(), Some(3));
 }
+
+/// The compose deployment's Zenoh configs (`deploy/zenoh/`) are what `keyest certs` writes
+/// for its roles: regenerate them with the command below when access control changes.
+#[test]
+fn the_shipped_zenoh_configs_are_what_keyest_certs_writes() {
+    let dir = scratch("zenoh-configs");
+    let roles = "router,learner,worker,agent,operator";
+    let out = keyest()
+        .args(["certs", "--configs-only", "--out"])
+        .arg(&dir)
+        .args(["--roles", roles, "--config-dir", "/secrets/certs"])
+        .output()
+        .unwrap();
+    stdout(&out);
+    let shipped = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/zenoh");
+    for role in roles.split(',') {
+        let name = format!("{role}.json5");
+        let want = std::fs::read_to_string(dir.join(&name)).unwrap();
+        let got = std::fs::read_to_string(shipped.join(&name)).unwrap();
+        assert_eq!(
+            got, want,
+            "deploy/zenoh/{name} is stale: rm -r deploy/zenoh && keyest certs --configs-only \
+             --out deploy/zenoh --roles {roles} --config-dir /secrets/certs"
+        );
+    }
+    // Only the configs: no certificate or key is written.
+    assert!(!dir.join("ca.pem").exists() && !dir.join("worker.key").exists());
+}
