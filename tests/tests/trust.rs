@@ -348,6 +348,35 @@ fn a_worker_or_agent_with_its_own_certificate_puts_only_its_own_keys() {
         None,
         "r1's certificate cannot put robot r2's telemetry: {seen:?}"
     );
+
+    // Weights: only the learner's certificate delivers them; a worker's never does.
+    let weights = subscriber
+        .declare_subscriber(keys::weights(run))
+        .wait()
+        .expect("subscribe");
+    let as_learner = tls_session(&sub_endpoint, Some(dir.join("certs/learner.json5")));
+    let w1_here = tls_session(&sub_endpoint, Some(dir.join("certs/worker-w1.json5")));
+    let mut from = std::collections::BTreeMap::<String, u32>::new();
+    wait_for(
+        "weights put with the learner's certificate",
+        LONG,
+        &[&learner],
+        || {
+            for (who, s) in [("learner", &as_learner), ("w1", &w1_here)] {
+                s.put(keys::weights(run), who).wait().expect("put");
+            }
+            while let Ok(Some(s)) = weights.try_recv() {
+                let who = String::from_utf8_lossy(&s.payload().to_bytes()).into_owned();
+                *from.entry(who).or_default() += 1;
+            }
+            from.get("learner").filter(|n| **n >= 3).copied()
+        },
+    );
+    assert_eq!(
+        from.get("w1"),
+        None,
+        "a worker's certificate cannot deliver weights: {from:?}"
+    );
 }
 
 /// Puts the same malformed bytes as a chunk from `as_worker` (a worker's certificate) and from
