@@ -280,32 +280,9 @@ impl Links {
                 cfg.worker_id
             );
         }
-        let gate = Mutex::new(WeightsGate::new(trusted, None).expect_control(control));
+        let gate = WeightsGate::new(trusted, None).expect_control(control);
         let inbox = Arc::new(Mutex::new(Inbox::default()));
-        let warn = Mutex::new(RateLimitedLog::new(Duration::from_secs(5)));
-        let deliver: Deliver = {
-            let (inbox, counters) = (inbox.clone(), counters.clone());
-            Arc::new(move |bytes: &[u8]| {
-                match gate.lock().unwrap_or_else(|p| p.into_inner()).accept(bytes) {
-                    Ok(Some((msg, w))) => {
-                        inbox.lock().unwrap_or_else(|p| p.into_inner()).newest = Some((msg, w));
-                    }
-                    Ok(None) => {}
-                    Err(e) => {
-                        counters.weights_refused.fetch_add(1, Ordering::Relaxed);
-                        *counters
-                            .weights_refused_by
-                            .lock()
-                            .unwrap_or_else(|p| p.into_inner())
-                            .entry(e.reason())
-                            .or_default() += 1;
-                        warn.lock()
-                            .unwrap_or_else(|p| p.into_inner())
-                            .warn(|| format!("weights refused: {e}"));
-                    }
-                }
-            })
-        };
+        let deliver = weights_delivery(gate, inbox.clone(), counters.clone());
         let deliver_sub = deliver.clone();
         let weights_sub = session
             .declare_subscriber(keys::weights(&cfg.run))
@@ -370,4 +347,36 @@ impl Links {
         }
         answered
     }
+}
+
+/// What the weights subscription and the cache query call with each message: the gate's
+/// checks, the newest accepted weights into the inbox, refusals counted by reason and logged
+/// (rate-limited).
+fn weights_delivery(
+    gate: WeightsGate,
+    inbox: Arc<Mutex<Inbox>>,
+    counters: Arc<WorkerCounters>,
+) -> Deliver {
+    let gate = Mutex::new(gate);
+    let warn = Mutex::new(RateLimitedLog::new(Duration::from_secs(5)));
+    Arc::new(move |bytes: &[u8]| {
+        match gate.lock().unwrap_or_else(|p| p.into_inner()).accept(bytes) {
+            Ok(Some((msg, w))) => {
+                inbox.lock().unwrap_or_else(|p| p.into_inner()).newest = Some((msg, w));
+            }
+            Ok(None) => {}
+            Err(e) => {
+                counters.weights_refused.fetch_add(1, Ordering::Relaxed);
+                *counters
+                    .weights_refused_by
+                    .lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .entry(e.reason())
+                    .or_default() += 1;
+                warn.lock()
+                    .unwrap_or_else(|p| p.into_inner())
+                    .warn(|| format!("weights refused: {e}"));
+            }
+        }
+    })
 }

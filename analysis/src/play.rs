@@ -100,17 +100,15 @@ pub struct PlayReport {
     pub seconds: f32,
 }
 
-/// Drives one robot with `weights` for `seconds` on `sim`'s ground, following `script`,
-/// and records everything to `out`. A fall resets the robot and the play goes on.
-pub fn play(
+/// One robot under `weights` on `sim`'s ground, checked to be what the weights were
+/// trained for, with episodes long enough for `seconds` and no command resampling.
+fn play_driver(
     weights: &PolicyWeights,
     sim: &SimConfig,
-    script: &[ScriptedCommand],
     seconds: f32,
     seed: u64,
     randomization_scale: f32,
-    out: &Path,
-) -> Result<PlayReport, AnalysisError> {
+) -> Result<Driver, AnalysisError> {
     if !(seconds.is_finite() && seconds > 0.0) {
         return Err(AnalysisError::Invalid(format!(
             "seconds = {seconds}: must be > 0"
@@ -128,7 +126,21 @@ pub fn play(
     let mut env = VecEnv::new(EnvShared::wukong4(sim)?, 1, seed)?;
     env.set_randomization_scale(randomization_scale);
     env.envs_mut()[0].reset()?;
-    let mut d = Driver::new(weights.clone(), env);
+    Ok(Driver::new(weights.clone(), env))
+}
+
+/// Drives one robot with `weights` for `seconds` on `sim`'s ground, following `script`,
+/// and records everything to `out`. A fall resets the robot and the play goes on.
+pub fn play(
+    weights: &PolicyWeights,
+    sim: &SimConfig,
+    script: &[ScriptedCommand],
+    seconds: f32,
+    seed: u64,
+    randomization_scale: f32,
+    out: &Path,
+) -> Result<PlayReport, AnalysisError> {
+    let mut d = play_driver(weights, sim, seconds, seed, randomization_scale)?;
     let mut rec = Recorder::create_with(
         out,
         &[

@@ -623,6 +623,33 @@ pub fn template(
     Ok(out)
 }
 
+impl Snapshot {
+    /// The robot's pose in `env`: base up vector and link positions.
+    fn pose_of(&mut self, env: &keyest_sim::Env) {
+        let (pose, _, _) = env.base_state();
+        let up = pose.rotation * rapier3d::math::Vector::Z;
+        self.base_up = [up.x, up.y, up.z];
+        self.links = env
+            .link_poses()
+            .into_iter()
+            .map(|(name, p)| LinkPoint {
+                name: name.to_string(),
+                position_m: [p.translation.x, p.translation.y, p.translation.z],
+            })
+            .collect();
+    }
+
+    /// The strip's height profile along its centre line, every 5 cm.
+    fn profile_of(&mut self, terrain: &keyest_sim::terrain::Terrain, border: f32) {
+        let mut x = 0.0;
+        while x <= strip::LENGTH_M {
+            self.profile_m
+                .push([x, terrain.height_at(border + x, self.strip_origin_m[1])]);
+            x += 0.05;
+        }
+    }
+}
+
 /// Traversal success on each evaluation strip.
 pub fn traversal(
     weights: &PolicyWeights,
@@ -655,17 +682,7 @@ pub fn traversal(
             let x0 = env0.base_xy()[0] - border;
             if outcomes[0].is_none() && x0 > best_x {
                 best_x = x0;
-                let (pose, _, _) = env0.base_state();
-                let up = pose.rotation * rapier3d::math::Vector::Z;
-                snapshot.base_up = [up.x, up.y, up.z];
-                snapshot.links = env0
-                    .link_poses()
-                    .into_iter()
-                    .map(|(name, p)| LinkPoint {
-                        name: name.to_string(),
-                        position_m: [p.translation.x, p.translation.y, p.translation.z],
-                    })
-                    .collect();
+                snapshot.pose_of(env0);
             }
             // The pre-step positions of failing envs: a failed episode has already reset.
             let before: Vec<f32> = d
@@ -694,14 +711,7 @@ pub fn traversal(
                 outcomes[e] = judges[e].observe(x, ended[e]);
             }
         }
-        let terrain = d.env.envs()[0].terrain();
-        let mut x = 0.0;
-        while x <= strip::LENGTH_M {
-            snapshot
-                .profile_m
-                .push([x, terrain.height_at(border + x, snapshot.strip_origin_m[1])]);
-            x += 0.05;
-        }
+        snapshot.profile_of(d.env.envs()[0].terrain(), border);
         let outcomes: Vec<TraversalOutcome> = outcomes.into_iter().flatten().collect();
         let success_rate =
             outcomes.iter().filter(|o| o.is_success()).count() as f64 / outcomes.len() as f64;

@@ -6,6 +6,7 @@ use anyhow::{Context, Result};
 use clap::Args;
 use keyest_proto::sign::WeightsSigner;
 use rand::RngCore;
+use serde_json::Value;
 use std::path::{Path, PathBuf};
 
 #[derive(Args, Debug)]
@@ -183,36 +184,30 @@ const ALL_MESSAGES: [&str; 9] = [
     "declare_liveliness_subscriber",
 ];
 
-/// Zenoh access control for the process `me`, by the peers' certificate names. Whatever is
-/// not allowed is denied (a certificate of the CA that no subject names gets nothing), and
-/// deny rules win over allow rules (Zenoh checks them first):
-/// - a role certificate may do anything, except that only the learner (and a router, which
-///   forwards for it) may put weights and metrics or answer their queries, and at the learner
-///   and a router only workers may put trajectory chunks;
-/// - a worker's own certificate may read (subscribe, query) and put only its own chunks,
-///   status and liveliness token; an agent's only its robot's telemetry, joint targets,
-///   status queryable and token. What a process sends to them is not restricted.
-fn access_control(me: &Identity, all: &[Identity]) -> String {
-    use serde_json::json;
-    let rule = |id: &str, permission: &str, flows: &[&str], messages: &[&str], keys: &[String]| {
-        json!({ "id": id, "permission": permission, "flows": flows, "messages": messages,
-                "key_exprs": keys })
-    };
-    let chunk_gate = me.publishes_weights();
-    let mut rules = vec![
+/// One access-control rule.
+fn rule(id: &str, permission: &str, flows: &[&str], messages: &[&str], keys: &[String]) -> Value {
+    serde_json::json!({ "id": id, "permission": permission, "flows": flows,
+                        "messages": messages, "key_exprs": keys })
+}
+
+/// The rules every config shares: anything (for role certificates), sending anything and
+/// reading anything (for the per-id ones), and the learner's keys denied to everyone else.
+fn shared_rules() -> Vec<Value> {
+    let everything = ["**".to_string()];
+    vec![
         rule(
             "anything",
             "allow",
             &["ingress", "egress"],
             &ALL_MESSAGES,
-            &["**".into()],
+            &everything,
         ),
         rule(
             "send-anything",
             "allow",
             &["egress"],
             &ALL_MESSAGES,
-            &["**".into()],
+            &everything,
         ),
         rule(
             "read",
@@ -224,7 +219,7 @@ fn access_control(me: &Identity, all: &[Identity]) -> String {
                 "liveliness_query",
                 "declare_liveliness_subscriber",
             ],
-            &["**".into()],
+            &everything,
         ),
         rule(
             "learner-only",
@@ -239,58 +234,77 @@ fn access_control(me: &Identity, all: &[Identity]) -> String {
             ]
             .map(String::from),
         ),
-    ];
+    ]
+}
+
+/// What a per-id certificate may send: a worker its own chunks, status and token; an agent
+/// its robot's telemetry, joint targets, status queryable and token. `None` for a role.
+fn own_keys_rule(who: &Identity) -> Option<Value> {
+    use keyest_proto::keys;
+    let id = format!("own-{}", who.stem());
+    match who {
+        Identity::Role(_) => None,
+        Identity::Worker(w) => Some(rule(
+            &id,
+            "allow",
+            &["ingress"],
+            &["put", "delete", "liveliness_token"],
+            &[keys::traj("*", w), keys::status("*", "worker", w)],
+        )),
+        Identity::Agent(r) => Some(rule(
+            &id,
+            "allow",
+            &["ingress"],
+            &[
+                "put",
+                "delete",
+                "declare_queryable",
+                "reply",
+                "liveliness_token",
+            ],
+            &[
+                keys::robot(r, "telemetry"),
+                keys::robot(r, "joint_targets"),
+                keys::robot(r, "status"),
+                keys::status("*", "robot", r),
+            ],
+        )),
+    }
+}
+
+/// Zenoh access control for the process `me`, by the peers' certificate names. Whatever is
+/// not allowed is denied (a certificate of the CA that no subject names gets nothing), and
+/// deny rules win over allow rules (Zenoh checks them first):
+/// - a role certificate may do anything, except that only the learner (and a router, which
+///   forwards for it) may put weights and metrics or answer their queries, and at the learner
+///   and a router only workers may put trajectory chunks;
+/// - a worker's own certificate may read (subscribe, query) and put only its own chunks,
+///   status and liveliness token; an agent's only its robot's telemetry, joint targets,
+///   status queryable and token. What a process sends to them is not restricted.
+fn access_control(me: &Identity, all: &[Identity]) -> String {
+    let chunk_gate = me.publishes_weights();
+    let mut rules = shared_rules();
     if chunk_gate {
+        let traj = [keyest_proto::keys::traj("*", "**")];
         rules.push(rule(
             "workers-only",
             "deny",
             &["ingress"],
             &["put", "delete"],
-            &["keyest/*/traj/**".into()],
+            &traj,
         ));
     }
     let mut subjects = Vec::new();
     let mut policies = Vec::new();
     for who in all {
         let stem = who.stem();
-        subjects.push(json!({ "id": stem, "cert_common_names": [who.common_name()] }));
-        let mut granted: Vec<String> = match who {
-            Identity::Role(_) => vec!["anything".into()],
-            Identity::Worker(id) => {
-                let own = format!("own-{stem}");
-                rules.push(rule(
-                    &own,
-                    "allow",
-                    &["ingress"],
-                    &["put", "delete", "liveliness_token"],
-                    &[
-                        keyest_proto::keys::traj("*", id),
-                        keyest_proto::keys::status("*", "worker", id),
-                    ],
-                ));
-                vec!["send-anything".into(), "read".into(), own]
-            }
-            Identity::Agent(id) => {
-                let own = format!("own-{stem}");
-                rules.push(rule(
-                    &own,
-                    "allow",
-                    &["ingress"],
-                    &[
-                        "put",
-                        "delete",
-                        "declare_queryable",
-                        "reply",
-                        "liveliness_token",
-                    ],
-                    &[
-                        keyest_proto::keys::robot(id, "telemetry"),
-                        keyest_proto::keys::robot(id, "joint_targets"),
-                        keyest_proto::keys::robot(id, "status"),
-                        keyest_proto::keys::status("*", "robot", id),
-                    ],
-                ));
-                vec!["send-anything".into(), "read".into(), own]
+        subjects.push(serde_json::json!({ "id": stem, "cert_common_names": [who.common_name()] }));
+        let mut granted = match own_keys_rule(who) {
+            None => vec!["anything".to_string()],
+            Some(own) => {
+                let id = own["id"].as_str().unwrap_or_default().to_string();
+                rules.push(own);
+                vec!["send-anything".into(), "read".into(), id]
             }
         };
         if !who.publishes_weights() {
@@ -299,9 +313,11 @@ fn access_control(me: &Identity, all: &[Identity]) -> String {
         if chunk_gate && !who.puts_chunks() {
             granted.push("workers-only".into());
         }
-        policies.push(json!({ "id": format!("for-{stem}"), "rules": granted, "subjects": [stem] }));
+        policies.push(serde_json::json!({
+            "id": format!("for-{stem}"), "rules": granted, "subjects": [stem],
+        }));
     }
-    let acl = json!({
+    let acl = serde_json::json!({
         "enabled": true,
         "default_permission": "deny",
         "rules": rules,

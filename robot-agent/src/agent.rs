@@ -583,6 +583,46 @@ struct WeightsIntake {
     _sub: zenoh::pubsub::Subscriber<()>,
 }
 
+/// The validator thread: decodes, verifies and checks each weights message off the control
+/// loop, builds the actor of the accepted ones for the loop to swap in, counts refusals by
+/// reason, and drops the actors the loop retired (their memory is freed here, not in a tick).
+fn spawn_validator(
+    mut gate: WeightsGate,
+    rx: mpsc::Receiver<zenoh::bytes::ZBytes>,
+    retired: mpsc::Receiver<SingleStepActor>,
+    ready: Arc<Mutex<Option<Ready>>>,
+    shared: Arc<Shared>,
+    done: Arc<AtomicBool>,
+) -> std::thread::JoinHandle<()> {
+    std::thread::spawn(move || {
+        while !done.load(Ordering::Relaxed) {
+            while retired.try_recv().is_ok() {}
+            let Ok(bytes) = rx.recv_timeout(Duration::from_millis(20)) else {
+                continue;
+            };
+            let accepted = gate.accept(&bytes.to_bytes()).and_then(|a| {
+                a.map(|(msg, w)| self::ready(&w, msg.published_unix_ns))
+                    .transpose()
+                    .map_err(Refusal::File)
+            });
+            match accepted {
+                Ok(Some(r)) => *ready.lock().unwrap_or_else(|p| p.into_inner()) = Some(r),
+                Ok(None) => {}
+                Err(e) => {
+                    shared.refused.fetch_add(1, Ordering::Relaxed);
+                    *shared
+                        .refused_by
+                        .lock()
+                        .unwrap_or_else(|p| p.into_inner())
+                        .entry(e.reason().to_string())
+                        .or_default() += 1;
+                    tracing::warn!("robot agent: weights refused: {e}");
+                }
+            }
+        }
+    })
+}
+
 impl WeightsIntake {
     fn start(
         cfg: &AgentConfig,
@@ -609,37 +649,15 @@ impl WeightsIntake {
         }
         let done = Arc::new(AtomicBool::new(false));
         let (retire, retired) = mpsc::channel::<SingleStepActor>();
-        let validator = {
-            let (ready, shared, done) = (ready.clone(), shared.clone(), done.clone());
-            let mut gate = WeightsGate::new(trusted, cfg.variant).expect_control(control.clone());
-            std::thread::spawn(move || {
-                while !done.load(Ordering::Relaxed) {
-                    while retired.try_recv().is_ok() {}
-                    let Ok(bytes) = rx.recv_timeout(Duration::from_millis(20)) else {
-                        continue;
-                    };
-                    let accepted = gate.accept(&bytes.to_bytes()).and_then(|a| {
-                        a.map(|(msg, w)| self::ready(&w, msg.published_unix_ns))
-                            .transpose()
-                            .map_err(Refusal::File)
-                    });
-                    match accepted {
-                        Ok(Some(r)) => *ready.lock().unwrap_or_else(|p| p.into_inner()) = Some(r),
-                        Ok(None) => {}
-                        Err(e) => {
-                            shared.refused.fetch_add(1, Ordering::Relaxed);
-                            *shared
-                                .refused_by
-                                .lock()
-                                .unwrap_or_else(|p| p.into_inner())
-                                .entry(e.reason().to_string())
-                                .or_default() += 1;
-                            tracing::warn!("robot agent: weights refused: {e}");
-                        }
-                    }
-                }
-            })
-        };
+        let gate = WeightsGate::new(trusted, cfg.variant).expect_control(control.clone());
+        let validator = spawn_validator(
+            gate,
+            rx,
+            retired,
+            ready.clone(),
+            shared.clone(),
+            done.clone(),
+        );
         if let Some(p) = &cfg.weights_file {
             let w = PolicyWeights::load(p, &candle_core::Device::Cpu, None)?;
             keyest_policy::accept::check_control(&w, Some(&control)).map_err(|e| {
