@@ -49,8 +49,31 @@ if "keyest.frame_layout" not in meta or "keyest.control" not in meta:
     sys.exit(f"{a.onnx}: no keyest.frame_layout / keyest.control metadata (export it with this keyest)")
 layout = json.loads(meta["keyest.frame_layout"])
 control = json.loads(meta["keyest.control"])
-with open(a.sim_config, "rb") as f:
-    sim = tomllib.load(f)
+def load_config(path):
+    """A TOML config with its `extends` chain merged (the later file's tables win)."""
+    import os
+    with open(path, "rb") as f:
+        doc = tomllib.load(f)
+    base = doc.pop("extends", None)
+    if base is None:
+        return doc
+    merged = load_config(os.path.join(os.path.dirname(path), base))
+    for k, v in doc.items():
+        merged[k] = {**merged.get(k, {}), **v} if isinstance(v, dict) else v
+    return merged
+
+
+sim = load_config(a.sim_config)
+
+
+def need(section, key):
+    try:
+        return sim[section][key]
+    except KeyError:
+        sys.exit(f"{a.sim_config}: no [{section}] {key} (give a config written out in full, as "
+                 "models/<name>/sim.toml are, or `keyest sim --print-default-config`'s)")
+
+
 if sim.get("terrain", {}).get("kind", "flat") != "flat":
     print("note: the policy trained on terrain; sim2sim runs flat ground", file=sys.stderr)
 
@@ -65,24 +88,27 @@ POLICY_DT = PD_DT * SUBSTEPS
 DEFAULT = np.array(control["default_angle_rad"])
 SCALE = np.array(control["action_scale"])
 CLIP = control["action_clip"]
-ep = sim["episode"]
-FALL_H, FALL_TILT = ep["fall_height_m"], ep["fall_tilt_rad"]
-FORBIDDEN = set(ep["forbidden_contact_links"])
-GAIT_HZ = sim["gait"]["frequency_hz"][0]
-SWING = sim["gait"]["swing_ratio"][0]
+FALL_H, FALL_TILT = need("episode", "fall_height_m"), need("episode", "fall_tilt_rad")
+FORBIDDEN = set(need("episode", "forbidden_contact_links"))
+INIT_HEIGHT_M = need("episode", "init_base_height_m")
+GAIT_HZ = need("gait", "frequency_hz")[0]
+SWING = need("gait", "swing_ratio")[0]
+GRAVITY = need("physics", "gravity_m_s2")
+ARMATURE = need("physics", "armature_kg_m2")
+JOINT_DAMPING = need("physics", "joint_damping_nms")
 
 
 def build():
     spec = mujoco.MjSpec.from_file(a.urdf)
     spec.option.timestep = PD_DT
-    spec.option.gravity = [0.0, 0.0, -sim["physics"]["gravity_m_s2"]]
+    spec.option.gravity = [0.0, 0.0, -GRAVITY]
     spec.body("SACRUM").add_freejoint()
     for g in spec.geoms:
         g.contype, g.conaffinity = 1, 0
     for k, name in enumerate(JOINTS):
         j = spec.joint(name)
-        j.armature = sim["physics"]["armature_kg_m2"]
-        j.damping = [sim["physics"]["joint_damping_nms"]] * 3
+        j.armature = ARMATURE
+        j.damping = [JOINT_DAMPING] * 3
         kp, kd = control["kp_nm_rad"][k], control["kd_nms_rad"][k]
         act = spec.add_actuator()
         act.name, act.target = name, name
@@ -155,7 +181,7 @@ def fallen(data):
 
 def trial(cmd, yaw):
     data = mujoco.MjData(model)
-    data.qpos[2] = ep["init_base_height_m"]
+    data.qpos[2] = INIT_HEIGHT_M
     data.qpos[3:7] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
     data.qpos[qadr] = DEFAULT
     data.ctrl[:] = DEFAULT

@@ -75,7 +75,6 @@ impl Collector {
         let n = self.env.len();
         let t_len = self.steps;
         let log_std: Vec<f32> = policy.weights.model.log_std.as_tensor().to_vec1()?;
-        let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
         let history_before = self.histories.before();
         let mut frames = self.env.frames();
         let mut privileged = self.privileged_now.clone();
@@ -88,20 +87,12 @@ impl Collector {
         let mut terminated = Vec::with_capacity(t_len * n);
         let mut truncated = Vec::with_capacity(t_len * n);
         let mut episodes = Vec::new();
-        let mut z = [0.0f32; NUM_JOINTS];
         let mut inference_s = 0.0;
         for _ in 0..t_len {
             let t_infer = Instant::now();
             let means = policy.act_mean_batch(self.histories.as_slice())?;
             inference_s += t_infer.elapsed().as_secs_f64();
-            let mut step_actions = vec![0.0f32; n * NUM_JOINTS];
-            for e in 0..n {
-                for k in 0..NUM_JOINTS {
-                    z[k] = self.rng.sample(StandardNormal);
-                    step_actions[e * NUM_JOINTS + k] = means[e * NUM_JOINTS + k] + std[k] * z[k];
-                }
-                log_probs.push(gaussian_log_prob(&z, &log_std));
-            }
+            let step_actions = sample_actions(&mut self.rng, &means, &log_std, &mut log_probs);
             let s = self.env.step(&step_actions)?;
             let restart: Vec<bool> = (0..n).map(|e| s.terminated[e] || s.truncated[e]).collect();
             self.histories.push(&s.frames, &restart);
@@ -114,17 +105,11 @@ impl Collector {
             truncated.extend_from_slice(&s.truncated);
             // A staggered first episode ended early by design: the learner's statistics and
             // curricula judge whole episodes (its steps are in the chunk all the same).
-            for (env, info) in s.episodes.into_iter().filter(|(_, e)| !e.staggered) {
-                episodes.push(EpisodeSummary {
-                    env: env as u32,
-                    return_sum: info.return_sum,
-                    length_steps: info.length_steps as u32,
-                    timed_out: info.reason.is_truncation(),
-                    rms_lin_vel_error_m_s: info.rms_lin_vel_error_m_s,
-                    terrain_level: info.terrain_level as u32,
-                    term_sums: info.term_sums.to_vec(),
-                });
-            }
+            episodes.extend(
+                (s.episodes.into_iter())
+                    .filter(|(_, e)| !e.staggered)
+                    .map(|(env, info)| summary(env, &info)),
+            );
             self.privileged_now = s.privileged;
         }
         self.last_chunk_s = started.elapsed().as_secs_f64();
@@ -151,5 +136,39 @@ impl Collector {
         };
         self.sequence += 1;
         Ok(chunk)
+    }
+}
+
+/// Actions drawn around `means` (`n × 12`) with the policy's std, one standard normal per
+/// env and joint in that order; each env's log-probability appended to `log_probs`.
+fn sample_actions(
+    rng: &mut impl Rng,
+    means: &[f32],
+    log_std: &[f32],
+    log_probs: &mut Vec<f32>,
+) -> Vec<f32> {
+    let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
+    let mut z = [0.0f32; NUM_JOINTS];
+    let mut actions = vec![0.0f32; means.len()];
+    for (e, mean) in means.chunks_exact(NUM_JOINTS).enumerate() {
+        for k in 0..NUM_JOINTS {
+            z[k] = rng.sample(StandardNormal);
+            actions[e * NUM_JOINTS + k] = mean[k] + std[k] * z[k];
+        }
+        log_probs.push(gaussian_log_prob(&z, log_std));
+    }
+    actions
+}
+
+/// The wire summary of one finished episode of env `env`.
+fn summary(env: usize, info: &keyest_sim::EpisodeInfo) -> EpisodeSummary {
+    EpisodeSummary {
+        env: env as u32,
+        return_sum: info.return_sum,
+        length_steps: info.length_steps as u32,
+        timed_out: info.reason.is_truncation(),
+        rms_lin_vel_error_m_s: info.rms_lin_vel_error_m_s,
+        terrain_level: info.terrain_level as u32,
+        term_sums: info.term_sums.to_vec(),
     }
 }

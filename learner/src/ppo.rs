@@ -117,6 +117,32 @@ pub fn vae_kl(mean: &Tensor, log_var: &Tensor) -> Result<Tensor> {
     (inner.sum(D::Minus1)? * -0.5)?.mean_all()
 }
 
+/// Each explicit estimate's mean squared error against its privileged truth (both in the
+/// privileged layout's scaled units), with its loss coefficient, in the variant's order.
+fn estimation_losses(
+    model: &ActorCritic,
+    cfg: &PpoConfig,
+    est: &Tensor,
+    privileged_raw: &Tensor,
+) -> Result<Vec<(Estimate, Tensor, f64)>> {
+    let mut out = Vec::new();
+    let mut offset = 0;
+    for &e in model.variant.estimates() {
+        let f = e.field();
+        let pred = est.narrow(1, offset, f.len)?;
+        let truth = privileged_raw.narrow(1, f.offset, f.len)?;
+        let mse = (pred - truth)?.sqr()?.mean_all()?;
+        let coef = match e {
+            Estimate::BaseLinVel => cfg.base_lin_vel_coef,
+            Estimate::FootHeightmap => cfg.foot_heightmap_coef,
+            Estimate::BaseHeight => cfg.base_height_coef,
+        };
+        out.push((e, mse, coef));
+        offset += f.len;
+    }
+    Ok(out)
+}
+
 /// All losses of one mini-batch for `model`.
 pub fn losses(model: &ActorCritic, cfg: &PpoConfig, mb: &MiniBatch) -> Result<Losses> {
     let eps = cfg.clip_param;
@@ -151,20 +177,9 @@ pub fn losses(model: &ActorCritic, cfg: &PpoConfig, mb: &MiniBatch) -> Result<Lo
 
     let mut estimation = Vec::new();
     if let Some(est) = &enc.estimates {
-        let mut offset = 0;
-        for &e in model.variant.estimates() {
-            let f = e.field();
-            let pred = est.narrow(1, offset, f.len)?;
-            let truth = mb.privileged_raw.narrow(1, f.offset, f.len)?;
-            let mse = (pred - truth)?.sqr()?.mean_all()?;
-            let coef = match e {
-                Estimate::BaseLinVel => cfg.base_lin_vel_coef,
-                Estimate::FootHeightmap => cfg.foot_heightmap_coef,
-                Estimate::BaseHeight => cfg.base_height_coef,
-            };
+        for (e, mse, coef) in estimation_losses(model, cfg, est, &mb.privileged_raw)? {
             total = (total + (&mse * coef)?)?;
             estimation.push((e, mse));
-            offset += f.len;
         }
     }
     let (mut reconstruction, mut kl) = (None, None);

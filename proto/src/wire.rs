@@ -183,35 +183,7 @@ impl TrajectoryChunk {
         let num_episodes = in_range("episodes", r.u32("episodes")? as usize, 0, n * t)?;
         let mut episodes = Vec::with_capacity(num_episodes);
         for _ in 0..num_episodes {
-            let env = in_range("episode.env", r.u32("episode.env")?, 0, n as u32 - 1)?;
-            let return_sum = r.f32("episode.return")?;
-            let length_steps = r.u32("episode.length_steps")?;
-            let timed_out = match r.u8("episode.timed_out")? {
-                0 => false,
-                1 => true,
-                other => {
-                    return Err(DecodeError::Implausible {
-                        field: "episode.timed_out",
-                        value: other.to_string(),
-                        allowed: "0 or 1".into(),
-                    })
-                }
-            };
-            let rms = r.f32("episode.rms_lin_vel_error_m_s")?;
-            let terrain_level = r.u32("episode.terrain_level")?;
-            // The term count is the array's own; bound it before reading.
-            let mut peek = r.peek_u32("episode.term_sums")? as usize;
-            peek = in_range("episode.term_sums", peek, 0, MAX_REWARD_TERMS)?;
-            let term_sums = r.f32s("episode.term_sums", peek)?;
-            episodes.push(EpisodeSummary {
-                env,
-                return_sum,
-                length_steps,
-                timed_out,
-                rms_lin_vel_error_m_s: rms,
-                terrain_level,
-                term_sums,
-            });
+            episodes.push(EpisodeSummary::decode(&mut r, n)?);
         }
         r.finish()?;
         Ok(Self {
@@ -232,6 +204,41 @@ impl TrajectoryChunk {
             terminated,
             truncated,
             episodes,
+        })
+    }
+}
+
+impl EpisodeSummary {
+    /// One episode summary of a chunk of `n` envs.
+    fn decode(r: &mut Reader<'_>, n: usize) -> Result<Self, DecodeError> {
+        let env = in_range("episode.env", r.u32("episode.env")?, 0, n as u32 - 1)?;
+        let return_sum = r.f32("episode.return")?;
+        let length_steps = r.u32("episode.length_steps")?;
+        let timed_out = match r.u8("episode.timed_out")? {
+            0 => false,
+            1 => true,
+            other => {
+                return Err(DecodeError::Implausible {
+                    field: "episode.timed_out",
+                    value: other.to_string(),
+                    allowed: "0 or 1".into(),
+                })
+            }
+        };
+        let rms = r.f32("episode.rms_lin_vel_error_m_s")?;
+        let terrain_level = r.u32("episode.terrain_level")?;
+        // The term count is the array's own; bound it before reading.
+        let mut peek = r.peek_u32("episode.term_sums")? as usize;
+        peek = in_range("episode.term_sums", peek, 0, MAX_REWARD_TERMS)?;
+        let term_sums = r.f32s("episode.term_sums", peek)?;
+        Ok(Self {
+            env,
+            return_sum,
+            length_steps,
+            timed_out,
+            rms_lin_vel_error_m_s: rms,
+            terrain_level,
+            term_sums,
         })
     }
 }
