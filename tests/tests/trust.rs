@@ -143,6 +143,19 @@ fn tls_session(
     .expect("open session")
 }
 
+/// A learner listening only on the TLS `endpoint`, with the learner's certificate.
+fn tls_learner(run: &str, port: u16, endpoint: &str, dir: &std::path::Path) -> Proc {
+    let mut largs = learner_args(run, port, 1000, false);
+    largs.retain(|a| !a.starts_with("tcp/"));
+    let at = largs
+        .iter()
+        .position(|a| a == "--listen")
+        .expect("--listen");
+    largs.insert(at + 1, endpoint.to_string());
+    largs.extend(["--zenoh-config", "certs/learner.json5"].map(String::from));
+    Proc::spawn("learner", "learner", &largs, dir)
+}
+
 /// Worker w0 connecting to `endpoint` with the worker's certificate, and `extra` flags.
 fn tls_worker(run: &str, port: u16, endpoint: &str, dir: &std::path::Path, extra: &[&str]) -> Proc {
     tls_worker_with(run, port, endpoint, dir, "certs/worker.json5", extra)
@@ -190,15 +203,7 @@ fn mutual_tls_admits_only_peers_certified_by_the_cluster_ca() {
     certs(&dir, "other", "observer");
     let port = free_port();
     let endpoint = format!("tls/127.0.0.1:{port}");
-    let mut largs = learner_args(run, port, 1000, false);
-    largs.retain(|a| !a.starts_with("tcp/"));
-    let at = largs
-        .iter()
-        .position(|a| a == "--listen")
-        .expect("--listen");
-    largs.insert(at + 1, endpoint.clone());
-    largs.extend(["--zenoh-config", "certs/learner.json5"].map(String::from));
-    let learner = Proc::spawn("learner", "learner", &largs, &dir);
+    let learner = tls_learner(run, port, &endpoint, &dir);
     let worker = tls_worker(run, port, &endpoint, &dir, &[]);
 
     let observer = tls_session(&endpoint, Some(dir.join("certs/observer.json5")));
@@ -262,15 +267,7 @@ fn a_worker_or_agent_with_its_own_certificate_puts_only_its_own_keys() {
     );
     let port = free_port();
     let endpoint = format!("tls/127.0.0.1:{port}");
-    let mut largs = learner_args(run, port, 1000, false);
-    largs.retain(|a| !a.starts_with("tcp/"));
-    let at = largs
-        .iter()
-        .position(|a| a == "--listen")
-        .expect("--listen");
-    largs.insert(at + 1, endpoint.clone());
-    largs.extend(["--zenoh-config", "certs/learner.json5"].map(String::from));
-    let learner = Proc::spawn("learner", "learner", &largs, &dir);
+    let learner = tls_learner(run, port, &endpoint, &dir);
     let worker = tls_worker_with(run, port, &endpoint, &dir, "certs/worker-w0.json5", &[]);
     let observer = tls_session(&endpoint, Some(dir.join("certs/observer.json5")));
     wait_for(
