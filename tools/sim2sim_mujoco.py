@@ -220,24 +220,26 @@ def trial(cmd, yaw):
     }
 
 
-def summary(trials):
+def summary(trials, sq_sum_and_steps):
     """Fall fraction, and the RMS error pooled over every upright step (as `keyest eval`)."""
-    sq = [x for t in trials for x in t["_sq"]]
+    sq, steps = map(sum, zip(*map(sq_sum_and_steps, trials))) if trials else (0.0, 0)
     return {
         "trials": len(trials),
         "fall_fraction": sum(t["fell"] for t in trials) / max(1, len(trials)),
-        "rms_planar_m_s": float(np.sqrt(np.mean(sq))) if sq else 0.0,
+        "rms_planar_m_s": math.sqrt(sq / steps) if steps else 0.0,
     }
+
+
+def mujoco_summary(trials):
+    return summary(trials, lambda t: (sum(t["_sq"]), len(t["_sq"])))
 
 
 def keyest_summary(trials):
-    steps = [round(t["upright_s"] / POLICY_DT) for t in trials]
-    sq = sum(t["rms_planar_m_s"] ** 2 * n for t, n in zip(trials, steps))
-    return {
-        "trials": len(trials),
-        "fall_fraction": sum(t["fell"] for t in trials) / max(1, len(trials)),
-        "rms_planar_m_s": math.sqrt(sq / max(1, sum(steps))),
-    }
+    """keyest's trials carry each one's RMS and upright time; weight by upright steps."""
+    def sq(t):
+        n = round(t["upright_s"] / POLICY_DT)
+        return t["rms_planar_m_s"] ** 2 * n, n
+    return summary(trials, sq)
 
 
 rng = np.random.default_rng(a.seed)
@@ -268,9 +270,9 @@ result = {
     "physics_dt_s": PD_DT,
     "substeps": SUBSTEPS,
     "seconds": a.seconds,
-    "all": summary(trials),
-    "forward": summary([t for t in trials if t["command_m_s"][0] >= 0]),
-    "backward": summary([t for t in trials if t["command_m_s"][0] < 0]),
+    "all": mujoco_summary(trials),
+    "forward": mujoco_summary([t for t in trials if t["command_m_s"][0] >= 0]),
+    "backward": mujoco_summary([t for t in trials if t["command_m_s"][0] < 0]),
     "trials": [{k: v for k, v in t.items() if not k.startswith("_")} for t in trials],
 }
 if keyest_trials:

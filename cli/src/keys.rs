@@ -237,11 +237,16 @@ fn shared_rules() -> Vec<Value> {
     ]
 }
 
+/// The id of a per-id certificate's own-keys rule.
+fn own_keys_rule_id(who: &Identity) -> String {
+    format!("own-{}", who.stem())
+}
+
 /// What a per-id certificate may send: a worker its own chunks, status and token; an agent
 /// its robot's telemetry, joint targets, status queryable and token. `None` for a role.
 fn own_keys_rule(who: &Identity) -> Option<Value> {
     use keyest_proto::keys;
-    let id = format!("own-{}", who.stem());
+    let id = own_keys_rule_id(who);
     match who {
         Identity::Role(_) => None,
         Identity::Worker(w) => Some(rule(
@@ -302,9 +307,8 @@ fn access_control(me: &Identity, all: &[Identity]) -> String {
         let mut granted = match own_keys_rule(who) {
             None => vec!["anything".to_string()],
             Some(own) => {
-                let id = own["id"].as_str().unwrap_or_default().to_string();
                 rules.push(own);
-                vec!["send-anything".into(), "read".into(), id]
+                vec!["send-anything".into(), "read".into(), own_keys_rule_id(who)]
             }
         };
         if !who.publishes_weights() {
