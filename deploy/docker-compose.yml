@@ -8,6 +8,10 @@
 #   curl http://127.0.0.1:8000/keyest/cluster/metrics/latest
 #   target/release/keyest metrics --run cluster --connect tls/127.0.0.1:7447 \
 #     --zenoh-config deploy/secrets/operator-host.json5
+# Every service gives up on a TCP connection after 5 unanswered retransmissions (about 13 s)
+# instead of Linux's 15 (about 15 min): Zenoh closes a link whose lease (10 s) expired by
+# flushing it first, and a flush to a peer that vanished with data in flight waits for TCP to
+# give up, and the reconnection starts only when that close returns (docs/deploy.md, "Restarts").
 services:
   router:
     image: keyest:local
@@ -16,6 +20,7 @@ services:
     ports: ["127.0.0.1:7447:7447", "127.0.0.1:8000:8000"]
     volumes: ["./secrets:/secrets:ro", "./zenoh:/zenoh:ro"]
     restart: on-failure
+    sysctls: [net.ipv4.tcp_retries2=5]
     healthcheck:
       test: ["CMD", "keyest", "status", "--role", "router", "--connect", "tls/127.0.0.1:7447",
              "--zenoh-config", "/zenoh/operator.json5"]
@@ -32,6 +37,7 @@ services:
     volumes: ["./runs:/data/runs", "./secrets:/secrets:ro", "./zenoh:/zenoh:ro"]
     depends_on: [router]
     restart: on-failure
+    sysctls: [net.ipv4.tcp_retries2=5]
     healthcheck:
       test: ["CMD", "keyest", "status", "--run", "cluster", "--role", "learner",
              "--connect", "tls/router:7447", "--zenoh-config", "/zenoh/learner.json5"]
@@ -48,6 +54,7 @@ services:
     volumes: ["./secrets:/secrets:ro", "./zenoh:/zenoh:ro"]
     depends_on: [router]
     restart: on-failure
+    sysctls: [net.ipv4.tcp_retries2=5]
     healthcheck:
       # Healthy while the learner counts this worker alive.
       test: ["CMD", "keyest", "status", "--run", "cluster", "--role", "worker",
@@ -68,6 +75,7 @@ services:
     cap_add: [SYS_NICE]
     depends_on: [router]
     restart: on-failure
+    sysctls: [net.ipv4.tcp_retries2=5]
     healthcheck:
       test: ["CMD", "keyest", "status", "--role", "robot", "--id", "sim0",
              "--connect", "tls/router:7447", "--zenoh-config", "/zenoh/agent.json5"]
