@@ -2,7 +2,9 @@
 length, time-out fraction, velocity tracking error, velocity-estimate error and the
 curricula's scales (randomization solid, commands dashed; 1 in runs without them).
 
-Usage: python tools/plot_runs.py out.png LABEL=runs/<name>/metrics.jsonl ...  (needs matplotlib)
+Usage: python tools/plot_runs.py [--smooth N] out.png LABEL=runs/<name>/metrics.jsonl ...
+(needs matplotlib). `--smooth N` plots each curve's mean over its last N rows (the scales stay
+as they are): a run's rows swing from iteration to iteration, and a thinned file aliases them.
 """
 import json
 import sys
@@ -12,7 +14,20 @@ import matplotlib
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 
-out, specs = sys.argv[1], sys.argv[2:]
+args = sys.argv[1:]
+smooth = 1
+if args[:1] == ["--smooth"]:
+    smooth, args = int(args[1]), args[2:]
+    if smooth < 1:
+        sys.exit("--smooth takes a number of rows, 1 or more")
+out, specs = args[0], args[1:]
+
+
+def rolling(values):
+    """Mean over the last `smooth` values (fewer at the start)."""
+    return [sum(values[max(0, i + 1 - smooth) : i + 1]) / (i + 1 - max(0, i + 1 - smooth)) for i in range(len(values))]
+
+
 fig, ax = plt.subplots(2, 3, figsize=(15, 7))
 for spec in specs:
     label, path = spec.split("=", 1)
@@ -21,11 +36,11 @@ for spec in specs:
     rows = [r for r in rows if r["mean_episode_length_s"] > 0]
     it = [r["iteration"] for r in rows]
     est = [dict(r["estimate_rms"]).get("base_lin_vel", float("nan")) for r in rows]
-    ax[0, 0].plot(it, [r["mean_return"] for r in rows], label=label)
-    ax[0, 1].plot(it, [r["mean_episode_length_s"] for r in rows], label=label)
-    ax[0, 2].plot(it, [r["timeout_fraction"] for r in rows], label=label)
-    ax[1, 0].plot(it, [r["rms_lin_vel_error_m_s"] for r in rows], label=label)
-    ax[1, 1].plot(it, est, label=label)
+    ax[0, 0].plot(it, rolling([r["mean_return"] for r in rows]), label=label)
+    ax[0, 1].plot(it, rolling([r["mean_episode_length_s"] for r in rows]), label=label)
+    ax[0, 2].plot(it, rolling([r["timeout_fraction"] for r in rows]), label=label)
+    ax[1, 0].plot(it, rolling([r["rms_lin_vel_error_m_s"] for r in rows]), label=label)
+    ax[1, 1].plot(it, rolling(est), label=label)
     line = ax[1, 2].plot(it, [r.get("randomization_scale", 1.0) for r in rows], label=label + " DR")
     ax[1, 2].plot(
         it,
