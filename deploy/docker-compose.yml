@@ -9,9 +9,9 @@
 #   target/release/keyest metrics --run cluster --connect tls/127.0.0.1:7447 \
 #     --zenoh-config deploy/secrets/operator-host.json5
 # Every service gives up on a TCP connection after 5 unanswered retransmissions (about 13 s)
-# instead of Linux's 15 (about 15 min): Zenoh closes a link whose lease (10 s) expired by
-# flushing it first, and a flush to a peer that vanished with data in flight waits for TCP to
-# give up, and the reconnection starts only when that close returns (docs/deploy.md, "Restarts").
+# instead of Linux's 15 (about 15 min): Zenoh closes a link it can no longer write to by
+# flushing it first, a flush to a peer that vanished with data in flight waits for TCP to give
+# up, and the reconnection starts only when that close returns (docs/deploy.md, "Restarts").
 services:
   router:
     image: keyest:local

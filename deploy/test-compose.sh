@@ -114,7 +114,7 @@ docker network connect "$net" "$cut"
 back=$SECONDS
 # Its TCP gives up on the dead connection in about 13 s (the services' tcp_retries2), Zenoh
 # then tries every 1-4 s (10 s per try while the network is away), and the next chunk takes a
-# few seconds: 10-27 s measured, so 90 s is a failure and not a slow machine.
+# few seconds: 4-27 s measured, so 90 s is a failure and not a slow machine.
 wait_for 90 "worker $cut_id alive again" alive "$cut_id"
 wait_for 90 "worker $cut_id's chunks accepted again" accepted_above "$cut_id" "$a"
 dropped=$(curl -sf "$http/cluster/metrics/dropped" | json "v['by_worker'].get('$cut_id', {})")
