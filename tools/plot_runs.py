@@ -25,7 +25,8 @@ out, specs = args[0], args[1:]
 
 def rolling(values):
     """Mean over the last `smooth` values (fewer at the start)."""
-    return [sum(values[max(0, i + 1 - smooth) : i + 1]) / (i + 1 - max(0, i + 1 - smooth)) for i in range(len(values))]
+    windows = (values[max(0, i + 1 - smooth) : i + 1] for i in range(len(values)))
+    return [sum(w) / len(w) for w in windows]
 
 
 fig, ax = plt.subplots(2, 3, figsize=(15, 7))
