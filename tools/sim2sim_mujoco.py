@@ -222,7 +222,9 @@ def trial(cmd, yaw):
 
 def summary(trials, sq_sum_and_steps):
     """Fall fraction, and the RMS error pooled over every upright step (as `keyest eval`)."""
-    sq, steps = map(sum, zip(*map(sq_sum_and_steps, trials))) if trials else (0.0, 0)
+    pooled = [sq_sum_and_steps(t) for t in trials]
+    sq = sum(p[0] for p in pooled)
+    steps = sum(p[1] for p in pooled)
     return {
         "trials": len(trials),
         "fall_fraction": sum(t["fell"] for t in trials) / max(1, len(trials)),
