@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # PPO update throughput: keyest (by hand and by candle's autograd) beside JAX on CPU, same
-# networks and losses. Installs JAX from PyPI into bench-venv/ (ignored by git). Prints JSON
+# networks and losses. Installs JAX 0.10.2 from PyPI into bench-venv/ (bench/venv.sh). Prints JSON
 # lines and a table.
 #
 #   bench/ppo_bench.sh [--rounds N] [--baseline PATH]
@@ -21,8 +21,8 @@ while [ $# -gt 0 ]; do
     *) echo "unknown argument $1" >&2; exit 2 ;;
   esac
 done
-if [ ! -x bench-venv/bin/python ]; then python3 -m venv bench-venv; fi
-bench-venv/bin/python -c "import jax" 2>/dev/null || bench-venv/bin/pip install --quiet "jax[cpu]"
+. bench/venv.sh
+bench_need jax "jax[cpu]==0.10.2"
 cargo build --release -p keyest-learner --example ppo_bench >&2
 out=$(mktemp)
 for _ in $(seq "$rounds"); do

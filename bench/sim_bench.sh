@@ -1,15 +1,14 @@
 #!/usr/bin/env bash
 # Simulator benchmark: keyest's rapier env beside MuJoCo on the same URDF, dt and substeps.
-# Installs MuJoCo from PyPI into bench-venv/ (ignored by git), prints JSON lines from both
+# Installs MuJoCo 4.1.0 from PyPI into bench-venv/ (bench/venv.sh), prints JSON lines from both
 # engines, then a Markdown table of policy steps per second per core and their ratio.
 # Usage: bench/sim_bench.sh [seconds of simulated time per scenario, default 10]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 SECONDS_SIM="${1:-10}"
-if [ ! -x bench-venv/bin/python ]; then
-  python3 -m venv bench-venv
-  bench-venv/bin/pip install --quiet mujoco numpy
-fi
+. bench/venv.sh
+bench_need mujoco mujoco==4.1.0
+bench_need numpy numpy
 cargo build --release -p keyest-sim --example sim_bench >&2
 out=$(mktemp)
 ./target/release/examples/sim_bench "$SECONDS_SIM" | tee "$out"

@@ -35,7 +35,7 @@ def once(proto, signed, port, tag):
     run = f"{proto}{'s' if signed else 'u'}{tag}"
     zc = lambda role: ["--zenoh-config", f"certs/{role}.json5"] if proto == "tls" else []
     sign = ["--signing-key", "keys/learner.key"] if signed else []
-    trust = ["--trusted-key", "keys/learner.pub"] if signed else []
+    trust = ["--trusted-key", "keys/learner.pub"] if signed else ["--allow-unsigned-weights"]
     ep = f"{proto}/127.0.0.1:{port}"
     learner = subprocess.Popen(
         [keyest, "learner", "--run", run, "--listen", ep, "--iterations", str(a.iterations),

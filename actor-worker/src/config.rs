@@ -30,9 +30,13 @@ pub struct WorkerConfig {
     pub sim_config: Option<PathBuf>,
     /// Overrides the simulator config's ground (`flat`, `curriculum`, ...).
     pub terrain: Option<TerrainKind>,
-    /// Public keys (`*.pub` of `keyest keygen`) whose weights this worker accepts; empty:
-    /// weights are not authenticated.
+    /// Public keys (`*.pub` of `keyest keygen`) whose weights this worker accepts. A worker
+    /// trains on what it runs, so without one it refuses to start unless
+    /// `allow_unsigned_weights` is set.
     pub trusted_keys: Vec<PathBuf>,
+    /// Run weights nobody signed (no `trusted_keys`): any peer that can put on the weights key
+    /// then decides what this worker runs and what the learner trains on. Off by default.
+    pub allow_unsigned_weights: bool,
     /// Threads of the worker's own pool (env steps and rollout inference; 0: one per core).
     /// Roles sharing a machine each get their own pool, so none queues behind another's work.
     pub threads: usize,
@@ -57,6 +61,7 @@ impl Default for WorkerConfig {
             sim_config: None,
             terrain: None,
             trusted_keys: Vec::new(),
+            allow_unsigned_weights: false,
             threads: 0,
         }
     }

@@ -73,6 +73,9 @@ pub fn run(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> 
 /// held, wait for the next version once this one's chunks are out, collect and publish.
 fn work(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> {
     cfg.validate().map_err(anyhow::Error::msg)?;
+    // Refused before anything is built: a worker that would run anyone's weights.
+    let trusted =
+        TrustedKeys::for_receiver("worker", &cfg.trusted_keys, cfg.allow_unsigned_weights)?;
     let sim = cfg.sim_config()?;
     let control = sim.control_constants();
     let shared = EnvShared::wukong4(sim)?;
@@ -80,7 +83,7 @@ fn work(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> {
     env.stagger_episode_clocks();
     let mut collector = Collector::new(env, &cfg);
     let counters = Arc::new(WorkerCounters::default());
-    let links = Links::declare(&cfg, control, &counters)?;
+    let links = Links::declare(&cfg, trusted, control, &counters)?;
     let mut held = Held::default();
     let mut learner_seen = false;
     let mut last_query = None::<Instant>;
@@ -236,6 +239,7 @@ fn status(
         "weights_refused_by_reason": refused_by,
         "collection_samples_per_s": collector.last_samples_per_s,
         "inference_share": counters.inference_share(),
+        "weights_authenticated": !cfg.trusted_keys.is_empty(),
     })
 }
 
@@ -263,6 +267,7 @@ struct Links {
 impl Links {
     fn declare(
         cfg: &WorkerConfig,
+        trusted: TrustedKeys,
         control: keyest_proto::control::ControlConstants,
         counters: &Arc<WorkerCounters>,
     ) -> Result<Self> {
@@ -273,10 +278,9 @@ impl Links {
             .declare_token(&status_key)
             .wait()
             .map_err(zenoh_error)?;
-        let trusted = TrustedKeys::load(&cfg.trusted_keys)?;
         if !trusted.enforced() {
             tracing::warn!(
-                "worker {}: no trusted_keys: weights are not authenticated (any peer can supply them)",
+                "worker {}: allow_unsigned_weights: weights are not authenticated (any peer can supply them)",
                 cfg.worker_id
             );
         }

@@ -177,20 +177,29 @@ impl NetArgs {
 #[derive(Args, Debug, Clone, Default)]
 pub struct TrustArgs {
     /// Public key (`*.pub` of `keyest keygen`) whose signed weights are accepted; repeat for
-    /// several (comma-separated in the variable). With none, weights are not authenticated
-    /// [config: trusted_keys].
+    /// several (comma-separated in the variable). Without one the role refuses to start
+    /// unless --allow-unsigned-weights is given [config: trusted_keys].
     #[arg(
         long = "trusted-key",
         env = "KEYEST_TRUSTED_KEYS",
         value_delimiter = ','
     )]
     pub trusted_keys: Vec<PathBuf>,
+    /// Run weights nobody signed when no --trusted-key is given: any peer that can put on the
+    /// weights key then decides what runs. Logged at start and reported in the status
+    /// ("weights_authenticated": false) [config: allow_unsigned_weights].
+    #[arg(long, env = "KEYEST_ALLOW_UNSIGNED_WEIGHTS")]
+    pub allow_unsigned_weights: bool,
 }
 
 impl TrustArgs {
-    pub fn apply(&self, keys: &mut Vec<PathBuf>) {
+    /// Overrides the config's trusted keys and opt-out with what was given.
+    pub fn apply(&self, keys: &mut Vec<PathBuf>, allow_unsigned: &mut bool) {
         if !self.trusted_keys.is_empty() {
             *keys = self.trusted_keys.clone();
+        }
+        if self.allow_unsigned_weights {
+            *allow_unsigned = true;
         }
     }
 }

@@ -186,7 +186,8 @@ pub fn worker(a: Worker) -> Result<()> {
     if let Some(v) = a.threads {
         cfg.threads = v;
     }
-    a.trust.apply(&mut cfg.trusted_keys);
+    a.trust
+        .apply(&mut cfg.trusted_keys, &mut cfg.allow_unsigned_weights);
     if a.print_config {
         return args::print_config(&cfg);
     }
@@ -268,7 +269,8 @@ pub fn agent(a: Agent) -> Result<()> {
     if a.weights.is_some() {
         cfg.weights_file = a.weights;
     }
-    a.trust.apply(&mut cfg.trusted_keys);
+    a.trust
+        .apply(&mut cfg.trusted_keys, &mut cfg.allow_unsigned_weights);
     if a.print_config {
         return args::print_config(&cfg);
     }

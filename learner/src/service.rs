@@ -320,7 +320,10 @@ fn load_signer(path: Option<&std::path::Path>) -> Result<Option<WeightsSigner>> 
             Ok(Some(k))
         }
         None => {
-            tracing::warn!("learner: no signing_key: weights go out unsigned");
+            tracing::warn!(
+                "learner: no signing_key: weights go out unsigned, and workers and robot agents \
+                 refuse them unless started with --allow-unsigned-weights"
+            );
             Ok(None)
         }
     }

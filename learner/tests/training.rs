@@ -279,7 +279,7 @@ fn the_randomization_curriculum_widens_on_long_episodes_and_resumes_exactly() {
         .env
         .envs()
         .iter()
-        .all(|e| e.params().robot == keyest_sim::robot::RobotParams::default()));
+        .all(|e| e.params().robot == keyest_sim::physics::RobotParams::default()));
     for _ in 0..3 {
         a.iterate(Some(&dir)).unwrap();
     }
@@ -294,7 +294,7 @@ fn the_randomization_curriculum_widens_on_long_episodes_and_resumes_exactly() {
         .env
         .envs()
         .iter()
-        .any(|e| e.params().robot != keyest_sim::robot::RobotParams::default()));
+        .any(|e| e.params().robot != keyest_sim::physics::RobotParams::default()));
     // Resumed from the checkpoint after iteration 2: the same scale, the same iteration 3.
     let (env, dt) = five_step_env();
     let mut b =

@@ -31,6 +31,13 @@ pub enum SignError {
     UntrustedSigner(String),
     #[error("the signature does not match the message (forged or altered)")]
     BadSignature,
+    #[error(
+        "the {role} has no trusted key, and it runs only weights signed by a key it trusts: give \
+         --trusted-key LEARNER.pub (config: trusted_keys; `keyest keygen --out keys/learner` makes \
+         the pair, the learner takes --signing-key keys/learner.key), or --allow-unsigned-weights \
+         (config: allow_unsigned_weights) to run weights any peer can put"
+    )]
+    NoTrustedKey { role: &'static str },
 }
 
 /// A weights signature: the signer's public key and the signature.
@@ -167,6 +174,21 @@ impl TrustedKeys {
         Ok(Self { keys })
     }
 
+    /// What a receiver (`role`: "robot agent", "worker") trusts: the keys in `paths`, and
+    /// none only when the operator said so with `allow_unsigned`. A receiver that trusts no
+    /// key runs whatever any peer puts on the weights key, so that is never a default.
+    pub fn for_receiver(
+        role: &'static str,
+        paths: &[impl AsRef<Path>],
+        allow_unsigned: bool,
+    ) -> Result<Self, SignError> {
+        let keys = Self::load(paths)?;
+        if !keys.enforced() && !allow_unsigned {
+            return Err(SignError::NoTrustedKey { role });
+        }
+        Ok(keys)
+    }
+
     /// The keys of these public halves (in-process roles of `keyest up`).
     pub fn from_public(keys: &[[u8; 32]]) -> Result<Self, SignError> {
         let keys = keys
@@ -238,6 +260,14 @@ mod tests {
             trusted.check(&o),
             Err(SignError::UntrustedSigner(_))
         ));
+        // Nobody trusted: refused, unless the operator opted out.
+        let none: [&str; 0] = [];
+        let e = TrustedKeys::for_receiver("worker", &none, false).unwrap_err();
+        assert!(e.to_string().contains("--trusted-key"), "{e}");
+        assert!(e.to_string().contains("keyest keygen"), "{e}");
+        assert!(!TrustedKeys::for_receiver("worker", &none, true)
+            .unwrap()
+            .enforced());
         // Nobody trusted: not enforced.
         TrustedKeys::default().check(&message()).unwrap();
     }

@@ -67,6 +67,8 @@ fn main() -> Result<()> {
             zenoh_config: None,
             mode: keyest_net::Mode::Peer,
         },
+        // The bench's publisher signs nothing: swap cost is measured without signatures.
+        allow_unsigned_weights: true,
         ..Default::default()
     };
     // Where a swap's time goes, measured here once: decode (with sha256), then the file's

@@ -56,9 +56,13 @@ pub struct AgentConfig {
     pub record: Option<PathBuf>,
     /// Start without weights from a file (else the learner's broadcast).
     pub weights_file: Option<PathBuf>,
-    /// Public keys (`*.pub` of `keyest keygen`) whose weights this agent runs; empty: weights
-    /// are not authenticated. A `weights_file` given locally is the operator's and needs none.
+    /// Public keys (`*.pub` of `keyest keygen`) whose weights this agent runs; without one
+    /// the agent refuses to start unless `allow_unsigned_weights` is set. A `weights_file`
+    /// given locally is the operator's and needs no signature.
     pub trusted_keys: Vec<PathBuf>,
+    /// Run weights nobody signed (no `trusted_keys`): any peer that can put on the weights key
+    /// then drives this robot. Off by default; logged at start and reported in the status.
+    pub allow_unsigned_weights: bool,
     /// Ask for real-time scheduling (SCHED_FIFO) for the loop thread; without the privilege
     /// the loop runs at normal priority and says so.
     pub realtime: bool,
@@ -86,6 +90,7 @@ impl Default for AgentConfig {
             record: None,
             weights_file: None,
             trusted_keys: Vec::new(),
+            allow_unsigned_weights: false,
             realtime: true,
         }
     }
@@ -96,6 +101,9 @@ impl Default for AgentConfig {
 pub struct AgentReport {
     pub robot_id: String,
     pub interface: String,
+    /// Whether weights from the network must be signed by a trusted key (false only with
+    /// `allow_unsigned_weights`).
+    pub weights_authenticated: bool,
     pub mode: String,
     pub mode_reason: String,
     pub policy_version: Option<u64>,
@@ -160,11 +168,12 @@ struct Shared {
 }
 
 impl Shared {
-    fn new(robot_id: &str, interface: &str) -> Self {
+    fn new(robot_id: &str, interface: &str, weights_authenticated: bool) -> Self {
         Self {
             report: Mutex::new(AgentReport {
                 robot_id: robot_id.to_string(),
                 interface: interface.into(),
+                weights_authenticated,
                 mode: "damping".into(),
                 mode_reason: "no weights yet".into(),
                 ..Default::default()
@@ -260,6 +269,8 @@ pub fn run(cfg: AgentConfig, stop: &AtomicBool) -> Result<AgentReport> {
     if !(cfg.rate_hz.is_finite() && cfg.rate_hz > 0.0 && cfg.rate_hz <= 1000.0) {
         anyhow::bail!("rate_hz = {} must be in (0, 1000]", cfg.rate_hz);
     }
+    // Refused before the robot is touched: an agent that would run anyone's weights.
+    TrustedKeys::for_receiver("robot agent", &cfg.trusted_keys, cfg.allow_unsigned_weights)?;
     let mut sim = SimConfig::from_file_or_default(cfg.sim_config.as_deref())?;
     if let Some(kind) = cfg.terrain {
         sim.terrain.kind = kind;
@@ -289,7 +300,11 @@ pub fn run_with(
     // What this robot drives a policy with: the config's constants at the agent's own rate.
     let mut control = sim.control_constants();
     control.policy_hz = cfg.rate_hz as f32;
-    let shared = Arc::new(Shared::new(&cfg.robot_id, robot.name()));
+    let shared = Arc::new(Shared::new(
+        &cfg.robot_id,
+        robot.name(),
+        !cfg.trusted_keys.is_empty(),
+    ));
     let intake = WeightsIntake::start(&cfg, &session, control, &shared)?;
     let links = Links::declare(&cfg, &session, &shared)?;
     let mut recorder = Recorder::new(&cfg)?;
@@ -640,10 +655,14 @@ impl WeightsIntake {
             })
             .wait()
             .map_err(zenoh_error)?;
-        let trusted = TrustedKeys::load(&cfg.trusted_keys)?;
+        let trusted = TrustedKeys::for_receiver(
+            "robot agent",
+            &cfg.trusted_keys,
+            cfg.allow_unsigned_weights,
+        )?;
         if !trusted.enforced() {
             tracing::warn!(
-                "robot agent {}: no trusted_keys: weights are not authenticated (any peer can supply them)",
+                "robot agent {}: allow_unsigned_weights: weights are not authenticated (any peer can supply them)",
                 cfg.robot_id
             );
         }

@@ -74,7 +74,7 @@ struct SimBody {
 impl SimBody {
     fn state(&mut self) -> RobotState {
         let (g, w) = self.env.imu();
-        let js = self.env.robot().joint_state(self.env.world());
+        let js = self.env.joint_state();
         self.sequence += 1;
         RobotState {
             sequence: self.sequence,
@@ -91,7 +91,7 @@ impl SimBody {
     fn step(&mut self, t: Option<&JointTargets>) -> Result<(), String> {
         let target = match t {
             Some(t) if !t.damping => t.joint_pos_target_rad,
-            _ => self.env.robot().joint_state(self.env.world()).pos_rad,
+            _ => self.env.joint_state().pos_rad,
         };
         self.env.step_physics(&target);
         let act: [f32; NUM_JOINTS] =

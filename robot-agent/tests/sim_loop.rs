@@ -8,10 +8,24 @@ use std::sync::atomic::AtomicBool;
 fn cfg(seconds: f64) -> AgentConfig {
     AgentConfig {
         seconds,
-        // No learner: a session with no endpoints.
+        // No learner: a session with no endpoints, and so no signer to trust.
         net: keyest_net::NetConfig::default(),
+        allow_unsigned_weights: true,
         ..Default::default()
     }
+}
+
+#[test]
+fn without_a_trusted_key_the_agent_refuses_to_start() {
+    let c = AgentConfig {
+        allow_unsigned_weights: false,
+        ..cfg(0.1)
+    };
+    let e = run(c, &AtomicBool::new(false)).unwrap_err().to_string();
+    assert!(
+        e.contains("--trusted-key") && e.contains("keyest keygen"),
+        "{e}"
+    );
 }
 
 #[test]
@@ -27,6 +41,7 @@ fn without_weights_the_loop_damps_at_its_rate() {
     assert!(r.mode_reason.contains("no weights"), "{}", r.mode_reason);
     assert!(r.final_damping);
     assert_eq!(r.policy_version, None);
+    assert!(!r.weights_authenticated, "opted out of signatures");
 }
 
 #[test]

@@ -25,10 +25,32 @@ pub struct SimConfig {
     pub rewards: RewardConfig,
 }
 
-/// Integration of the rapier world.
+/// Which physics engine steps the robot (`sim/src/physics/`).
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    /// keyest's own articulated-body engine (`physics/native/`).
+    Native,
+    /// rapier3d's multibody: the reference the native engine is checked against.
+    #[default]
+    Rapier,
+}
+
+impl Backend {
+    pub fn name(self) -> &'static str {
+        match self {
+            Backend::Native => "native",
+            Backend::Rapier => "rapier",
+        }
+    }
+}
+
+/// Integration of the robot's physics.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
 pub struct PhysicsConfig {
+    /// The engine: "native" or "rapier" (docs/sim.md).
+    pub backend: Backend,
     /// Physics (and PD) step, s. Paper: PD at 1 kHz.
     pub dt_s: f32,
     /// Physics steps per policy step. Paper: policy at 100 Hz = 10 × 1 ms.
@@ -56,6 +78,15 @@ pub struct PhysicsConfig {
     pub joint_limit_margin_rad: f32,
     /// Gravity magnitude, m/s².
     pub gravity_m_s2: f32,
+    /// Native engine: contact softness, natural frequency, Hz (rapier's contact default: 30;
+    /// the soft evaluation ground sets its own).
+    pub contact_natural_frequency_hz: f32,
+    /// Native engine: contact softness, damping ratio (rapier's contact default: 10).
+    pub contact_damping_ratio: f32,
+    /// Native engine: penetration left uncorrected, m (rapier's allowed linear error: 0.005).
+    pub contact_allowed_penetration_m: f32,
+    /// Native engine: projected Gauss–Seidel sweeps over the contact and limit rows per step.
+    pub contact_iterations: usize,
 }
 
 /// Joint-level PD control; arrays are per joint type in docs/robot.md order
@@ -272,6 +303,11 @@ impl Default for PhysicsConfig {
             proximity_culling_m: 0.1,
             joint_limit_margin_rad: 0.1,
             gravity_m_s2: 9.81,
+            backend: Backend::Rapier,
+            contact_natural_frequency_hz: 30.0,
+            contact_damping_ratio: 10.0,
+            contact_allowed_penetration_m: 0.0,
+            contact_iterations: 8,
         }
     }
 }
@@ -531,6 +567,21 @@ impl SimConfig {
         ck.positive(p.gravity_m_s2, "physics.gravity_m_s2");
         ck.non_negative(p.proximity_culling_m, "physics.proximity_culling_m");
         ck.non_negative(p.joint_limit_margin_rad, "physics.joint_limit_margin_rad");
+        ck.positive(
+            p.contact_natural_frequency_hz,
+            "physics.contact_natural_frequency_hz",
+        );
+        ck.positive(p.contact_damping_ratio, "physics.contact_damping_ratio");
+        ck.non_negative(
+            p.contact_allowed_penetration_m,
+            "physics.contact_allowed_penetration_m",
+        );
+        ck.that(
+            (1..=64).contains(&p.contact_iterations),
+            "physics.contact_iterations",
+            p.contact_iterations,
+            "must be in 1..=64",
+        );
         let c = &self.control;
         for i in 0..6 {
             ck.non_negative(c.kp_nm_rad[i], &format!("control.kp_nm_rad[{i}]"));

@@ -1,24 +1,23 @@
-//! One Wukong-IV locomotion environment: a rapier world with one robot on shared terrain.
+//! One Wukong-IV locomotion environment: one robot in a physics engine on shared terrain.
 //!
 //! A policy step (100 Hz) sets joint targets; `physics.substeps` PD + physics steps (1 kHz)
 //! follow. After the step the env builds the actor frame (noisy, delayed proprioception plus
 //! the command: `keyest_proto::frame`) and the privileged state (`keyest_proto::privileged`),
 //! evaluates the reward terms and termination, and resets itself when the episode ended.
 //!
-//! A reset rebuilds the robot's world from scratch: domain randomization changes masses,
-//! friction and gains, and a fresh world cannot carry contacts or warm-start impulses across
-//! episodes. The terrain shape is shared (`Arc`) by every env.
+//! A reset draws new randomization and puts the robot back at the start (the native engine by
+//! writing its state, rapier by building a new world). The terrain shape is shared (`Arc`) by
+//! every env.
 
 use crate::config::{SimConfig, TerrainKind};
 use crate::model::RobotModel;
+use crate::physics::{JointState, Physics, RobotError, RobotParams};
+use crate::physics::{Pose, Rotation, Vector};
 use crate::rewards::{self, RewardInputs, RewardTerms, NUM_TERMS};
-use crate::robot::{Robot, RobotError, RobotParams};
 use crate::terrain::{self, Terrain};
 use keyest_proto::{frame, obs, privileged, NUM_JOINTS};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
-use rapier3d::math::{Pose, Rotation, Vector};
-use rapier3d::prelude::*;
 use std::collections::VecDeque;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -178,8 +177,7 @@ const SOLE_HALF_THICKNESS_M: f32 = 0.005;
 /// One environment.
 pub struct Env {
     shared: Arc<EnvShared>,
-    world: PhysicsWorld,
-    robot: Robot,
+    physics: Physics,
     rng: Pcg64,
     params: EpisodeParams,
     pub command: Command,
@@ -240,18 +238,16 @@ impl Env {
             0
         };
         let tile_type = rng.gen_range(0..shared.terrain.types());
-        let mut world = PhysicsWorld::new();
-        let robot = Robot::spawn(
-            &mut world,
+        let physics = Physics::spawn(
             &shared.model,
             &shared.cfg,
             &RobotParams::default(),
             Pose::IDENTITY,
+            &shared.terrain,
         )?;
         let mut env = Self {
             shared,
-            world,
-            robot,
+            physics,
             rng,
             params: EpisodeParams {
                 robot: RobotParams::default(),
@@ -295,11 +291,17 @@ impl Env {
     pub fn terrain(&self) -> &Terrain {
         &self.shared.terrain
     }
-    pub fn robot(&self) -> &Robot {
-        &self.robot
+    /// The robot in its physics engine.
+    pub fn physics(&self) -> &Physics {
+        &self.physics
     }
-    pub fn world(&self) -> &PhysicsWorld {
-        &self.world
+    /// The robot in its physics engine, to drive or inspect it below the env (tests).
+    pub fn physics_mut(&mut self) -> &mut Physics {
+        &mut self.physics
+    }
+    /// Joint positions and velocities now, action order.
+    pub fn joint_state(&self) -> JointState {
+        self.physics.joint_state()
     }
     pub fn params(&self) -> &EpisodeParams {
         &self.params
@@ -464,10 +466,13 @@ impl Env {
         }
         let z = shared.terrain.height_at(xy[0], xy[1]) + cfg.episode.init_base_height_m;
         let pose = Pose::from_parts(Vector::new(xy[0], xy[1], z), Rotation::from_rotation_z(yaw));
-        let mut world = PhysicsWorld::new();
-        shared.terrain.insert_into(&mut world);
-        self.robot = Robot::spawn(&mut world, &shared.model, cfg, &self.params.robot, pose)?;
-        self.world = world;
+        self.physics.reset(
+            &shared.model,
+            cfg,
+            &self.params.robot,
+            pose,
+            &shared.terrain,
+        )?;
         self.spawn_xy = xy;
         self.step_in_episode = 0;
         self.clock_offset_steps = 0;
@@ -526,42 +531,27 @@ impl Env {
     /// benchmarks) call it with their own targets and then [`Env::finish_step_with`].
     pub fn step_physics(&mut self, target_rad: &[f32; NUM_JOINTS]) {
         let cfg = &self.shared.cfg;
-        if cfg.physics.proximity_culling_m > 0.0 && !cfg.physics.self_collisions {
-            let terrain = &self.shared.terrain;
-            self.robot.cull_colliders(
-                &mut self.world,
-                cfg.physics.proximity_culling_m,
-                |x0, x1, y0, y1| terrain.max_height_in(x0, x1, y0, y1),
-            );
-        }
-        // The state read here serves the limit update and the first PD substep.
-        let mut first_state = Some(self.robot.joint_state(&self.world));
-        if let (Some(state), true) = (&first_state, cfg.physics.joint_limit_margin_rad > 0.0) {
-            self.robot.update_joint_limits(
-                &mut self.world,
-                state,
-                cfg.physics.joint_limit_margin_rad,
-                cfg.policy_dt_s(),
-            );
+        // The state read here serves the policy step's preparation and the first PD substep.
+        let mut first_state = Some(self.physics.joint_state());
+        if let Some(state) = &first_state {
+            self.physics.prepare_policy_step(cfg, state);
         }
         let n = cfg.physics.substeps;
-        let dt = cfg.physics.dt_s;
         let mut force = [[0.0f32; 3]; 2];
         let mut power = 0.0;
         for _ in 0..n {
             let state = first_state
                 .take()
-                .unwrap_or_else(|| self.robot.joint_state(&self.world));
-            let tau = self.robot.pd_torques(&state, target_rad);
-            self.robot.apply_torques(&mut self.world, &tau);
+                .unwrap_or_else(|| self.physics.joint_state());
+            let tau = self.physics.pd_torques(&state, target_rad);
             power += tau
                 .iter()
                 .zip(&state.vel_rad_s)
                 .map(|(t, v)| (t * v).abs())
                 .sum::<f32>();
-            self.world.step();
+            self.physics.step(&tau);
             for (k, f) in force.iter_mut().enumerate() {
-                let fk = self.foot_force(k, dt);
+                let fk = self.physics.foot_force(k);
                 for a in 0..3 {
                     f[a] += fk[a];
                 }
@@ -584,38 +574,9 @@ impl Env {
         self.finish_step(action)
     }
 
-    /// Contact force on foot `k` from the last physics step, world frame, N.
-    fn foot_force(&self, k: usize, dt: f32) -> [f32; 3] {
-        let foot = self.robot.feet[k];
-        let mut f = Vector::ZERO;
-        for pair in self.world.narrow_phase.contact_pairs_with(foot) {
-            // The solver pushes collider1 along −normal and collider2 along +normal.
-            let sign = if pair.collider1 == foot { -1.0 } else { 1.0 };
-            for m in pair.solver_manifolds() {
-                let imp: f32 = m
-                    .data
-                    .solver_contacts
-                    .iter()
-                    .filter_map(|c| m.points.get(c.contact_indices()[0] as usize))
-                    .map(|p| p.data.impulse)
-                    .sum();
-                f += m.data.normal * (sign * imp / dt);
-            }
-        }
-        [f.x, f.y, f.z]
-    }
-
-    fn touches_anything(&self, collider: ColliderHandle) -> bool {
-        self.world
-            .narrow_phase
-            .contact_pairs_with(collider)
-            .any(|p| p.has_any_active_contact())
-    }
-
     /// Base pose and velocities: (pose, linear velocity world, angular velocity world).
     pub fn base_state(&self) -> (Pose, Vector, Vector) {
-        let b = &self.world.bodies[self.robot.base()];
-        (*b.position(), b.linvel(), b.angvel())
+        self.physics.base_state()
     }
 
     /// What an IMU measures, noise-free: gravity direction and angular velocity, base frame.
@@ -629,17 +590,12 @@ impl Env {
 
     /// World poses of every body, model order, with their names.
     pub fn link_poses(&self) -> Vec<(&str, Pose)> {
-        self.robot
-            .bodies
-            .iter()
-            .zip(&self.robot.body_names)
-            .map(|(h, n)| (n.as_str(), *self.world.bodies[*h].position()))
-            .collect()
+        self.physics.link_poses()
     }
 
     /// Horizontal position of the base, m.
     pub fn base_xy(&self) -> [f32; 2] {
-        let t = self.world.bodies[self.robot.base()].translation();
+        let t = self.base_state().0.translation;
         [t.x, t.y]
     }
 
@@ -652,7 +608,7 @@ impl Env {
         self.step_in_episode += 1;
         self.gait_phase = (self.gait_phase + self.command.gait_frequency_hz * dt).rem_euclid(1.0);
         let (pose, linvel, angvel) = self.base_state();
-        let joint = self.robot.joint_state(&self.world);
+        let joint = self.physics.joint_state();
         let inputs = self.reward_inputs(&pose, linvel, angvel, &joint.vel_rad_s);
         let reward = self.account_reward(&inputs, act, &joint.vel_rad_s, dt);
         let finite = pose.translation.is_finite() && linvel.is_finite() && angvel.is_finite();
@@ -692,12 +648,7 @@ impl Env {
             .shared
             .terrain
             .height_at(pose.translation.x, pose.translation.y);
-        let foot_speed_m_s = [0usize, 1].map(|k| {
-            let c = &self.world.colliders[self.robot.feet[k]];
-            c.parent()
-                .map(|h| self.world.bodies[h].linvel().length())
-                .unwrap_or(0.0)
-        });
+        let foot_speed_m_s = [0usize, 1].map(|k| self.physics.foot_speed(k));
         RewardInputs {
             cmd_lin_vel: [self.command.lin_vel_x_m_s, self.command.lin_vel_y_m_s, 0.0],
             cmd_ang_vel: [0.0, 0.0, self.command.yaw_rate_rad_s],
@@ -715,7 +666,7 @@ impl Env {
             joint_vel_rad_s: *joint_vel_rad_s,
             prev_joint_vel_rad_s: self.prev_joint_vel,
             abs_power_w: self.mean_power_w,
-            weight_n: self.robot.mass_kg * cfg.physics.gravity_m_s2,
+            weight_n: self.physics.mass_kg() * cfg.physics.gravity_m_s2,
         }
     }
 
@@ -758,11 +709,7 @@ impl Env {
         let cfg = &self.shared.cfg;
         if !finite {
             Some(EndReason::NonFinite)
-        } else if self
-            .robot
-            .forbidden_colliders()
-            .any(|c| self.touches_anything(c))
-        {
+        } else if self.physics.forbidden_contact() {
             Some(EndReason::ForbiddenContact)
         } else if base_height_m < cfg.episode.fall_height_m
             || up_z.clamp(-1.0, 1.0).acos() > cfg.episode.fall_tilt_rad
@@ -868,7 +815,7 @@ impl Env {
         let gravity_b = inv * Vector::new(0.0, 0.0, -1.0);
         let w_b = inv * angvel;
         let v_b = inv * linvel;
-        let joint = self.robot.joint_state(&self.world);
+        let joint = self.physics.joint_state();
         let default = self.default_angles();
 
         // Proprioception in physical units plus noise, then scaled by the shared builder.
@@ -911,7 +858,7 @@ impl Env {
         let fg = privileged::FOOT_GRID as i32;
         let mut idx = p[privileged::FOOT_HEIGHTMAP].offset;
         for k in 0..2 {
-            let c = self.world.colliders[self.robot.feet[k]].position();
+            let c = self.physics.sole_pose(k);
             let sole = c.translation - Vector::Z * SOLE_HALF_THICKNESS_M;
             let foot_yaw = Rotation::from_rotation_z(yaw_of(c.rotation));
             for i in 0..fg {

@@ -1,7 +1,8 @@
-//! keyest-sim: the Wukong-IV locomotion environment on rapier3d.
+//! keyest-sim: the Wukong-IV locomotion environment.
 //!
-//! Owns the robot model ([`model`], from `assets/wukong4.urdf`), its rapier multibody and PD
-//! control ([`robot`]), the terrain grid and curriculum ([`terrain`]), rewards ([`rewards`]),
+//! Owns the robot model ([`model`], from `assets/wukong4.urdf`), the physics seam with its
+//! two engines and PD control ([`physics`]: keyest's native articulated-body engine and
+//! rapier3d's multibody, the reference), the terrain grid and curriculum ([`terrain`]), rewards ([`rewards`]),
 //! one environment with randomization, observation and termination ([`env`]), the vectorized
 //! env ([`vec_env`]), the configuration ([`config`]), MCAP recording ([`record`]) and a
 //! standing controller that stands in for a policy ([`stand_in`]).
@@ -12,9 +13,9 @@
 pub mod config;
 pub mod env;
 pub mod model;
+pub mod physics;
 pub mod record;
 pub mod rewards;
-pub mod robot;
 pub mod stand_in;
 pub mod terrain;
 pub mod vec_env;

@@ -117,7 +117,7 @@ impl Recorder {
             })
             .collect();
         self.write("/tf", t_s, &json!({ "transforms": transforms }))?;
-        let js = env.robot().joint_state(env.world());
+        let js = env.joint_state();
         self.write(
             "/joint_states",
             t_s,

@@ -12,7 +12,7 @@
 //! exact.
 
 use crate::config::{TerrainConfig, TerrainKind};
-use crate::robot::{ROBOT_GROUP, TERRAIN_GROUP};
+use crate::physics::rapier::{ROBOT_GROUP, TERRAIN_GROUP};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use rapier3d::math::{Pose, Real, Rotation, Vector};
@@ -236,6 +236,47 @@ impl Terrain {
         } else {
             h00 + u * (h10 - h00) + v * (h11 - h10)
         }
+    }
+
+    /// Ground height at world (x, y), m, and the unit normal of the facet there: the same
+    /// triangles as [`Terrain::height_at`] (flat outside the grid along the clamped axis).
+    pub fn height_and_normal(&self, x: Real, y: Real) -> (Real, Vector) {
+        if self.heights.is_empty() {
+            return (0.0, Vector::Z);
+        }
+        let rx = (x - self.origin_m[0]) / self.resolution_m;
+        let ry = (y - self.origin_m[1]) / self.resolution_m;
+        let fx = rx.clamp(0.0, (self.nx - 1) as Real);
+        let fy = ry.clamp(0.0, (self.ny - 1) as Real);
+        let ix = (fx.floor() as usize).min(self.nx - 2);
+        let iy = (fy.floor() as usize).min(self.ny - 2);
+        let (u, v) = (fx - ix as Real, fy - iy as Real);
+        let h = |dx: usize, dy: usize| self.heights[(iy + dy) * self.nx + ix + dx];
+        let (h00, h10, h01, h11) = (h(0, 0), h(1, 0), h(0, 1), h(1, 1));
+        let (du, dv) = if u <= v {
+            (h11 - h01, h01 - h00)
+        } else {
+            (h10 - h00, h11 - h10)
+        };
+        let height = h00 + u * du + v * dv;
+        // Outside the grid the height is held along the clamped axis: no slope there.
+        let inside = |r: Real, n: usize| (0.0..=(n - 1) as Real).contains(&r);
+        let gx = if inside(rx, self.nx) {
+            du / self.resolution_m
+        } else {
+            0.0
+        };
+        let gy = if inside(ry, self.ny) {
+            dv / self.resolution_m
+        } else {
+            0.0
+        };
+        (height, Vector::new(-gx, -gy, 1.0).normalize())
+    }
+
+    /// The ground as a parry shape and its world pose (for shape queries of links).
+    pub fn ground_shape(&self) -> (&SharedShape, Pose) {
+        (&self.shape, self.collider_pose)
     }
 
     /// Highest ground over the world box [x0, x1] × [y0, y1], m: the maximum over the grid

@@ -71,7 +71,7 @@ fn standing_feet_carry_the_robot_weight() {
         env.finish_step_with(&[0.0; NUM_JOINTS]).expect("step");
     }
     let fz: f32 = env.foot_force_n.iter().map(|f| f[2]).sum();
-    let weight = env.robot().mass_kg * env.config().physics.gravity_m_s2;
+    let weight = env.physics().mass_kg() * env.config().physics.gravity_m_s2;
     assert!(
         (fz - weight).abs() < 0.03 * weight,
         "feet {fz} N vs weight {weight} N"
@@ -116,10 +116,9 @@ fn randomized_parameters_stay_in_range_and_reach_the_physics() {
         lo_pay = lo_pay.min(rp.payload_kg);
         hi_pay = hi_pay.max(rp.payload_kg);
         // The world carries them: foot friction and total mass.
-        let foot = &env.world().colliders[env.robot().feet[0]];
-        assert_eq!(foot.friction(), rp.friction);
-        assert!((env.robot().mass_kg - (nominal_mass + rp.payload_kg)).abs() < 1e-3);
-        let (kp, _) = env.robot().gains(2);
+        assert_eq!(env.physics().friction(), rp.friction);
+        assert!((env.physics().mass_kg() - (nominal_mass + rp.payload_kg)).abs() < 1e-3);
+        let (kp, _) = env.physics().gains(2);
         assert!((kp - 240.0 * rp.kp_factor).abs() < 1e-3);
     }
     assert!(
@@ -144,7 +143,7 @@ fn randomization_scale_shrinks_every_range_about_the_nominal_robot() {
         env.reset().expect("reset");
         assert_eq!(
             env.params().robot,
-            keyest_sim::robot::RobotParams::default()
+            keyest_sim::physics::RobotParams::default()
         );
         assert_eq!(env.params().latency_steps, 0);
     }
@@ -419,7 +418,7 @@ fn an_episode_recording_reads_back_with_the_mcap_crate() {
 fn spawn_is_at_the_default_pose_and_torques_respect_effort_limits() {
     let mut env = env_with(flat_nominal(), 10);
     let d = env.config().control.default_angle_rad;
-    let js = env.robot().joint_state(env.world());
+    let js = env.joint_state();
     for k in 0..NUM_JOINTS {
         assert!(
             (js.pos_rad[k] - d[k % 6]).abs() < 1e-5,
@@ -430,9 +429,9 @@ fn spawn_is_at_the_default_pose_and_torques_respect_effort_limits() {
     }
     // A target far outside the range saturates every joint at its URDF effort.
     let far = [10.0; NUM_JOINTS];
-    let tau = env.robot().pd_torques(&js, &far);
+    let tau = env.physics().pd_torques(&js, &far);
     for (k, t) in tau.iter().enumerate() {
-        assert_eq!(*t, env.robot().joint_limits(k).effort_nm, "joint {k}");
+        assert_eq!(*t, env.physics().joint_limits(k).effort_nm, "joint {k}");
     }
     // During a violent episode the applied torques never exceed the limits.
     let mut rng = rand_pcg::Pcg64::seed_from_u64(5);
@@ -442,7 +441,7 @@ fn spawn_is_at_the_default_pose_and_torques_respect_effort_limits() {
             .collect();
         env.step(&a).expect("step");
         for k in 0..NUM_JOINTS {
-            assert!(env.torque_nm[k].abs() <= env.robot().joint_limits(k).effort_nm + 1e-4);
+            assert!(env.torque_nm[k].abs() <= env.physics().joint_limits(k).effort_nm + 1e-4);
         }
     }
 }
@@ -463,7 +462,7 @@ fn fall_with_culling(margin: f32) -> (Vec<[f32; 3]>, keyest_sim::EpisodeInfo, us
         if let Some(ep) = r.episode {
             return (path, ep, fewest_active);
         }
-        fewest_active = fewest_active.min(env.robot().active_link_colliders());
+        fewest_active = fewest_active.min(env.physics().active_link_colliders());
         path.push(env.base_state().0.translation.to_array());
     }
     panic!("never ended");
@@ -515,11 +514,18 @@ fn joint_limits_hold_when_their_rows_are_built_on_demand() {
 fn worst_limit_violation(margin_rad: f32) -> f32 {
     let mut cfg = flat_nominal();
     cfg.physics.joint_limit_margin_rad = margin_rad;
+    // Limit rows on demand are rapier's (the native engine builds a row only within reach).
+    cfg.physics.backend = keyest_sim::config::Backend::Rapier;
     let mut env = env_with(cfg, 14);
     let mut fewest = usize::MAX;
     for _ in 0..20 {
         env.step(&[0.0; NUM_JOINTS]).expect("step");
-        fewest = fewest.min(env.robot().active_joint_limits(env.world()));
+        fewest = fewest.min(
+            env.physics()
+                .rapier()
+                .expect("rapier backend")
+                .active_joint_limits(),
+        );
     }
     if margin_rad > 0.0 {
         assert!(
@@ -537,9 +543,9 @@ fn worst_limit_violation(margin_rad: f32) -> f32 {
             .map(|_| if rng.gen_bool(0.5) { 10.0 } else { -10.0 })
             .collect();
         env.step(&a).expect("step");
-        let js = env.robot().joint_state(env.world());
+        let js = env.joint_state();
         for k in 0..NUM_JOINTS {
-            let l = env.robot().joint_limits(k);
+            let l = env.physics().joint_limits(k);
             worst = worst
                 .max(l.lower_rad - js.pos_rad[k])
                 .max(js.pos_rad[k] - l.upper_rad);

@@ -296,8 +296,8 @@ fn a_foot_sliding_over_flat_heightfield_ground_meets_no_edge_bumps() {
         .density(500.0)
         .friction(0.05)
         .collision_groups(InteractionGroups::new(
-            keyest_sim::robot::ROBOT_GROUP,
-            keyest_sim::robot::TERRAIN_GROUP,
+            keyest_sim::physics::rapier::ROBOT_GROUP,
+            keyest_sim::physics::rapier::TERRAIN_GROUP,
             InteractionTestMode::And,
         ))
         .build();

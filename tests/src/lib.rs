@@ -214,6 +214,8 @@ pub fn worker_args(run: &str, port: u16, id: &str, dir: &Path) -> Vec<String> {
         id,
         "--connect",
         &format!("tcp/127.0.0.1:{port}"),
+        // The test learner signs nothing; the signed path has its own tests (trust.rs).
+        "--allow-unsigned-weights",
     ]
     .iter()
     .map(|s| s.to_string())

@@ -19,6 +19,8 @@ fn robot_args(run: &str, port: u16, id: &str, extra: &[&str]) -> Vec<String> {
         id,
         "--connect",
         &format!("tcp/127.0.0.1:{port}"),
+        // The test learner signs nothing; the signed path has its own tests (trust.rs).
+        "--allow-unsigned-weights",
     ]
     .iter()
     .map(|s| s.to_string())

@@ -35,6 +35,87 @@ fn latest(s: &keyest_net::zenoh::Session, run: &str) -> Option<WeightsMessage> {
     WeightsMessage::decode(&r.result().ok()?.payload().to_bytes()).ok()
 }
 
+/// `keyest <args>` to its end, in `dir`, with KEYEST_* variables of the caller's shell unset.
+fn keyest_output(dir: &std::path::Path, args: &[&str]) -> std::process::Output {
+    std::process::Command::new(bin("keyest"))
+        .args(args)
+        .env_remove("KEYEST_TRUSTED_KEYS")
+        .env_remove("KEYEST_ALLOW_UNSIGNED_WEIGHTS")
+        .current_dir(dir)
+        .output()
+        .expect("keyest")
+}
+
+/// A worker or robot agent given no trusted key refuses to start, naming `--trusted-key` and
+/// `keyest keygen`; only the explicit opt-out runs one, and the agent then reports that its
+/// weights are not authenticated.
+#[test]
+fn receivers_without_a_trusted_key_refuse_to_start_unless_told() {
+    let dir = scratch("untrusted");
+    let ep = format!("tcp/127.0.0.1:{}", free_port());
+    let agent = [
+        "agent",
+        "--run",
+        "u",
+        "--id",
+        "r9",
+        "--connect",
+        &ep,
+        "--seconds",
+        "1",
+    ];
+    let worker = [
+        "worker",
+        "--run",
+        "u",
+        "--id",
+        "w9",
+        "--connect",
+        &ep,
+        "--num-envs",
+        "1",
+    ];
+    for args in [&agent[..], &worker[..]] {
+        let out = keyest_output(&dir, args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{} started without a key", args[0]);
+        for needle in [
+            "no trusted key",
+            "--trusted-key",
+            "keyest keygen",
+            "--allow-unsigned-weights",
+        ] {
+            assert!(err.contains(needle), "{}: {needle:?} not in {err}", args[0]);
+        }
+    }
+    // With the opt-out, by flag and by variable, the agent runs and says so.
+    let mut with_flag = agent.to_vec();
+    with_flag.push("--allow-unsigned-weights");
+    let by_var = std::process::Command::new(bin("keyest"))
+        .args(agent)
+        .env("KEYEST_ALLOW_UNSIGNED_WEIGHTS", "true")
+        .current_dir(&dir)
+        .output()
+        .expect("keyest");
+    for out in [keyest_output(&dir, &with_flag), by_var] {
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(out.status.success(), "{err}");
+        assert!(err.contains("not authenticated"), "{err}");
+        let report: serde_json::Value = serde_json::from_slice(&out.stdout).expect("report JSON");
+        assert_eq!(report["weights_authenticated"], false, "{report}");
+    }
+    // A worker with the opt-out starts and stays up, saying its weights are not authenticated.
+    let mut w = worker.to_vec();
+    w.push("--allow-unsigned-weights");
+    let w: Vec<String> = w[1..].iter().map(|s| s.to_string()).collect();
+    let mut proc = Proc::spawn("w9", "worker", &w, &dir);
+    wait_for("worker warns", LONG, &[], || {
+        proc.log_text().contains("not authenticated").then_some(())
+    });
+    assert!(proc.is_running(), "{}", proc.log_text());
+    proc.terminate(Duration::from_secs(10));
+}
+
 #[test]
 fn a_robot_runs_only_the_signed_newest_weights_of_its_learner() {
     let run = "trust";

@@ -1,4 +1,4 @@
-//! The Wukong-IV as a rapier multibody, and its joint-level PD control.
+//! The rapier3d backend: the Wukong-IV as a rapier multibody in a world with the terrain.
 //!
 //! Physics choices (measured in docs/sim.md):
 //! - **Multibody (reduced-coordinate) joints.** Impulse joints are cheaper but let this robot
@@ -11,51 +11,18 @@
 //!   damping at 1 ms chatters without it.
 //! - Only the robot–ground pair collides (collision groups); self-contacts are off by default.
 
+use super::{body_mass_properties, shape_of, JointState, RobotError, RobotParams, FOOT_LINKS};
 use crate::config::SimConfig;
-use crate::model::{Geometry, JointLimits, RobotModel};
+use crate::model::{JointLimits, RobotModel};
+use crate::terrain::Terrain;
 use keyest_proto::{JOINT_NAMES, NUM_JOINTS};
-use rapier3d::math::{Pose, Real, Rotation, Vector};
+use rapier3d::math::{Pose, Real, Vector};
 use rapier3d::prelude::*;
 
 /// Collision group of robot colliders.
 pub const ROBOT_GROUP: Group = Group::GROUP_1;
 /// Collision group of the terrain.
 pub const TERRAIN_GROUP: Group = Group::GROUP_2;
-
-/// Per-episode physical parameters of the robot (domain randomization).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct RobotParams {
-    /// Offset added to the base centre of mass, m (base frame).
-    pub base_com_offset_m: Vector,
-    /// Mass added to the base, kg (may be negative).
-    pub payload_kg: Real,
-    /// Friction coefficient of every robot collider against the ground.
-    pub friction: Real,
-    /// Torque multiplier.
-    pub motor_strength: Real,
-    pub kp_factor: Real,
-    pub kd_factor: Real,
-}
-
-impl Default for RobotParams {
-    fn default() -> Self {
-        Self {
-            base_com_offset_m: Vector::ZERO,
-            payload_kg: 0.0,
-            friction: 1.0,
-            motor_strength: 1.0,
-            kp_factor: 1.0,
-            kd_factor: 1.0,
-        }
-    }
-}
-
-/// Joint-space state of the 12 leg joints, action order.
-#[derive(Debug, Clone, Copy, Default, PartialEq)]
-pub struct JointState {
-    pub pos_rad: [Real; NUM_JOINTS],
-    pub vel_rad_s: [Real; NUM_JOINTS],
-}
 
 /// One actuated joint's bookkeeping.
 #[derive(Debug, Clone, Copy)]
@@ -69,8 +36,6 @@ struct Actuator {
     /// Axis in the child body's frame.
     axis_local: Vector,
     limits: JointLimits,
-    kp: Real,
-    kd: Real,
 }
 
 /// The robot inside one rapier world.
@@ -86,9 +51,6 @@ pub struct Robot {
     pub feet: [ColliderHandle; 2],
     /// Every non-sole collider, present in the world or parked by proximity culling.
     links: Vec<LinkCollider>,
-    /// Total mass including payload, kg.
-    pub mass_kg: Real,
-    motor_strength: Real,
 }
 
 /// A non-sole collider: in the world (`handle`) or parked outside it (`parked`) while far
@@ -105,30 +67,6 @@ struct LinkCollider {
     forbidden: bool,
 }
 
-/// Why a model cannot be used as the Wukong-IV.
-#[derive(Debug, thiserror::Error)]
-pub enum RobotError {
-    #[error("the model has no revolute joint named {0:?}")]
-    MissingJoint(&'static str),
-    #[error("the model has no collider from link {0:?} (needed for the feet)")]
-    MissingFoot(&'static str),
-}
-
-/// Sole links (the only ones that should touch the ground), right then left.
-pub const FOOT_LINKS: [&str; 2] = ["TIPTOE_R", "TIPTOE_L"];
-
-fn shape_of(g: &Geometry) -> (SharedShape, Pose) {
-    match *g {
-        Geometry::Box { half_extents: h } => (SharedShape::cuboid(h.x, h.y, h.z), Pose::IDENTITY),
-        // URDF cylinders lie along z, parry's along y: turn y onto z.
-        Geometry::Cylinder { radius, length } => (
-            SharedShape::cylinder(length * 0.5, radius),
-            Pose::from_rotation(Rotation::from_rotation_x(std::f32::consts::FRAC_PI_2)),
-        ),
-        Geometry::Sphere { radius } => (SharedShape::ball(radius), Pose::IDENTITY),
-    }
-}
-
 impl Robot {
     /// Inserts the robot into `world` with its base at `base_pose`, joints at the default
     /// pose and at rest.
@@ -143,10 +81,9 @@ impl Robot {
             bodies,
             feet,
             links,
-            mass_kg,
         } = insert_links(world, model, cfg, params, base_pose);
         insert_joints(world, model, &bodies);
-        let (multibody, actuators) = actuators_of(world, model, cfg, params, &bodies)?;
+        let (multibody, actuators) = actuators_of(world, model, &bodies)?;
         let feet = [
             feet[0].ok_or(RobotError::MissingFoot(FOOT_LINKS[0]))?,
             feet[1].ok_or(RobotError::MissingFoot(FOOT_LINKS[1]))?,
@@ -159,9 +96,17 @@ impl Robot {
             multibody,
             feet,
             links,
-            mass_kg,
-            motor_strength: params.motor_strength,
         })
+    }
+
+    /// Index of joint `k`'s (action order) DoF in the multibody's generalized velocity.
+    pub fn joint_dof(&self, k: usize) -> usize {
+        self.actuators[k].dof
+    }
+
+    /// The multibody that holds the robot.
+    pub fn multibody(&self) -> MultibodyIndex {
+        self.multibody
     }
 
     /// The floating base (SACRUM with the torso and arms merged in).
@@ -182,31 +127,6 @@ impl Robot {
             s.vel_rad_s[k] = qd[a.dof];
         }
         s
-    }
-
-    /// URDF limits of joint `k` (action order).
-    pub fn joint_limits(&self, k: usize) -> JointLimits {
-        self.actuators[k].limits
-    }
-
-    /// PD gains of joint `k` after randomization, (kp, kd).
-    pub fn gains(&self, k: usize) -> (Real, Real) {
-        (self.actuators[k].kp, self.actuators[k].kd)
-    }
-
-    /// PD torques toward `target_rad` from `state`, scaled by motor strength and clipped at
-    /// each joint's effort limit, N·m.
-    pub fn pd_torques(
-        &self,
-        state: &JointState,
-        target_rad: &[Real; NUM_JOINTS],
-    ) -> [Real; NUM_JOINTS] {
-        std::array::from_fn(|k| {
-            let a = &self.actuators[k];
-            let raw = a.kp * (target_rad[k] - state.pos_rad[k]) - a.kd * state.vel_rad_s[k];
-            let effort = a.limits.effort_nm;
-            (self.motor_strength * raw).clamp(-effort, effort)
-        })
     }
 
     /// Keeps each non-sole collider in the world only while its bounding sphere is within
@@ -332,7 +252,6 @@ struct Links {
     bodies: Vec<RigidBodyHandle>,
     feet: [Option<ColliderHandle>; 2],
     links: Vec<LinkCollider>,
-    mass_kg: Real,
 }
 
 /// Every link of `model` as a dynamic body at its pose under `base_pose`, with its colliders
@@ -357,20 +276,13 @@ fn insert_links(
     );
     let mut feet = [None; 2];
     let mut links = Vec::new();
-    let mut mass_kg = 0.0;
     for (i, b) in model.bodies.iter().enumerate() {
         let pose = match b.parent {
             Some(p) => world_poses[p] * b.origin_in_parent,
             None => base_pose,
         };
         world_poses.push(pose);
-        let mut mp = b.mass_properties;
-        if i == 0 {
-            let new_mass = (mp.mass() + params.payload_kg).max(1.0);
-            mp.set_mass(new_mass, true);
-            mp.local_com += params.base_com_offset_m;
-        }
-        mass_kg += mp.mass();
+        let mp = body_mass_properties(model, i, params);
         let rb = RigidBodyBuilder::dynamic()
             .pose(pose)
             .additional_mass_properties(mp)
@@ -409,7 +321,6 @@ fn insert_links(
         bodies,
         feet,
         links,
-        mass_kg,
     }
 }
 
@@ -435,8 +346,6 @@ fn insert_joints(world: &mut PhysicsWorld, model: &RobotModel, bodies: &[RigidBo
 fn actuators_of(
     world: &PhysicsWorld,
     model: &RobotModel,
-    cfg: &SimConfig,
-    params: &RobotParams,
     bodies: &[RigidBodyHandle],
 ) -> Result<(MultibodyIndex, [Actuator; NUM_JOINTS]), RobotError> {
     let link_of = |h: RigidBodyHandle| world.multibody_joints.rigid_body_link(h).copied();
@@ -444,9 +353,8 @@ fn actuators_of(
         return Err(RobotError::MissingJoint(JOINT_NAMES[0]));
     };
     let multibody = root_link.multibody;
-    let per_type = |k: usize| k % 6;
     let mut actuators = Vec::with_capacity(NUM_JOINTS);
-    for (k, name) in JOINT_NAMES.iter().enumerate() {
+    for name in JOINT_NAMES.iter() {
         let bi = model
             .body_of_joint(name)
             .ok_or(RobotError::MissingJoint(name))?;
@@ -454,7 +362,6 @@ fn actuators_of(
         let link = link_of(bodies[bi]).ok_or(RobotError::MissingJoint(name))?;
         let mb = &world.multibody_joints[multibody];
         let dof = mb.link(link.id).map(|l| l.assembly_id()).unwrap_or(0);
-        let j = per_type(k);
         actuators.push(Actuator {
             child: bodies[bi],
             parent: bodies[body.parent.unwrap_or(0)],
@@ -462,8 +369,6 @@ fn actuators_of(
             link: link.id,
             axis_local: body.joint_axis,
             limits: body.joint_limits.ok_or(RobotError::MissingJoint(name))?,
-            kp: cfg.control.kp_nm_rad[j] * params.kp_factor,
-            kd: cfg.control.kd_nms_rad[j] * params.kd_factor,
         });
     }
     let actuators: [Actuator; NUM_JOINTS] = actuators
@@ -501,4 +406,135 @@ fn settle_multibody(
     world.integration_parameters.dt = cfg.physics.dt_s;
     world.gravity = Vector::new(0.0, 0.0, -cfg.physics.gravity_m_s2);
     Ok(())
+}
+
+/// The rapier backend: a world with the terrain and the robot, and the last step's foot forces.
+pub struct RapierRobot {
+    pub world: PhysicsWorld,
+    pub robot: Robot,
+    /// The ground the world holds, for culling's height queries.
+    terrain: Terrain,
+    foot_force_n: [[Real; 3]; 2],
+}
+
+impl RapierRobot {
+    pub fn spawn(
+        model: &RobotModel,
+        cfg: &SimConfig,
+        params: &RobotParams,
+        base_pose: Pose,
+        terrain: &Terrain,
+    ) -> Result<Self, RobotError> {
+        let mut world = PhysicsWorld::new();
+        terrain.insert_into(&mut world);
+        let robot = Robot::spawn(&mut world, model, cfg, params, base_pose)?;
+        Ok(Self {
+            world,
+            robot,
+            terrain: terrain.clone(),
+            foot_force_n: [[0.0; 3]; 2],
+        })
+    }
+
+    pub fn joint_state(&self) -> JointState {
+        self.robot.joint_state(&self.world)
+    }
+
+    /// Proximity culling of non-sole colliders and limit rows near a limit, for the policy
+    /// step about to run.
+    pub fn prepare_policy_step(&mut self, cfg: &SimConfig, state: &JointState) {
+        let p = &cfg.physics;
+        if p.proximity_culling_m > 0.0 && !p.self_collisions {
+            let terrain = &self.terrain;
+            self.robot
+                .cull_colliders(&mut self.world, p.proximity_culling_m, |x0, x1, y0, y1| {
+                    terrain.max_height_in(x0, x1, y0, y1)
+                });
+        }
+        if p.joint_limit_margin_rad > 0.0 {
+            self.robot.update_joint_limits(
+                &mut self.world,
+                state,
+                p.joint_limit_margin_rad,
+                cfg.policy_dt_s(),
+            );
+        }
+    }
+
+    pub fn step(&mut self, tau_nm: &[Real; NUM_JOINTS]) {
+        self.robot.apply_torques(&mut self.world, tau_nm);
+        self.world.step();
+        let dt = self.world.integration_parameters.dt;
+        self.foot_force_n = [0, 1].map(|k| self.contact_force(k, dt));
+    }
+
+    /// Contact force on foot `k` from the last physics step, world frame, N: the normal
+    /// impulses of the solver's contacts over dt (`ContactPair::total_impulse` over-counts on
+    /// heightfields, docs/sim.md).
+    fn contact_force(&self, k: usize, dt: Real) -> [Real; 3] {
+        let foot = self.robot.feet[k];
+        let mut f = Vector::ZERO;
+        for pair in self.world.narrow_phase.contact_pairs_with(foot) {
+            // The solver pushes collider1 along −normal and collider2 along +normal.
+            let sign = if pair.collider1 == foot { -1.0 } else { 1.0 };
+            for m in pair.solver_manifolds() {
+                let imp: Real = m
+                    .data
+                    .solver_contacts
+                    .iter()
+                    .filter_map(|c| m.points.get(c.contact_indices()[0] as usize))
+                    .map(|p| p.data.impulse)
+                    .sum();
+                f += m.data.normal * (sign * imp / dt);
+            }
+        }
+        [f.x, f.y, f.z]
+    }
+
+    pub fn foot_force(&self, k: usize) -> [Real; 3] {
+        self.foot_force_n[k]
+    }
+
+    pub fn base_state(&self) -> (Pose, Vector, Vector) {
+        let b = &self.world.bodies[self.robot.base()];
+        (*b.position(), b.linvel(), b.angvel())
+    }
+
+    pub fn sole_pose(&self, k: usize) -> Pose {
+        *self.world.colliders[self.robot.feet[k]].position()
+    }
+
+    pub fn foot_speed(&self, k: usize) -> Real {
+        let c = &self.world.colliders[self.robot.feet[k]];
+        c.parent()
+            .map(|h| self.world.bodies[h].linvel().length())
+            .unwrap_or(0.0)
+    }
+
+    pub fn body_pose(&self, i: usize) -> Pose {
+        *self.world.bodies[self.robot.bodies[i]].position()
+    }
+
+    pub fn forbidden_contact(&self) -> bool {
+        self.robot.forbidden_colliders().any(|c| {
+            self.world
+                .narrow_phase
+                .contact_pairs_with(c)
+                .any(|p| p.has_any_active_contact())
+        })
+    }
+
+    pub fn active_link_colliders(&self) -> usize {
+        self.robot.active_link_colliders()
+    }
+
+    /// Leg joints whose limit constraint is currently built.
+    pub fn active_joint_limits(&self) -> usize {
+        self.robot.active_joint_limits(&self.world)
+    }
+
+    /// Friction coefficient of foot `k`'s collider.
+    pub fn foot_friction(&self, k: usize) -> Real {
+        self.world.colliders[self.robot.feet[k]].friction()
+    }
 }
