@@ -307,7 +307,7 @@ impl Default for PhysicsConfig {
             contact_natural_frequency_hz: 30.0,
             contact_damping_ratio: 10.0,
             contact_allowed_penetration_m: 0.0,
-            contact_iterations: 8,
+            contact_iterations: 2,
         }
     }
 }

@@ -1,11 +1,11 @@
 //! Contacts and joint limits as velocity-level constraints, solved by projected Gauss–Seidel.
 //!
-//! Each contact point gives three rows (normal, two tangents) and each joint near a limit one;
-//! a row r holds its Jacobian J_r, W_r = M⁻¹J_rᵀ (one sparse LTDLᵀ solve) and its Delassus
-//! diagonal A_rr = J_r·W_r. A sweep visits every row, computes the impulse change that would
-//! meet its target velocity, projects the accumulated impulse (normal ≥ 0, tangential inside
-//! the Coulomb disk of radius μλ_n) and updates ν += W_r Δλ: O(NV) a row, with no Delassus
-//! matrix ever assembled. Sole corners keep their impulses across substeps (warm start).
+//! Each contact point gives three rows (normal, two tangents) and each joint near a limit one.
+//! A sweep visits every row, computes the impulse change that would meet its target velocity,
+//! projects the accumulated impulse (normal ≥ 0, tangential inside the Coulomb disk of radius
+//! μλ_n) and moves the constrained velocities by it (see [`Solver`] for the constraint-space
+//! form that makes a row cost a dozen multiply-adds). Sole corners keep their impulses across
+//! substeps (warm start).
 //!
 //! Penetration is resolved softly: a penetrated normal row acts as a spring–damper of natural
 //! frequency f and damping ratio ζ integrated implicitly over the step (the soft-step form of
@@ -13,7 +13,7 @@
 //! still separated by a gap s lets the point approach by at most s in the step (speculative
 //! contact), so contacts neither bounce nor tunnel. Friction rows are rigid.
 
-use super::tree::{Kinematics, Matrix, Tree, NV};
+use super::tree::{dof_of, Kinematics, Matrix, Tree, NONE, NV};
 use glam::DVec3;
 
 /// Most contact points in one step: 8 sole corners and the other links' points.
@@ -89,10 +89,47 @@ pub struct SolverParams {
     pub limit_hz: f64,
 }
 
+/// Most constraint groups: bodies in contact and blocks of joint-limit rows.
+const MAX_GROUPS: usize = 10;
+/// Most group dimensions in all: 6 per body group, one per limit row.
+const MAX_D: usize = 6 * (MAX_GROUPS - 2) + MAX_LIMITS;
+/// Most rows: three per point, one per limit.
+const MAX_ROWS: usize = 3 * MAX_POINTS + MAX_LIMITS;
+
+/// A block of constraint space: a body's spatial velocity (6: ω then v_o), or up to six
+/// joint rates with a limit row each.
+#[derive(Debug, Clone, Copy)]
+struct Group {
+    /// Body (for a body group) or `NONE` (limit block).
+    body: usize,
+    /// Offset of the group in the stacked group velocity u = K ν.
+    offset: usize,
+    dim: usize,
+    /// Rows of K (the group's Jacobian).
+    k: [[f64; NV]; 6],
+    /// Z = L⁻ᵀKᵀ by column (M = LᵀDL): G = Zᵀ D⁻¹ Z and M⁻¹Kᵀf = L⁻¹D⁻¹(Z f).
+    z: [[f64; NV]; 6],
+}
+
+impl Default for Group {
+    fn default() -> Self {
+        Self {
+            body: NONE,
+            offset: 0,
+            dim: 0,
+            k: [[0.0; NV]; 6],
+            z: [[0.0; NV]; 6],
+        }
+    }
+}
+
+/// One constraint row: a direction `e` in its group's space.
 #[derive(Debug, Clone, Copy)]
 struct Row {
-    j: [f64; NV],
-    w: [f64; NV],
+    group: usize,
+    e: [f64; 6],
+    /// G e over all groups: how the stacked group velocity moves per unit impulse.
+    col: [f64; MAX_D],
     inv_a: f64,
     lambda: f64,
 }
@@ -100,8 +137,9 @@ struct Row {
 impl Default for Row {
     fn default() -> Self {
         Self {
-            j: [0.0; NV],
-            w: [0.0; NV],
+            group: 0,
+            e: [0.0; 6],
+            col: [0.0; MAX_D],
             inv_a: 0.0,
             lambda: 0.0,
         }
@@ -109,16 +147,33 @@ impl Default for Row {
 }
 
 /// The step's constraint rows and what the solve found.
+///
+/// The rows are solved in constraint space (the operational-space form): each body in contact
+/// is a group with its 6×NV Jacobian K_b. With M = LᵀDL, Z_b = L⁻ᵀK_bᵀ stays on the body's
+/// chain (six half-solves per body, not a solve per row), the Delassus matrix is
+/// G = K M⁻¹ Kᵀ = Zᵀ D⁻¹ Z, and a sweep moves the stacked group velocities u = K ν (12 numbers
+/// for two feet) instead of ν. At the end ν += L⁻¹D⁻¹ Σ Z_b f_b, f_b the body's accumulated
+/// wrench: one half-solve for all rows.
 #[derive(Debug, Clone)]
 pub struct Solver {
     pub points: [ContactPoint; MAX_POINTS],
     pub num_points: usize,
     pub limits: [LimitRow; MAX_LIMITS],
     pub num_limits: usize,
+    groups: Box<[Group; MAX_GROUPS]>,
+    num_groups: usize,
+    dim: usize,
+    /// G = K M⁻¹ Kᵀ, stacked over the groups.
+    g: Box<[[f64; MAX_D]; MAX_D]>,
     /// 3 rows per point (normal, t1, t2), then one per limit.
-    rows: Box<[Row; 3 * MAX_POINTS + MAX_LIMITS]>,
+    rows: Box<[Row; MAX_ROWS]>,
+    point_rows: usize,
     tangents: [[DVec3; 2]; MAX_POINTS],
     soft: [Softness; MAX_POINTS],
+    /// Stacked group velocity during the sweeps.
+    u: [f64; MAX_D],
+    /// ν before any constraint impulse.
+    nu_free: [f64; NV],
     /// Sole-corner impulses of the last step (normal, t1, t2 in that step's basis).
     pub warm: [[f64; 3]; 8],
 }
@@ -130,9 +185,16 @@ impl Default for Solver {
             num_points: 0,
             limits: [LimitRow::default(); MAX_LIMITS],
             num_limits: 0,
-            rows: Box::new([Row::default(); 3 * MAX_POINTS + MAX_LIMITS]),
+            groups: Box::new([Group::default(); MAX_GROUPS]),
+            num_groups: 0,
+            dim: 0,
+            g: Box::new([[0.0; MAX_D]; MAX_D]),
+            rows: Box::new([Row::default(); MAX_ROWS]),
+            point_rows: 0,
             tangents: [[DVec3::X, DVec3::Y]; MAX_POINTS],
             soft: [Softness::new(30.0, 1.0, 1e-3); MAX_POINTS],
+            u: [0.0; MAX_D],
+            nu_free: [0.0; NV],
             warm: [[0.0; 3]; 8],
         }
     }
@@ -142,6 +204,19 @@ impl Default for Solver {
 fn tangents_of(n: DVec3) -> [DVec3; 2] {
     let t1 = n.any_orthonormal_vector();
     [t1, n.cross(t1)]
+}
+
+/// The DoF at the top of body `b`'s chain: its joint's (the base's last DoF for the base).
+fn top_dof(b: usize) -> usize {
+    if b == 0 {
+        5
+    } else {
+        dof_of(b)
+    }
+}
+
+fn dot(a: &[f64; NV], b: &[f64; NV]) -> f64 {
+    a.iter().zip(b).map(|(x, y)| x * y).sum()
 }
 
 impl Solver {
@@ -164,30 +239,142 @@ impl Solver {
         }
     }
 
-    fn prepare(&mut self, r: usize, j: [f64; NV], tree: &Tree, m: &Matrix) {
+    /// The group of body `b`, made (Jacobian, M⁻¹Kᵀ) on first use; `None` when full.
+    fn body_group(&mut self, b: usize, tree: &Tree, k: &Kinematics, m: &Matrix) -> Option<usize> {
+        if let Some(g) = (0..self.num_groups).find(|&g| self.groups[g].body == b) {
+            return Some(g);
+        }
+        if self.num_groups + 2 > MAX_GROUPS {
+            return None;
+        }
+        let g = self.num_groups;
+        self.num_groups += 1;
+        let grp = &mut self.groups[g];
+        grp.body = b;
+        grp.offset = self.dim;
+        grp.dim = 6;
+        self.dim += 6;
+        for a in 0..6 {
+            grp.k[a] = [0.0; NV];
+            grp.k[a][a] = 1.0;
+        }
+        tree.for_each_joint_up(b, |i| {
+            let s = k.s[i];
+            let d = dof_of(i);
+            for a in 0..3 {
+                grp.k[a][d] = s.w[a];
+                grp.k[3 + a][d] = s.v[a];
+            }
+        });
+        for a in 0..6 {
+            grp.z[a] = grp.k[a];
+            tree.solve_lt_chain(m, top_dof(b), &mut grp.z[a]);
+        }
+        Some(g)
+    }
+
+    /// Groups of up to six limit rows each: K rows are ±unit joint rates.
+    fn limit_groups(&mut self, tree: &Tree, m: &Matrix) -> [(usize, usize); MAX_LIMITS] {
+        let mut at = [(0, 0); MAX_LIMITS];
+        let mut l = 0;
+        while l < self.num_limits {
+            let g = self.num_groups;
+            self.num_groups += 1;
+            let n = (self.num_limits - l).min(6);
+            let grp = &mut self.groups[g];
+            grp.body = NONE;
+            grp.offset = self.dim;
+            grp.dim = n;
+            self.dim += n;
+            for a in 0..n {
+                let lim = self.limits[l + a];
+                grp.k[a] = [0.0; NV];
+                grp.k[a][lim.dof] = lim.sign;
+                grp.z[a] = grp.k[a];
+                tree.solve_lt_chain(m, lim.dof, &mut grp.z[a]);
+                at[l + a] = (g, a);
+            }
+            l += n;
+        }
+        at
+    }
+
+    /// The Delassus matrix G = K M⁻¹ Kᵀ = Zᵀ D⁻¹ Z over every group.
+    fn delassus(&mut self, m: &Matrix) {
+        let d_inv: [f64; NV] = std::array::from_fn(|k| 1.0 / m[k][k]);
+        for h in 0..self.num_groups {
+            for g in h..self.num_groups {
+                let (gh, gg) = (&self.groups[h], &self.groups[g]);
+                for a in 0..gh.dim {
+                    let za: [f64; NV] = std::array::from_fn(|k| gh.z[a][k] * d_inv[k]);
+                    for b in 0..gg.dim {
+                        let e = dot(&za, &gg.z[b]);
+                        self.g[gh.offset + a][gg.offset + b] = e;
+                        self.g[gg.offset + b][gh.offset + a] = e;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Row `r` in group `g` along `e`: its column G e and Delassus diagonal.
+    fn prepare_row(&mut self, r: usize, g: usize, e: [f64; 6]) {
+        let gg = self.groups[g];
         let row = &mut self.rows[r];
-        row.j = j;
-        row.w = j;
-        tree.solve(m, &mut row.w);
-        let a: f64 = row.j.iter().zip(&row.w).map(|(a, b)| a * b).sum();
+        row.group = g;
+        row.e = e;
+        for (i, c) in row.col[..self.dim].iter_mut().enumerate() {
+            *c = (0..gg.dim).map(|b| self.g[i][gg.offset + b] * e[b]).sum();
+        }
+        let a: f64 = (0..gg.dim).map(|i| e[i] * row.col[gg.offset + i]).sum();
         row.inv_a = if a > 1e-12 { 1.0 / a } else { 0.0 };
         row.lambda = 0.0;
     }
 
-    fn apply(&self, r: usize, d: f64, nu: &mut [f64; NV]) {
-        let w = &self.rows[r].w;
-        for k in 0..NV {
-            nu[k] += w[k] * d;
+    fn velocity(&self, r: usize) -> f64 {
+        let row = &self.rows[r];
+        let g = &self.groups[row.group];
+        (0..g.dim).map(|a| row.e[a] * self.u[g.offset + a]).sum()
+    }
+
+    fn apply(&mut self, r: usize, d: f64) {
+        let row = &self.rows[r];
+        for (u, c) in self.u[..self.dim].iter_mut().zip(&row.col[..self.dim]) {
+            *u += c * d;
         }
     }
 
-    fn velocity(&self, r: usize, nu: &[f64; NV]) -> f64 {
-        self.rows[r].j.iter().zip(nu).map(|(a, b)| a * b).sum()
+    /// ν of the impulses so far: ν_free + M⁻¹Kᵀf = ν_free + L⁻¹D⁻¹(Σ_g Z_g f_g).
+    fn joint_velocity(&self, tree: &Tree, m: &Matrix) -> [f64; NV] {
+        let mut f = [[0.0; 6]; MAX_GROUPS];
+        for r in 0..self.point_rows + self.num_limits {
+            let row = &self.rows[r];
+            for a in 0..6 {
+                f[row.group][a] += row.e[a] * row.lambda;
+            }
+        }
+        let mut x = [0.0; NV];
+        for g in 0..self.num_groups {
+            let grp = &self.groups[g];
+            for a in 0..grp.dim {
+                if f[g][a] != 0.0 {
+                    for (xk, zk) in x.iter_mut().zip(&grp.z[a]) {
+                        *xk += f[g][a] * zk;
+                    }
+                }
+            }
+        }
+        tree.solve_dl(m, &mut x);
+        let mut nu = self.nu_free;
+        for (n, d) in nu.iter_mut().zip(&x) {
+            *n += d;
+        }
+        nu
     }
 
     /// Builds every row at the step's kinematics, warm-starts the sole corners and runs the
-    /// biased sweeps: `nu` is then the velocity that moves the positions this step
-    /// ([`Solver::relax`] gives the one the step ends with).
+    /// biased sweeps: `nu` (the free velocity on entry) is then the velocity that moves the
+    /// positions this step ([`Solver::relax`] gives the one the step ends with).
     pub fn solve(
         &mut self,
         tree: &Tree,
@@ -196,73 +383,92 @@ impl Solver {
         p: &SolverParams,
         nu: &mut [f64; NV],
     ) {
+        self.num_groups = 0;
+        self.dim = 0;
+        self.nu_free = *nu;
+        // Groups first (every row's column spans all of them), then rows.
+        let mut kept = 0;
+        let mut point_group = [0; MAX_POINTS];
+        for i in 0..self.num_points {
+            if let Some(g) = self.body_group(self.points[i].body, tree, k, m) {
+                self.points[kept] = self.points[i];
+                point_group[kept] = g;
+                kept += 1;
+            }
+        }
+        self.num_points = kept;
+        let limit_at = self.limit_groups(tree, m);
+        self.delassus(m);
         for i in 0..self.num_points {
             let c = self.points[i];
             let t = tangents_of(c.n);
             self.tangents[i] = t;
             self.soft[i] = Softness::new(c.stiffness_hz, p.damping_ratio, p.h);
             let x = c.x - k.o;
-            self.prepare(3 * i, tree.point_row(k, c.body, x, c.n), tree, m);
-            self.prepare(3 * i + 1, tree.point_row(k, c.body, x, t[0]), tree, m);
-            self.prepare(3 * i + 2, tree.point_row(k, c.body, x, t[1]), tree, m);
-            if let Some(corner) = c.corner {
+            for (a, d) in [c.n, t[0], t[1]].into_iter().enumerate() {
+                let xd = x.cross(d);
+                self.prepare_row(3 * i + a, point_group[i], [xd.x, xd.y, xd.z, d.x, d.y, d.z]);
+            }
+        }
+        self.point_rows = 3 * self.num_points;
+        for l in 0..self.num_limits {
+            let (g, a) = limit_at[l];
+            let mut e = [0.0; 6];
+            e[a] = 1.0;
+            self.prepare_row(self.point_rows + l, g, e);
+        }
+        for g in 0..self.num_groups {
+            let grp = &self.groups[g];
+            for a in 0..grp.dim {
+                self.u[grp.offset + a] = dot(&grp.k[a], nu);
+            }
+        }
+        for i in 0..self.num_points {
+            if let Some(corner) = self.points[i].corner {
                 // The last step's impulses (the tangent basis is a function of the normal, so
                 // on the same ground facet they mean the same directions).
                 let [ln, l1, l2] = self.warm[corner];
-                let start = [ln.max(0.0), l1, l2];
-                for (a, s) in start.iter().enumerate() {
-                    self.rows[3 * i + a].lambda = *s;
-                    self.apply(3 * i + a, *s, nu);
+                for (a, s) in [ln.max(0.0), l1, l2].into_iter().enumerate() {
+                    self.rows[3 * i + a].lambda = s;
+                    self.apply(3 * i + a, s);
                 }
             }
         }
-        let base = 3 * self.num_points;
-        for l in 0..self.num_limits {
-            let mut j = [0.0; NV];
-            j[self.limits[l].dof] = self.limits[l].sign;
-            self.prepare(base + l, j, tree, m);
-        }
         let limit_soft = Softness::new(p.limit_hz, p.damping_ratio, p.h);
+        self.sweeps(p, true, &limit_soft);
+        *nu = self.joint_velocity(tree, m);
+    }
+
+    fn sweeps(&mut self, p: &SolverParams, bias: bool, limit_soft: &Softness) {
         for _ in 0..p.sweeps {
             for i in 0..self.num_points {
-                self.sweep_point(i, p, nu);
+                self.sweep_point(i, p, bias);
             }
             for l in 0..self.num_limits {
-                let r = base + l;
+                let r = self.point_rows + l;
                 let gap = self.limits[l].gap;
-                let delta = self.normal_delta(r, gap, 0.0, p, &limit_soft, nu, true);
-                self.apply(r, delta, nu);
+                let delta = self.normal_delta(r, gap, 0.0, p, limit_soft, bias);
+                self.apply(r, delta);
             }
         }
     }
 
     /// Unbiased sweeps after the positions have taken the push-out velocity (Catto's "relax"
     /// pass, as rapier's stabilization pass): the velocity that corrected penetration is taken
-    /// out again, so resolving an overlap does not launch the robot.
-    pub fn relax(&mut self, p: &SolverParams, nu: &mut [f64; NV]) {
-        let base = 3 * self.num_points;
-        for _ in 0..p.sweeps {
-            for i in 0..self.num_points {
-                self.sweep_point_with(i, p, nu, false);
-            }
-            for l in 0..self.num_limits {
-                let r = base + l;
-                let gap = self.limits[l].gap;
-                let rigid = Softness::RIGID;
-                let delta = self.normal_delta(r, gap, 0.0, p, &rigid, nu, false);
-                self.apply(r, delta, nu);
-            }
-        }
+    /// out again, so resolving an overlap does not launch the robot. `nu` becomes the
+    /// velocity the step ends with.
+    pub fn relax(&mut self, tree: &Tree, m: &Matrix, p: &SolverParams, nu: &mut [f64; NV]) {
+        self.sweeps(p, false, &Softness::RIGID);
         for i in 0..self.num_points {
             if let Some(corner) = self.points[i].corner {
                 self.warm[corner] = [0, 1, 2].map(|a| self.rows[3 * i + a].lambda);
             }
         }
+        *nu = self.joint_velocity(tree, m);
     }
 
     /// The change of a unilateral row's impulse toward its target, after projection on ≥ 0.
     /// Without `bias` a penetrated row only stops approach (rigid, no push-out).
-    #[allow(clippy::too_many_arguments)]
     fn normal_delta(
         &mut self,
         r: usize,
@@ -270,11 +476,10 @@ impl Solver {
         allowed: f64,
         p: &SolverParams,
         soft: &Softness,
-        nu: &[f64; NV],
         bias: bool,
     ) -> f64 {
-        let v = self.velocity(r, nu);
-        let row = self.rows[r];
+        let v = self.velocity(r);
+        let row = &self.rows[r];
         let raw = if gap > 0.0 {
             // Separated: the point may approach by the gap this step, no faster.
             -row.inv_a * (v + gap / p.h)
@@ -284,27 +489,23 @@ impl Solver {
             let push = (soft.bias_rate * (-gap - allowed).max(0.0)).min(p.max_corrective_m_s);
             -row.inv_a * soft.mass_scale * (v - push) - soft.impulse_scale * row.lambda
         };
-        let new = (row.lambda + raw).max(0.0);
+        let old = row.lambda;
+        let new = (old + raw).max(0.0);
         self.rows[r].lambda = new;
-        new - row.lambda
+        new - old
     }
 
-    fn sweep_point(&mut self, i: usize, p: &SolverParams, nu: &mut [f64; NV]) {
-        self.sweep_point_with(i, p, nu, true);
-    }
-
-    fn sweep_point_with(&mut self, i: usize, p: &SolverParams, nu: &mut [f64; NV], bias: bool) {
+    fn sweep_point(&mut self, i: usize, p: &SolverParams, bias: bool) {
         let c = self.points[i];
         let soft = self.soft[i];
-        let dn = self.normal_delta(3 * i, c.gap, p.allowed_penetration_m, p, &soft, nu, bias);
-        self.apply(3 * i, dn, nu);
+        let dn = self.normal_delta(3 * i, c.gap, p.allowed_penetration_m, p, &soft, bias);
+        self.apply(3 * i, dn);
         let limit = c.mu * self.rows[3 * i].lambda;
         let old = [self.rows[3 * i + 1].lambda, self.rows[3 * i + 2].lambda];
         let mut new = [0.0; 2];
         for a in 0..2 {
             let r = 3 * i + 1 + a;
-            let v = self.velocity(r, nu);
-            new[a] = old[a] - self.rows[r].inv_a * v;
+            new[a] = old[a] - self.rows[r].inv_a * self.velocity(r);
         }
         let norm = (new[0] * new[0] + new[1] * new[1]).sqrt();
         if norm > limit {
@@ -314,7 +515,7 @@ impl Solver {
         for a in 0..2 {
             let r = 3 * i + 1 + a;
             self.rows[r].lambda = new[a];
-            self.apply(r, new[a] - old[a], nu);
+            self.apply(r, new[a] - old[a]);
         }
     }
 

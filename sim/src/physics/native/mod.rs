@@ -308,7 +308,8 @@ impl NativeRobot {
         self.solver
             .solve(&self.tree, &self.kin, &self.m, &self.params, &mut nu);
         let moving = nu;
-        self.solver.relax(&self.params, &mut nu);
+        self.solver
+            .relax(&self.tree, &self.m, &self.params, &mut nu);
         for k in 0..2 {
             self.foot_force_n[k] = self.solver.force_on(self.foot_body[k], h);
         }

@@ -254,6 +254,38 @@ impl Tree {
         }
     }
 
+    /// The first half of [`Tree::solve`], x ← L⁻ᵀ x, for an `x` that is non-zero only on
+    /// DoF `top` and its ancestors: it stays on that chain, so the cost is the chain's
+    /// length squared over two (a foot: 12 DoFs, ~66 multiply-adds), not the whole tree's.
+    pub fn solve_lt_chain(&self, m: &Matrix, top: usize, x: &mut [f64; NV]) {
+        let lambda = &self.dof_parent;
+        let mut i = top;
+        while i != NONE {
+            let xi = x[i];
+            let mut j = lambda[i];
+            while j != NONE {
+                x[j] -= m[i][j] * xi;
+                j = lambda[j];
+            }
+            i = lambda[i];
+        }
+    }
+
+    /// The second half of [`Tree::solve`]: x ← L⁻¹ D⁻¹ x.
+    pub fn solve_dl(&self, m: &Matrix, x: &mut [f64; NV]) {
+        let lambda = &self.dof_parent;
+        for i in 0..NV {
+            x[i] /= m[i][i];
+        }
+        for i in 0..NV {
+            let mut j = lambda[i];
+            while j != NONE {
+                x[i] -= m[i][j] * x[j];
+                j = lambda[j];
+            }
+        }
+    }
+
     /// Ancestors of body `b`'s joint DoFs, body `b` first, the base excluded.
     pub fn for_each_joint_up(&self, b: usize, mut f: impl FnMut(usize)) {
         let mut i = b;
