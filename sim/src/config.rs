@@ -30,9 +30,9 @@ pub struct SimConfig {
 #[serde(rename_all = "lowercase")]
 pub enum Backend {
     /// keyest's own articulated-body engine (`physics/native/`).
+    #[default]
     Native,
     /// rapier3d's multibody: the reference the native engine is checked against.
-    #[default]
     Rapier,
 }
 
@@ -83,9 +83,11 @@ pub struct PhysicsConfig {
     pub contact_natural_frequency_hz: f32,
     /// Native engine: contact softness, damping ratio (rapier's contact default: 10).
     pub contact_damping_ratio: f32,
-    /// Native engine: penetration left uncorrected, m (rapier's allowed linear error: 0.005).
+    /// Native engine: penetration left uncorrected, m (0 puts the standing base height within
+    /// 1.4 mm of rapier's and MuJoCo's; docs/sim.md).
     pub contact_allowed_penetration_m: f32,
-    /// Native engine: projected Gauss–Seidel sweeps over the contact and limit rows per step.
+    /// Native engine: projected Gauss–Seidel sweeps over the contact and limit rows per step,
+    /// biased, then as many unbiased (docs/sim.md).
     pub contact_iterations: usize,
 }
 
@@ -303,7 +305,7 @@ impl Default for PhysicsConfig {
             proximity_culling_m: 0.1,
             joint_limit_margin_rad: 0.1,
             gravity_m_s2: 9.81,
-            backend: Backend::Rapier,
+            backend: Backend::Native,
             contact_natural_frequency_hz: 30.0,
             contact_damping_ratio: 10.0,
             contact_allowed_penetration_m: 0.0,

@@ -347,6 +347,14 @@ fn malformed_config_is_rejected_naming_the_field() {
         .unwrap_err()
         .to_string();
     assert!(e.contains("moon") || e.contains("kind"), "{e}");
+    let e = SimConfig::from_toml_str("[physics]\nbackend = \"mujoco\"\n", "t.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("mujoco") && e.contains("native") && e.contains("rapier"), "{e}");
+    let e = SimConfig::from_toml_str("[physics]\ncontact_iterations = 0\n", "t.toml")
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("physics.contact_iterations"), "{e}");
     // The shipped default file parses to the defaults.
     let shipped = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/default.toml");
     assert_eq!(
