@@ -350,7 +350,10 @@ fn malformed_config_is_rejected_naming_the_field() {
     let e = SimConfig::from_toml_str("[physics]\nbackend = \"mujoco\"\n", "t.toml")
         .unwrap_err()
         .to_string();
-    assert!(e.contains("mujoco") && e.contains("native") && e.contains("rapier"), "{e}");
+    assert!(
+        e.contains("mujoco") && e.contains("native") && e.contains("rapier"),
+        "{e}"
+    );
     let e = SimConfig::from_toml_str("[physics]\ncontact_iterations = 0\n", "t.toml")
         .unwrap_err()
         .to_string();

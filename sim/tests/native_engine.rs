@@ -345,8 +345,8 @@ fn standing_carries_the_weight_without_sinking_or_slipping() {
         "feet carry {mean_force} N of {weight} N"
     );
     assert!(drift.abs() < 1e-3, "base height drifted {} mm", drift * 1e3);
-    for k in 0..2 {
-        let slip = (env.physics().sole_pose(k).translation - sole0[k])
+    for (k, start) in sole0.iter().enumerate() {
+        let slip = (env.physics().sole_pose(k).translation - *start)
             .truncate()
             .length();
         assert!(slip < 1e-3, "sole {k} slipped {} mm", slip * 1e3);
@@ -404,8 +404,8 @@ fn replayed_actions_track_rapier() {
             q[e] = env.joint_state().pos_rad;
             force[e] += env.foot_force_n[0][2] + env.foot_force_n[1][2];
         }
-        for k in 0..NUM_JOINTS {
-            sq += ((q[0][k] - q[1][k]) as f64).powi(2);
+        for (a, b) in q[0].iter().zip(&q[1]) {
+            sq += ((a - b) as f64).powi(2);
             n += 1;
         }
     }

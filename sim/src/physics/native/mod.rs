@@ -21,6 +21,9 @@
 //! it, and the whole step's arithmetic (~20k multiply-adds) costs a few microseconds either
 //! way. Why an engine of its own: docs/sim.md.
 
+// Index loops here mirror the equations' subscripts (M_ij, a DoF and its parent's).
+#![allow(clippy::needless_range_loop)]
+
 pub mod contact;
 pub mod spatial;
 pub mod tree;
