@@ -1,8 +1,8 @@
 //! Terrain: the curriculum grid, the evaluation terrains, and exact height queries.
 //!
-//! Ground is one rapier heightfield built from a regular height grid (world x, y; z up). A
-//! heightfield is rapier's cheapest non-flat ground and contacts on it cost nothing extra for a
-//! multibody (docs/sim.md). Rapier's heightfield is Y-up with rows along its local z, so
+//! Ground is one parry heightfield built from a regular height grid (world x, y; z up): the
+//! rapier backend's ground collider, and what the native engine's link queries meet (its sole
+//! corners read the same triangles through [`Terrain::height_and_normal`]). Rapier's heightfield is Y-up with rows along its local z, so
 //! the collider is turned +90° about x (local y → world z, local z → world −y) and the grid's
 //! rows are flipped to match.
 //!
@@ -12,7 +12,6 @@
 //! exact.
 
 use crate::config::{TerrainConfig, TerrainKind};
-use crate::physics::rapier::{ROBOT_GROUP, TERRAIN_GROUP};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 use rapier3d::math::{Pose, Real, Rotation, Vector};
@@ -197,27 +196,6 @@ impl Terrain {
         }
     }
 
-    /// Adds the ground collider (shared shape: cheap for many worlds).
-    pub fn insert_into(&self, world: &mut PhysicsWorld) -> ColliderHandle {
-        let col = ColliderBuilder::new(self.shape.clone())
-            .position(self.collider_pose)
-            .friction(1.0)
-            .friction_combine_rule(CoefficientCombineRule::Multiply)
-            .collision_groups(InteractionGroups::new(
-                TERRAIN_GROUP,
-                ROBOT_GROUP,
-                InteractionTestMode::And,
-            ))
-            .build();
-        if let Some(hz) = self.soft_contact_hz {
-            world
-                .integration_parameters
-                .contact_softness
-                .natural_frequency = hz;
-        }
-        world.colliders.insert(col)
-    }
-
     /// Ground height at world (x, y), m. Outside the grid: the nearest edge node's height.
     pub fn height_at(&self, x: Real, y: Real) -> Real {
         if self.heights.is_empty() {
@@ -274,7 +252,8 @@ impl Terrain {
         (height, Vector::new(-gx, -gy, 1.0).normalize())
     }
 
-    /// The ground as a parry shape and its world pose (for shape queries of links).
+    /// The ground as a parry shape and its world pose (the rapier backend's collider, the
+    /// native engine's link queries).
     pub fn ground_shape(&self) -> (&SharedShape, Pose) {
         (&self.shape, self.collider_pose)
     }

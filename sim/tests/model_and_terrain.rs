@@ -146,7 +146,7 @@ fn height_query_agrees_with_the_physics_heightfield() {
     let h: Vec<f32> = (0..nx * ny).map(|_| rng.gen_range(-0.2..0.2)).collect();
     let t = Terrain::from_grid(&cfg, [-1.0, 2.0], nx, ny, h, None);
     let mut world = PhysicsWorld::new();
-    let ground = t.insert_into(&mut world);
+    let ground = keyest_sim::physics::rapier::insert_terrain(&mut world, &t);
     let shape = world.colliders[ground].shape();
     let pose = *world.colliders[ground].position();
     for _ in 0..500 {
@@ -283,7 +283,7 @@ fn a_foot_sliding_over_flat_heightfield_ground_meets_no_edge_bumps() {
     let t = Terrain::from_grid(&cfg, [-1.0, -1.5], nx, ny, vec![0.0; nx * ny], None);
     let mut world = PhysicsWorld::new();
     world.integration_parameters.dt = 0.001;
-    t.insert_into(&mut world);
+    keyest_sim::physics::rapier::insert_terrain(&mut world, &t);
     // A foot-sized box, sliding diagonally (across both edge directions and the diagonals).
     let half = rapier3d::math::Vector::new(0.11, 0.05, 0.02);
     let body = world.bodies.insert(

@@ -426,7 +426,7 @@ impl RapierRobot {
         terrain: &Terrain,
     ) -> Result<Self, RobotError> {
         let mut world = PhysicsWorld::new();
-        terrain.insert_into(&mut world);
+        insert_terrain(&mut world, terrain);
         let robot = Robot::spawn(&mut world, model, cfg, params, base_pose)?;
         Ok(Self {
             world,
@@ -537,4 +537,27 @@ impl RapierRobot {
     pub fn foot_friction(&self, k: usize) -> Real {
         self.world.colliders[self.robot.feet[k]].friction()
     }
+}
+
+/// Adds the ground collider to `world` (a shared shape: cheap for many worlds), with the
+/// soft ground's contact frequency where the terrain has one.
+pub fn insert_terrain(world: &mut PhysicsWorld, terrain: &Terrain) -> ColliderHandle {
+    let (shape, pose) = terrain.ground_shape();
+    let col = ColliderBuilder::new(shape.clone())
+        .position(pose)
+        .friction(1.0)
+        .friction_combine_rule(CoefficientCombineRule::Multiply)
+        .collision_groups(InteractionGroups::new(
+            TERRAIN_GROUP,
+            ROBOT_GROUP,
+            InteractionTestMode::And,
+        ))
+        .build();
+    if let Some(hz) = terrain.soft_contact_hz {
+        world
+            .integration_parameters
+            .contact_softness
+            .natural_frequency = hz;
+    }
+    world.colliders.insert(col)
 }
