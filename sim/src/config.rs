@@ -29,10 +29,11 @@ pub struct SimConfig {
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum Backend {
-    /// keyest's own articulated-body engine (`physics/native/`).
-    #[default]
+    /// keyest's own articulated-body engine (`physics/native/`), 4–10× faster per core; not
+    /// yet the default: policies trained on rapier fall more often on it (docs/sim.md).
     Native,
     /// rapier3d's multibody: the reference the native engine is checked against.
+    #[default]
     Rapier,
 }
 
@@ -305,7 +306,7 @@ impl Default for PhysicsConfig {
             proximity_culling_m: 0.1,
             joint_limit_margin_rad: 0.1,
             gravity_m_s2: 9.81,
-            backend: Backend::Native,
+            backend: Backend::Rapier,
             contact_natural_frequency_hz: 30.0,
             contact_damping_ratio: 10.0,
             contact_allowed_penetration_m: 0.0,

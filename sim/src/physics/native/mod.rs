@@ -422,6 +422,10 @@ impl NativeRobot {
         let (ground, ground_pose) = self.terrain.ground_shape();
         for link in self.links.iter().filter(|l| l.active) {
             let pose = pose_of(k.rot[link.body], k.pos[link.body]) * link.pose;
+            if !(pose.translation.is_finite() && pose.rotation.is_finite()) {
+                // A diverged state ends the episode above the seam; no shape query on it.
+                continue;
+            }
             // Ground first: parry 0.31 answers (shape, half-space) with a wrong distance.
             let Ok(Some(c)) = parry::query::contact(
                 &ground_pose,
