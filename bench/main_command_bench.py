@@ -8,7 +8,11 @@ last (start-up excluded) as samples per second of wall time. The robot agent's r
 deadline misses, jitter, inference, weight swaps) is read from the run's `robot-sim0.json`.
 Steal time is read from /proc/stat over each case. Prints Markdown tables.
 
+--sim-config PATH gives this build's `keyest up` a simulator config (e.g. one holding only
+`[physics] backend = "native"`); the baseline runs with its own defaults.
+
 Usage: python3 bench/main_command_bench.py [--iterations N] [--repeats R] [--baseline PATH]
+       [--sim-config PATH]
 """
 import argparse, json, os, re, subprocess, sys, tempfile, time
 
@@ -17,6 +21,7 @@ ap.add_argument("--iterations", type=int, default=12)
 ap.add_argument("--repeats", type=int, default=1)
 ap.add_argument("--baseline", help="another keyest binary to run beside this build")
 ap.add_argument("--no-build", action="store_true")
+ap.add_argument("--sim-config", help="simulator config for this build's runs (not the baseline's)")
 a = ap.parse_args()
 if not a.no_build:
     subprocess.run(["cargo", "build", "--release", "-q", "-p", "keyest"], check=True)
@@ -38,6 +43,8 @@ def run_case(binary, robot, tag, port):
            "--runs-dir", runs]
     if not robot:
         cmd.append("--no-robot")
+    if a.sim_config and binary == binaries[0][1]:
+        cmd += ["--sim-config", a.sim_config]
     t0, s0 = cpu_times()
     p = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
     stamps = {}
