@@ -29,11 +29,10 @@ pub struct SimConfig {
 #[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq, Eq, Default)]
 #[serde(rename_all = "lowercase")]
 pub enum Backend {
-    /// keyest's own articulated-body engine (`physics/native/`), 4–10× faster per core; not
-    /// yet the default: policies trained on rapier fall more often on it (docs/sim.md).
+    /// keyest's own articulated-body engine (`physics/native/`), 6–10× faster per core.
+    #[default]
     Native,
     /// rapier3d's multibody: the reference the native engine is checked against.
-    #[default]
     Rapier,
 }
 
@@ -79,8 +78,9 @@ pub struct PhysicsConfig {
     pub joint_limit_margin_rad: f32,
     /// Gravity magnitude, m/s².
     pub gravity_m_s2: f32,
-    /// Native engine: contact softness, natural frequency, Hz (rapier's contact default: 30;
-    /// the soft evaluation ground sets its own).
+    /// Native engine: contact softness, natural frequency, Hz. 60 makes a rapier-trained
+    /// policy fall as often as on rapier (at rapier's own 30 it fell 7 points more often;
+    /// docs/sim.md); the soft evaluation ground sets its own.
     pub contact_natural_frequency_hz: f32,
     /// Native engine: contact softness, damping ratio (rapier's contact default: 10).
     pub contact_damping_ratio: f32,
@@ -306,8 +306,8 @@ impl Default for PhysicsConfig {
             proximity_culling_m: 0.1,
             joint_limit_margin_rad: 0.1,
             gravity_m_s2: 9.81,
-            backend: Backend::Rapier,
-            contact_natural_frequency_hz: 30.0,
+            backend: Backend::Native,
+            contact_natural_frequency_hz: 60.0,
             contact_damping_ratio: 10.0,
             contact_allowed_penetration_m: 0.0,
             contact_iterations: 2,
