@@ -30,6 +30,8 @@ pub struct Driver {
     pub weights: PolicyWeights,
     pub env: VecEnv,
     histories: Histories,
+    /// Wall time spent stepping the envs (the rest of a step is the policy), s.
+    pub env_seconds: f64,
 }
 
 impl Driver {
@@ -39,6 +41,7 @@ impl Driver {
             weights,
             env,
             histories,
+            env_seconds: 0.0,
         }
     }
 
@@ -109,7 +112,9 @@ impl Driver {
     /// ended has already reset itself; its history restarts).
     pub fn step(&mut self, keep_inputs: bool) -> Result<(PolicyStep, VecStep), AnalysisError> {
         let p = self.evaluate(keep_inputs)?;
+        let t0 = std::time::Instant::now();
         let s = self.env.step(&p.actions)?;
+        self.env_seconds += t0.elapsed().as_secs_f64();
         let restart: Vec<bool> = (0..self.num_envs())
             .map(|e| s.terminated[e] || s.truncated[e])
             .collect();
