@@ -71,6 +71,18 @@ pub mod eval {
     pub const SOFT_BUMP_M: f32 = 0.02;
 }
 
+/// A grid cell's triangle under a query point ([`Terrain::facet`]).
+#[derive(Debug, Clone, Copy)]
+struct Facet {
+    h00: Real,
+    u: Real,
+    v: Real,
+    du: Real,
+    dv: Real,
+    rx: Real,
+    ry: Real,
+}
+
 /// The ground of one environment.
 #[derive(Debug, Clone)]
 pub struct Terrain {
@@ -196,31 +208,12 @@ impl Terrain {
         }
     }
 
-    /// Ground height at world (x, y), m. Outside the grid: the nearest edge node's height.
-    pub fn height_at(&self, x: Real, y: Real) -> Real {
+    /// The grid facet under world (x, y): the height at its (0, 0) corner, the position (u, v)
+    /// in the cell, the height's slopes along u and v on the triangle (x, y) is on (the same
+    /// split as parry's), and (x, y) relative to the grid in cells. `None` on flat ground.
+    fn facet(&self, x: Real, y: Real) -> Option<Facet> {
         if self.heights.is_empty() {
-            return 0.0;
-        }
-        let fx = ((x - self.origin_m[0]) / self.resolution_m).clamp(0.0, (self.nx - 1) as Real);
-        let fy = ((y - self.origin_m[1]) / self.resolution_m).clamp(0.0, (self.ny - 1) as Real);
-        let ix = (fx.floor() as usize).min(self.nx - 2);
-        let iy = (fy.floor() as usize).min(self.ny - 2);
-        let (u, v) = (fx - ix as Real, fy - iy as Real);
-        let h = |dx: usize, dy: usize| self.heights[(iy + dy) * self.nx + ix + dx];
-        let (h00, h10, h01, h11) = (h(0, 0), h(1, 0), h(0, 1), h(1, 1));
-        // parry splits each cell along the diagonal (0,0)–(1,1) in these coordinates.
-        if u <= v {
-            h00 + u * (h11 - h01) + v * (h01 - h00)
-        } else {
-            h00 + u * (h10 - h00) + v * (h11 - h10)
-        }
-    }
-
-    /// Ground height at world (x, y), m, and the unit normal of the facet there: the same
-    /// triangles as [`Terrain::height_at`] (flat outside the grid along the clamped axis).
-    pub fn height_and_normal(&self, x: Real, y: Real) -> (Real, Vector) {
-        if self.heights.is_empty() {
-            return (0.0, Vector::Z);
+            return None;
         }
         let rx = (x - self.origin_m[0]) / self.resolution_m;
         let ry = (y - self.origin_m[1]) / self.resolution_m;
@@ -231,25 +224,51 @@ impl Terrain {
         let (u, v) = (fx - ix as Real, fy - iy as Real);
         let h = |dx: usize, dy: usize| self.heights[(iy + dy) * self.nx + ix + dx];
         let (h00, h10, h01, h11) = (h(0, 0), h(1, 0), h(0, 1), h(1, 1));
+        // parry splits each cell along the diagonal (0,0)–(1,1) in these coordinates.
         let (du, dv) = if u <= v {
             (h11 - h01, h01 - h00)
         } else {
             (h10 - h00, h11 - h10)
         };
-        let height = h00 + u * du + v * dv;
+        Some(Facet {
+            h00,
+            u,
+            v,
+            du,
+            dv,
+            rx,
+            ry,
+        })
+    }
+
+    /// Ground height at world (x, y), m. Outside the grid: the nearest edge node's height.
+    pub fn height_at(&self, x: Real, y: Real) -> Real {
+        self.facet(x, y)
+            .map_or(0.0, |f| f.h00 + f.u * f.du + f.v * f.dv)
+    }
+
+    /// Ground height at world (x, y), m, and the unit normal of the facet there: the same
+    /// triangles as [`Terrain::height_at`] (flat outside the grid along the clamped axis).
+    pub fn height_and_normal(&self, x: Real, y: Real) -> (Real, Vector) {
+        let Some(f) = self.facet(x, y) else {
+            return (0.0, Vector::Z);
+        };
         // Outside the grid the height is held along the clamped axis: no slope there.
         let inside = |r: Real, n: usize| (0.0..=(n - 1) as Real).contains(&r);
-        let gx = if inside(rx, self.nx) {
-            du / self.resolution_m
+        let gx = if inside(f.rx, self.nx) {
+            f.du / self.resolution_m
         } else {
             0.0
         };
-        let gy = if inside(ry, self.ny) {
-            dv / self.resolution_m
+        let gy = if inside(f.ry, self.ny) {
+            f.dv / self.resolution_m
         } else {
             0.0
         };
-        (height, Vector::new(-gx, -gy, 1.0).normalize())
+        (
+            f.h00 + f.u * f.du + f.v * f.dv,
+            Vector::new(-gx, -gy, 1.0).normalize(),
+        )
     }
 
     /// The ground as a parry shape and its world pose (the rapier backend's collider, the

@@ -88,6 +88,13 @@ pub fn body_mass_properties(model: &RobotModel, i: usize, params: &RobotParams) 
     mp
 }
 
+/// The robot's mass with this episode's payload, kg.
+fn total_mass_kg(model: &RobotModel, params: &RobotParams) -> Real {
+    (0..model.bodies.len())
+        .map(|i| body_mass_properties(model, i, params).mass())
+        .sum()
+}
+
 /// A URDF primitive as a parry shape and the pose that puts it in URDF's convention.
 pub fn shape_of(g: &Geometry) -> (SharedShape, Pose) {
     match *g {
@@ -189,9 +196,7 @@ impl Physics {
         Ok(Self {
             engine,
             actuation: Actuation::new(model, cfg, params)?,
-            mass_kg: (0..model.bodies.len())
-                .map(|i| body_mass_properties(model, i, params).mass())
-                .sum(),
+            mass_kg: total_mass_kg(model, params),
             body_names: model.bodies.iter().map(|b| b.name.clone()).collect(),
         })
     }
@@ -210,9 +215,7 @@ impl Physics {
             Engine::Native(n) if cfg.physics.backend == Backend::Native => {
                 n.reset(model, cfg, params, base_pose);
                 self.actuation = Actuation::new(model, cfg, params)?;
-                self.mass_kg = (0..model.bodies.len())
-                    .map(|i| body_mass_properties(model, i, params).mass())
-                    .sum();
+                self.mass_kg = total_mass_kg(model, params);
             }
             _ => *self = Self::spawn(model, cfg, params, base_pose, terrain)?,
         }

@@ -319,14 +319,14 @@ impl Solver {
 
     /// Row `r` in group `g` along `e`: its column G e and Delassus diagonal.
     fn prepare_row(&mut self, r: usize, g: usize, e: [f64; 6]) {
-        let gg = self.groups[g];
+        let (offset, dim) = (self.groups[g].offset, self.groups[g].dim);
         let row = &mut self.rows[r];
         row.group = g;
         row.e = e;
         for (i, c) in row.col[..self.dim].iter_mut().enumerate() {
-            *c = (0..gg.dim).map(|b| self.g[i][gg.offset + b] * e[b]).sum();
+            *c = (0..dim).map(|b| self.g[i][offset + b] * e[b]).sum();
         }
-        let a: f64 = (0..gg.dim).map(|i| e[i] * row.col[gg.offset + i]).sum();
+        let a: f64 = (0..dim).map(|i| e[i] * row.col[offset + i]).sum();
         row.inv_a = if a > 1e-12 { 1.0 / a } else { 0.0 };
         row.lambda = 0.0;
     }
@@ -519,33 +519,25 @@ impl Solver {
         }
     }
 
+    /// The impulse the ground gave point `i` this step (world).
+    fn point_impulse(&self, i: usize) -> DVec3 {
+        let [t1, t2] = self.tangents[i];
+        self.points[i].n * self.rows[3 * i].lambda
+            + t1 * self.rows[3 * i + 1].lambda
+            + t2 * self.rows[3 * i + 2].lambda
+    }
+
     /// Force the ground put on the points of body `body` over the step (world, N).
     pub fn force_on(&self, body: usize, h: f64) -> DVec3 {
-        let mut f = DVec3::ZERO;
-        for i in 0..self.num_points {
-            if self.points[i].body == body {
-                let [t1, t2] = self.tangents[i];
-                f += self.points[i].n * self.rows[3 * i].lambda
-                    + t1 * self.rows[3 * i + 1].lambda
-                    + t2 * self.rows[3 * i + 2].lambda;
-            }
-        }
+        let f: DVec3 = (0..self.num_points)
+            .filter(|&i| self.points[i].body == body)
+            .map(|i| self.point_impulse(i))
+            .sum();
         f / h
     }
 
     /// Every point's world position and the impulse the ground gave it this step.
     pub fn impulses(&self) -> impl Iterator<Item = (DVec3, DVec3)> + '_ {
-        (0..self.num_points).map(|i| {
-            let [t1, t2] = self.tangents[i];
-            let imp = self.points[i].n * self.rows[3 * i].lambda
-                + t1 * self.rows[3 * i + 1].lambda
-                + t2 * self.rows[3 * i + 2].lambda;
-            (self.points[i].x, imp)
-        })
-    }
-
-    /// Whether any point of body `body` carries a normal impulse.
-    pub fn body_loaded(&self, body: usize) -> bool {
-        (0..self.num_points).any(|i| self.points[i].body == body && self.rows[3 * i].lambda > 0.0)
+        (0..self.num_points).map(|i| (self.points[i].x, self.point_impulse(i)))
     }
 }

@@ -85,6 +85,8 @@ pub struct NativeRobot {
     links: Vec<Link>,
     forbidden_touch: bool,
     foot_force_n: [DVec3; 2],
+    /// Σ tree.mass, set at reset (the momentum balance reads it every step).
+    mass_kg: f64,
 }
 
 fn dvec(v: Vector) -> DVec3 {
@@ -231,6 +233,7 @@ impl NativeRobot {
             links,
             forbidden_touch: false,
             foot_force_n: [DVec3::ZERO; 2],
+            mass_kg: 0.0,
         };
         robot.reset(model, cfg, params, base_pose);
         Ok(robot)
@@ -253,6 +256,7 @@ impl NativeRobot {
             self.tree.inertia_c[i] =
                 DMat3::from_cols(dvec(ic.x_axis), dvec(ic.y_axis), dvec(ic.z_axis));
         }
+        self.mass_kg = self.tree.mass.iter().sum();
         self.friction = params.friction as f64;
         self.x.base_pos = dvec(base_pose.translation);
         self.x.base_rot = dquat(base_pose.rotation);
@@ -544,16 +548,6 @@ impl NativeRobot {
         self.links.iter().filter(|l| l.active).count()
     }
 
-    /// The last step's contact points.
-    pub fn contact_points(&self) -> &[contact::ContactPoint] {
-        &self.solver.points[..self.solver.num_points]
-    }
-
-    /// Contact points and limit rows of the last step.
-    pub fn constraint_counts(&self) -> (usize, usize) {
-        (self.solver.num_points, self.solver.num_limits)
-    }
-
     /// Robot–ground friction coefficient.
     pub fn friction(&self) -> f64 {
         self.friction
@@ -561,7 +555,7 @@ impl NativeRobot {
 
     /// Total mass, kg.
     pub fn mass_kg(&self) -> f64 {
-        self.tree.mass.iter().sum()
+        self.mass_kg
     }
 
     /// The mass matrix M (with armature) of the current state, unfactored.
