@@ -1,21 +1,22 @@
 //! Watching a policy: one robot driven by a weights file through a command script, recorded
-//! to MCAP for Foxglove (`keyest play`).
+//! to MCAP for Foxglove and, when asked, served live at real time (`keyest play`).
 //!
-//! Beside the simulator's channels (`/tf`, `/joint_states`, `/rewards`, `/base`) a play
-//! recording has `/command` (what the policy was asked) and `/estimates` (each explicit
+//! Beside the simulator's channels (`/tf`, `/robot`, `/joint_states`, `/rewards`, `/base`) a
+//! play recording has `/command` (what the policy was asked) and `/estimates` (each explicit
 //! estimate beside its privileged truth, physical units), so an estimator's error can be
 //! watched as the robot walks.
 
 use crate::driver::Driver;
 use crate::AnalysisError;
 use keyest_policy::PolicyWeights;
+use keyest_record::{ChannelSpec, Sinks};
 use keyest_sim::config::SimConfig;
 use keyest_sim::env::Command;
 use keyest_sim::record::Recorder;
 use keyest_sim::{EnvShared, VecEnv};
 use serde::Serialize;
 use serde_json::json;
-use std::path::Path;
+use std::time::{Duration, Instant};
 
 /// `/command`: the planar velocity and yaw rate asked, and whether the robot fell this step.
 const COMMAND_SCHEMA: &str = concat!(
@@ -129,30 +130,55 @@ fn play_driver(
     Ok(Driver::new(weights.clone(), env))
 }
 
-/// Drives one robot with `weights` for `seconds` on `sim`'s ground, following `script`,
-/// and records everything to `out`. A fall resets the robot and the play goes on.
+/// What one play runs: the command script, its length, the robot's draw, and whether the
+/// simulated clock is held to the wall clock (a live view's pace).
+#[derive(Debug, Clone)]
+pub struct PlaySettings {
+    pub script: Vec<ScriptedCommand>,
+    pub seconds: f32,
+    pub seed: u64,
+    /// Fraction of the randomization ranges the robot is drawn from (0: the nominal robot).
+    pub randomization_scale: f32,
+    pub realtime: bool,
+}
+
+/// Drives one robot with `weights` for `seconds` on `sim`'s ground, following the script,
+/// and records everything to `sinks`. A fall resets the robot and the play goes on.
 pub fn play(
     weights: &PolicyWeights,
     sim: &SimConfig,
-    script: &[ScriptedCommand],
-    seconds: f32,
-    seed: u64,
-    randomization_scale: f32,
-    out: &Path,
+    settings: &PlaySettings,
+    sinks: Sinks<'_>,
 ) -> Result<PlayReport, AnalysisError> {
+    let PlaySettings {
+        ref script,
+        seconds,
+        seed,
+        randomization_scale,
+        realtime,
+    } = *settings;
     let mut d = play_driver(weights, sim, seconds, seed, randomization_scale)?;
-    let mut rec = Recorder::create_with(
-        out,
+    let mut rec = Recorder::create(
+        sinks,
+        d.env.envs()[0].model(),
         &[
-            ("/command", "keyest.Command", COMMAND_SCHEMA),
-            ("/estimates", "keyest.Estimates", ESTIMATES_SCHEMA),
+            ChannelSpec::json("/command", "keyest.Command", COMMAND_SCHEMA),
+            ChannelSpec::json("/estimates", "keyest.Estimates", ESTIMATES_SCHEMA),
         ],
     )?;
+    let started = Instant::now();
     let dt = d.env.envs()[0].config().policy_dt_s();
     let steps = (seconds / dt).round() as usize;
     let estimates = weights.model.variant.estimates();
     let (mut falls, mut sq, mut n) = (0usize, 0f64, 0usize);
     for k in 0..steps {
+        if realtime {
+            // Tick k is due at k·dt of wall time; a late tick runs at once.
+            let due = started + Duration::from_secs_f64(k as f64 * dt as f64);
+            if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(wait);
+            }
+        }
         let [vx, vy, yaw] = command_at(script, k as f32 * dt);
         let c = Command {
             lin_vel_x_m_s: vx,
@@ -174,7 +200,7 @@ pub fn play(
             sq += ((vx - v.x).powi(2) + (vy - v.y).powi(2)) as f64;
             n += 1;
         }
-        rec.record(env, t_s, None)?;
+        rec.record(env, t_s, Some(s.rewards[0]))?;
         let stamp = rec.stamp(t_s);
         rec.write(
             "/command",

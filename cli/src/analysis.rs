@@ -327,6 +327,11 @@ pub struct Play {
     /// The MCAP recording to write (open it in Foxglove).
     #[arg(long, default_value = "play.mcap")]
     out: PathBuf,
+    /// Hold the simulated clock to the wall clock (what a live view needs).
+    #[arg(long)]
+    realtime: bool,
+    #[command(flatten)]
+    live: crate::args::LiveArgs,
 }
 
 pub fn play(a: Play) -> Result<()> {
@@ -340,15 +345,29 @@ pub fn play(a: Play) -> Result<()> {
     } else {
         a.commands.clone()
     };
-    let r = keyest_analysis::play::play(
-        &weights,
-        &sim,
-        &script,
-        a.seconds,
-        a.seed,
-        a.randomization_scale,
-        &a.out,
-    )?;
+    let live = a.live.serve("keyest play")?;
+    if let Some(l) = &live {
+        println!(
+            "live view on ws://{}:{} (Foxglove: Open connection); the play waits up to {} s for a client",
+            l.addr().host,
+            l.port(),
+            crate::args::LIVE_WAIT_FOR_CLIENT_S
+        );
+        crate::args::wait_for_client(l);
+    }
+    let settings = keyest_analysis::play::PlaySettings {
+        script,
+        seconds: a.seconds,
+        seed: a.seed,
+        randomization_scale: a.randomization_scale,
+        // A live view at simulation speed would be over before it is seen.
+        realtime: a.realtime || live.is_some(),
+    };
+    let sinks = keyest_record::Sinks {
+        mcap: Some(&a.out),
+        live: live.as_ref(),
+    };
+    let r = keyest_analysis::play::play(&weights, &sim, &settings, sinks)?;
     println!(
         "{} v{}: {} policy steps ({:.0} s), {} falls, planar velocity RMS error {:.3} m/s; \
          recorded to {}",

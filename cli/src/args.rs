@@ -327,3 +327,43 @@ pub fn print_config<T: serde::Serialize>(cfg: &T) -> Result<()> {
     print!("{}", toml::to_string(cfg)?);
     Ok(())
 }
+
+/// The live view: a Foxglove WebSocket server of the command's channels.
+#[derive(Args, Debug, Clone, Default)]
+pub struct LiveArgs {
+    /// Serve the channels live over Foxglove's WebSocket protocol at HOST:PORT (a bare PORT
+    /// binds to loopback; the flag alone: 127.0.0.1:8765). Bind a non-loopback host only on a
+    /// network you trust: any client sees every channel [config: foxglove].
+    #[arg(
+        long,
+        env = "KEYEST_FOXGLOVE",
+        value_name = "HOST:PORT",
+        num_args = 0..=1,
+        default_missing_value = "127.0.0.1:8765",
+        value_parser = |s: &str| s.parse::<keyest_record::LiveAddr>().map_err(|e| e.to_string())
+    )]
+    pub foxglove: Option<keyest_record::LiveAddr>,
+}
+
+impl LiveArgs {
+    /// Starts the server when asked for.
+    pub fn serve(&self, name: &str) -> Result<Option<keyest_record::Live>> {
+        Ok(match &self.foxglove {
+            Some(addr) => Some(keyest_record::Live::serve(addr, name)?),
+            None => None,
+        })
+    }
+}
+
+/// How long `keyest play --foxglove` waits for its first client, s.
+pub const LIVE_WAIT_FOR_CLIENT_S: u64 = 30;
+
+/// Waits until a client is connected or [`LIVE_WAIT_FOR_CLIENT_S`] have passed.
+pub fn wait_for_client(live: &keyest_record::Live) {
+    let until = std::time::Instant::now() + std::time::Duration::from_secs(LIVE_WAIT_FOR_CLIENT_S);
+    while live.client_count() == 0 && std::time::Instant::now() < until {
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    // A client subscribes just after it connects: give it a moment to.
+    std::thread::sleep(std::time::Duration::from_millis(300));
+}

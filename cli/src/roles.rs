@@ -37,6 +37,9 @@ pub struct Learner {
     /// Threads of the learner's pool (0: one per core) [config: threads].
     #[arg(long)]
     threads: Option<usize>,
+    /// The metrics live in Foxglove.
+    #[command(flatten)]
+    live: args::LiveArgs,
     /// Print the resolved service config as TOML and exit.
     #[arg(long)]
     print_config: bool,
@@ -83,6 +86,9 @@ pub fn learner(a: Learner) -> Result<()> {
     }
     if let Some(v) = a.train.minutes {
         cfg.minutes = v;
+    }
+    if a.live.foxglove.is_some() {
+        cfg.foxglove = a.live.foxglove;
     }
     if a.print_config {
         #[derive(serde::Serialize)]
@@ -235,6 +241,9 @@ pub struct Agent {
     weights: Option<PathBuf>,
     #[command(flatten)]
     trust: TrustArgs,
+    /// The telemetry live in Foxglove.
+    #[command(flatten)]
+    live: args::LiveArgs,
     /// Print the resolved agent config as TOML and exit.
     #[arg(long)]
     print_config: bool,
@@ -268,6 +277,9 @@ pub fn agent(a: Agent) -> Result<()> {
     }
     if a.weights.is_some() {
         cfg.weights_file = a.weights;
+    }
+    if a.live.foxglove.is_some() {
+        cfg.foxglove = a.live.foxglove;
     }
     a.trust
         .apply(&mut cfg.trusted_keys, &mut cfg.allow_unsigned_weights);

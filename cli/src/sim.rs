@@ -69,7 +69,11 @@ pub fn sim(args: Sim) -> Result<()> {
     );
     let mut env = Env::new(shared, args.seed)?;
     let mut recorder = match &args.record {
-        Some(p) => Some(Recorder::create(p)?),
+        Some(p) => Some(Recorder::create(
+            keyest_record::Sinks::file(p),
+            env.model(),
+            &[],
+        )?),
         None => None,
     };
     let dt = env.config().policy_dt_s();
@@ -115,7 +119,7 @@ fn run_episode(
         };
         *steps += 1;
         if let Some(rec) = recorder.as_deref_mut() {
-            rec.record(env, *steps as f64 * dt, Some(&r))?;
+            rec.record(env, *steps as f64 * dt, Some(r.reward))?;
         }
         if let Some(info) = r.episode {
             return Ok(info);

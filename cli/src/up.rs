@@ -43,6 +43,9 @@ pub struct Up {
     /// loop thread, outside every pool.
     #[arg(long, default_value_t = 0)]
     threads: usize,
+    /// The learner's metrics and the robot's telemetry live in Foxglove, on one server.
+    #[command(flatten)]
+    live: crate::args::LiveArgs,
 }
 
 /// The preset's iterations when no training config is given: a first look, not a policy.
@@ -124,6 +127,9 @@ pub fn up(a: Up) -> Result<()> {
     let keys = ThrowawayKeys::new()?;
     cfg.signing_key = Some(keys.secret());
     cfg.sim_config = a.sim.sim_config.clone();
+    // One server for the process: the roles asking for the same address share it.
+    let _live = a.live.serve("keyest up")?;
+    cfg.foxglove = a.live.foxglove.clone();
     let worker_threads = (cores / a.workers.max(1)).max(1);
     let workers: Vec<WorkerConfig> = (0..a.workers)
         .map(|i| WorkerConfig {
@@ -143,6 +149,7 @@ pub fn up(a: Up) -> Result<()> {
         sim_config: a.sim.sim_config.clone(),
         terrain: terrain(&a),
         trusted_keys: vec![keys.public()],
+        foxglove: a.live.foxglove.clone(),
         ..Default::default()
     });
     let stop = keyest_net::stop_on_signals()?;

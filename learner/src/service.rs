@@ -84,6 +84,8 @@ pub struct ServiceConfig {
     pub threads: usize,
     /// Where the networks and the update run.
     pub device: crate::config::ComputeDevice,
+    /// Serve the metrics live to Foxglove (WebSocket) at this address.
+    pub foxglove: Option<keyest_record::LiveAddr>,
 }
 
 impl Default for ServiceConfig {
@@ -110,6 +112,7 @@ impl Default for ServiceConfig {
             signing_key: None,
             threads: 0,
             device: Default::default(),
+            foxglove: None,
         }
     }
 }
@@ -292,7 +295,7 @@ struct Learner {
     signer: Option<WeightsSigner>,
     live: Arc<Mutex<Live>>,
     run_dir: RunDir,
-    recorder: keyest_record::JsonMcap,
+    recorder: keyest_record::Recording,
     jsonl: std::fs::File,
     events: keyest_record::tensorboard::EventWriter,
     warn: RateLimitedLog,
@@ -398,9 +401,20 @@ impl Learner {
             max_workers: cfg.max_workers,
             ..Default::default()
         }));
-        let recorder = keyest_record::JsonMcap::create(
-            &run_dir.metrics_mcap(cfg.resume.then_some(iteration)),
-            &[(
+        let live_view = match &cfg.foxglove {
+            Some(addr) => Some(keyest_record::Live::serve(
+                addr,
+                &format!("keyest learner {}", cfg.run),
+            )?),
+            None => None,
+        };
+        let metrics_mcap = run_dir.metrics_mcap(cfg.resume.then_some(iteration));
+        let recorder = keyest_record::Recording::create(
+            keyest_record::Sinks {
+                mcap: Some(&metrics_mcap),
+                live: live_view.as_ref(),
+            },
+            &[keyest_record::ChannelSpec::json(
                 "/metrics",
                 "keyest.IterationMetrics",
                 &IterationMetrics::json_schema(),
@@ -609,7 +623,7 @@ impl Learner {
         writeln!(self.jsonl, "{json}")?;
         crate::metrics::write_scalars(&mut self.events, &m)?;
         self.recorder
-            .write("/metrics", keyest_proto::wire::unix_ns(), &json)?;
+            .write_json("/metrics", keyest_proto::wire::unix_ns(), &json)?;
         self.recorder.flush()?;
         if (self.iteration - self.first_iteration - 1).is_multiple_of(HEADER_EVERY) {
             println!("{}", IterationMetrics::header());

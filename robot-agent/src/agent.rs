@@ -1,8 +1,9 @@
-//! The fixed-rate control loop, its weights validator, telemetry and status.
+//! The fixed-rate control loop, its weights validator and status (telemetry: `telemetry.rs`).
 
 use crate::controller::{Controller, Decision};
 use crate::interface::{RobotInterface, SimRobot, ZenohRobot};
 use crate::stats::{percentiles, Percentiles};
+use crate::telemetry::{Sample, Telemetry};
 use anyhow::Result;
 use keyest_net::zenoh::{self, Wait};
 use keyest_net::NetConfig;
@@ -54,6 +55,8 @@ pub struct AgentConfig {
     pub seed: u64,
     /// Record 100 Hz telemetry to this MCAP file.
     pub record: Option<PathBuf>,
+    /// Serve the telemetry live to Foxglove (WebSocket) at this address.
+    pub foxglove: Option<keyest_record::LiveAddr>,
     /// Start without weights from a file (else the learner's broadcast).
     pub weights_file: Option<PathBuf>,
     /// Public keys (`*.pub` of `keyest keygen`) whose weights this agent runs; without one
@@ -88,6 +91,7 @@ impl Default for AgentConfig {
             terrain: None,
             seed: 7,
             record: None,
+            foxglove: None,
             weights_file: None,
             trusted_keys: Vec::new(),
             allow_unsigned_weights: false,
@@ -113,7 +117,7 @@ pub struct AgentReport {
     pub loop_jitter: Percentiles,
     /// Encoder + backbone per tick.
     pub inference: Percentiles,
-    /// Whole tick (state, inference, send, telemetry).
+    /// Whole tick (swap, state, inference, send, queueing the telemetry).
     pub tick: Percentiles,
     pub weights_swapped: u64,
     /// Ticks that swapped weights in and missed their deadline.
@@ -138,6 +142,8 @@ pub struct AgentReport {
     /// Telemetry records that could not be written (disk full, read-only directory): counted
     /// and logged, never a reason to leave the loop.
     pub record_errors: u64,
+    /// Ticks whose telemetry was dropped because the telemetry thread fell behind.
+    pub telemetry_dropped: u64,
 }
 
 /// Timing samples kept per series: 20 minutes at 100 Hz. Older halves are dropped, so a robot
@@ -307,7 +313,7 @@ pub fn run_with(
     ));
     let intake = WeightsIntake::start(&cfg, &session, control, &shared)?;
     let links = Links::declare(&cfg, &session, &shared)?;
-    let mut recorder = Recorder::new(&cfg)?;
+    let telemetry = Telemetry::start(&cfg, &session)?;
     let mut controller = Controller::new(&sim, cfg.rate_hz);
     request_realtime(&cfg.robot_id, cfg.realtime);
     let mut clock = TickClock::new(cfg.rate_hz);
@@ -329,7 +335,21 @@ pub fn run_with(
             tracing::warn!("robot agent: send failed: {e}");
         }
         mode.note(&d);
-        links.record(&mut recorder, &msg, &d, &state, &command);
+        telemetry.send(Sample {
+            unix_ns: unix_ns(),
+            t_s: msg.stamp_s,
+            damping: d.damping,
+            reason: d.reason.clone(),
+            policy_version: msg.policy_version,
+            joint_target_rad: msg.joint_pos_target_rad,
+            joint_pos_rad: state.as_ref().ok().map(|s| s.joint_pos_rad),
+            cmd_vel: [
+                command.lin_vel_x_m_s,
+                command.lin_vel_y_m_s,
+                command.yaw_rate_rad_s,
+            ],
+            inference_us: d.inference_us,
+        });
         let tick = TickTimes {
             jitter_us: (woke - deadline).as_secs_f64() * 1e6,
             tick_us: woke.elapsed().as_secs_f64() * 1e6,
@@ -337,7 +357,7 @@ pub fn run_with(
             swap_us,
             missed: Instant::now() > deadline + clock.period,
         };
-        shared.count_tick(&tick, &d, robot.as_ref(), recorder.errors);
+        shared.count_tick(&tick, &d, robot.as_ref(), &telemetry);
         clock.advance();
     }
     let final_damping = leave_damping(robot.as_mut(), &sim, &controller, &clock);
@@ -347,7 +367,7 @@ pub fn run_with(
         .unwrap_or_else(|p| p.into_inner())
         .final_damping = final_damping;
     intake.stop();
-    recorder.finish();
+    telemetry.finish();
     Ok(shared.snapshot())
 }
 
@@ -463,7 +483,6 @@ fn leave_damping(
 /// out, and its liveliness token (`keyest/<run>/status/robot/<id>`).
 struct Links {
     cmd: Arc<Mutex<CmdVel>>,
-    telemetry: zenoh::pubsub::Publisher<'static>,
     _cmd_sub: zenoh::pubsub::Subscriber<()>,
     _status_q: zenoh::query::Queryable<()>,
     _token: zenoh::liveliness::LivelinessToken,
@@ -486,10 +505,6 @@ impl Links {
             })
             .wait()
             .map_err(zenoh_error)?;
-        let telemetry = session
-            .declare_publisher(keys::robot(&cfg.robot_id, "telemetry"))
-            .wait()
-            .map_err(zenoh_error)?;
         let _token = session
             .liveliness()
             .declare_token(keys::status(&cfg.run, "robot", &cfg.robot_id))
@@ -497,7 +512,6 @@ impl Links {
             .map_err(zenoh_error)?;
         Ok(Self {
             cmd,
-            telemetry,
             _cmd_sub,
             _status_q,
             _token,
@@ -507,30 +521,6 @@ impl Links {
     /// The newest velocity command.
     fn command(&self) -> CmdVel {
         *self.cmd.lock().unwrap_or_else(|p| p.into_inner())
-    }
-
-    /// The tick as telemetry (published) and in the MCAP recording (if any). A failed publish
-    /// or write is counted by the recorder, never a reason to leave the loop.
-    fn record(
-        &self,
-        recorder: &mut Recorder,
-        msg: &JointTargets,
-        d: &Decision,
-        state: &std::result::Result<keyest_proto::wire::RobotState, crate::interface::RobotError>,
-        command: &CmdVel,
-    ) {
-        let tele = serde_json::json!({
-            "t_s": msg.stamp_s,
-            "mode": if d.damping { "damping" } else { "policy" },
-            "reason": d.reason,
-            "policy_version": msg.policy_version,
-            "joint_target_rad": msg.joint_pos_target_rad,
-            "joint_pos_rad": state.as_ref().ok().map(|s| s.joint_pos_rad),
-            "cmd_vel": [command.lin_vel_x_m_s, command.lin_vel_y_m_s, command.yaw_rate_rad_s],
-            "inference_us": d.inference_us,
-        });
-        let _ = self.telemetry.put(tele.to_string()).wait();
-        recorder.write(&tele);
     }
 }
 
@@ -554,7 +544,7 @@ impl Shared {
         t: &TickTimes,
         d: &Decision,
         robot: &dyn RobotInterface,
-        record_errors: u64,
+        telemetry: &Telemetry,
     ) {
         {
             let mut w = self.timing.lock().unwrap_or_else(|p| p.into_inner());
@@ -571,7 +561,8 @@ impl Shared {
         rep.ticks += 1;
         rep.states_refused = robot.states_refused();
         rep.robot_late_steps = robot.late_steps();
-        rep.record_errors = record_errors;
+        rep.record_errors = telemetry.record_errors();
+        rep.telemetry_dropped = telemetry.dropped();
         rep.mode = if d.damping { "damping" } else { "policy" }.into();
         rep.mode_reason = d.reason.clone();
         if d.damping {
@@ -751,60 +742,4 @@ fn declare_commands(
         })
         .wait()
         .map_err(zenoh_error)
-}
-
-/// The telemetry MCAP (when `record` is set): a failed write is counted and logged at most
-/// every 5 s, never stops the loop.
-struct Recorder {
-    mcap: Option<keyest_record::JsonMcap>,
-    errors: u64,
-    warn: keyest_net::RateLimitedLog,
-}
-
-impl Recorder {
-    fn new(cfg: &AgentConfig) -> Result<Self> {
-        let mcap = match &cfg.record {
-            Some(p) => Some(keyest_record::JsonMcap::create(
-                p,
-                &[(
-                    "/telemetry",
-                    "keyest.RobotTelemetry",
-                    &keyest_record::object_schema(&[
-                        ("t_s", "number"),
-                        ("mode", "string"),
-                        ("reason", "string"),
-                        ("policy_version", "integer"),
-                        ("joint_target_rad", "number[]"),
-                        ("joint_pos_rad", "number[]"),
-                        ("cmd_vel", "number[]"),
-                        ("inference_us", "number"),
-                    ]),
-                )],
-            )?),
-            None => None,
-        };
-        Ok(Self {
-            mcap,
-            errors: 0,
-            warn: keyest_net::RateLimitedLog::new(Duration::from_secs(5)),
-        })
-    }
-
-    fn write(&mut self, tele: &serde_json::Value) {
-        if let Some(r) = &mut self.mcap {
-            if let Err(e) = r.write("/telemetry", unix_ns(), tele) {
-                self.errors += 1;
-                self.warn
-                    .warn(|| format!("robot agent: telemetry record failed: {e}"));
-            }
-        }
-    }
-
-    fn finish(self) {
-        if let Some(r) = self.mcap {
-            if let Err(e) = r.finish() {
-                tracing::warn!("robot agent: the telemetry recording could not be finished: {e}");
-            }
-        }
-    }
 }

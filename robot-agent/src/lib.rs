@@ -15,13 +15,14 @@
 //! controller: the tick's work is the agent's alone.
 //!
 //! Owns: the loop, the robot interface trait with its simulated and Zenoh-bridge
-//! implementations, telemetry, status and timing statistics. Does not own the policy
+//! implementations, telemetry (its own thread: Zenoh, MCAP, live Foxglove), status and timing statistics. Does not own the policy
 //! (`keyest-policy`), the physics (`keyest-sim`) or the messages (`keyest-proto`).
 
 mod agent;
 pub mod controller;
 pub mod interface;
 pub mod stats;
+pub mod telemetry;
 
 pub use agent::{run, run_with, AgentConfig, AgentReport, InterfaceKind};
 pub use interface::{RobotError, RobotInterface, SimRobot, ZenohRobot};

@@ -288,6 +288,11 @@ impl Env {
     pub fn config(&self) -> &SimConfig {
         &self.shared.cfg
     }
+    /// The robot model the env simulates.
+    pub fn model(&self) -> &RobotModel {
+        &self.shared.model
+    }
+
     pub fn terrain(&self) -> &Terrain {
         &self.shared.terrain
     }

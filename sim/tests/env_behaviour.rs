@@ -3,6 +3,8 @@
 mod common;
 use common::*;
 use keyest_proto::{frame, privileged, NUM_JOINTS};
+use keyest_record::messages::{FrameTransforms, SceneUpdate};
+use keyest_record::Decode;
 use keyest_sim::config::{SimConfig, TerrainKind};
 use keyest_sim::env::{EndReason, EnvShared};
 use keyest_sim::record::Recorder;
@@ -376,50 +378,77 @@ fn an_episode_recording_reads_back_with_the_mcap_crate() {
     let dir = std::env::temp_dir().join(format!("keyest-sim-rec-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("tmp dir");
     let path = dir.join("episode.mcap");
-    let mut rec = Recorder::create(&path).expect("create");
+    let mut rec =
+        Recorder::create(keyest_record::Sinks::file(&path), env.model(), &[]).expect("create");
     let dt = env.config().policy_dt_s() as f64;
     for i in 0..25 {
         let r = env.step(&[0.0; NUM_JOINTS]).expect("step");
-        rec.record(&env, (i + 1) as f64 * dt, Some(&r))
+        rec.record(&env, (i + 1) as f64 * dt, Some(r.reward))
             .expect("record");
     }
     rec.finish().expect("finish");
     let bytes = std::fs::read(&path).expect("read");
     let mut per_topic = std::collections::BTreeMap::<String, usize>::new();
-    let mut tf_links = 0;
+    let (mut tf_links, mut scene) = (0, None);
     for m in mcap::MessageStream::new(&bytes).expect("mcap") {
         let m = m.expect("message");
         *per_topic.entry(m.channel.topic.clone()).or_default() += 1;
         // Unix-epoch log times (after 2023-11), not time since the start.
         assert!(m.log_time > 1_700_000_000_000_000_000, "{}", m.log_time);
-        let v: serde_json::Value = serde_json::from_slice(&m.data).expect("json");
-        // Every field a message carries is declared in its channel's schema.
-        let schema: serde_json::Value =
-            serde_json::from_slice(&m.channel.schema.as_ref().expect("a schema").data)
-                .expect("schema json");
-        for key in v.as_object().expect("an object").keys() {
-            assert!(
-                schema["properties"].get(key).is_some(),
-                "{}: {key} is not in its schema",
-                m.channel.topic
-            );
-        }
-        if m.channel.topic == "/tf" {
-            assert_eq!(
-                m.channel.schema.as_ref().map(|s| s.name.as_str()),
-                Some("foxglove.FrameTransforms")
-            );
-            tf_links = v["transforms"].as_array().map(|a| a.len()).unwrap_or(0);
-            assert_eq!(v["transforms"][0]["parent_frame_id"], "world");
-        }
-        if m.channel.topic == "/rewards" {
-            for name in TERM_NAMES {
-                assert!(v["terms"][name].is_number(), "{name}");
+        let schema = m.channel.schema.as_ref().expect("a schema");
+        match m.channel.topic.as_str() {
+            // Foxglove's typed schemas, protobuf with the descriptors in the file.
+            "/tf" => {
+                assert_eq!(schema.name, "foxglove.FrameTransforms");
+                assert_eq!(m.channel.message_encoding, "protobuf");
+                let tf = FrameTransforms::decode(&m.data[..]).expect("FrameTransforms");
+                tf_links = tf.transforms.len();
+                assert_eq!(tf.transforms[0].parent_frame_id, "world");
+                let stamp = tf.transforms[0].timestamp.expect("stamped");
+                assert_eq!(stamp.total_nanos(), m.log_time);
+            }
+            "/robot" => {
+                assert_eq!(schema.name, "foxglove.SceneUpdate");
+                scene = Some(SceneUpdate::decode(&m.data[..]).expect("SceneUpdate"));
+            }
+            topic => {
+                assert_eq!(m.channel.message_encoding, "json", "{topic}");
+                let v: serde_json::Value = serde_json::from_slice(&m.data).expect("json");
+                // Every field a message carries is declared in its channel's schema.
+                let schema: serde_json::Value =
+                    serde_json::from_slice(&schema.data).expect("schema json");
+                for key in v.as_object().expect("an object").keys() {
+                    assert!(
+                        schema["properties"].get(key).is_some(),
+                        "{topic}: {key} is not in its schema"
+                    );
+                }
+                if topic == "/rewards" {
+                    for name in TERM_NAMES {
+                        assert!(v["terms"][name].is_number(), "{name}");
+                    }
+                }
             }
         }
     }
     for topic in ["/tf", "/joint_states", "/rewards", "/base"] {
         assert_eq!(per_topic.get(topic), Some(&25), "{topic}: {per_topic:?}");
+    }
+    // The body is sent once at the start (0.5 s of steps: no resend yet), one entity per body,
+    // each drawn in its own frame with the URDF's primitives.
+    assert_eq!(per_topic.get("/robot"), Some(&1), "{per_topic:?}");
+    let scene = scene.expect("a /robot message");
+    assert_eq!(scene.entities.len(), env.model().bodies.len());
+    let shapes: usize = env.model().bodies.iter().map(|b| b.collisions.len()).sum();
+    let drawn: usize = scene
+        .entities
+        .iter()
+        .map(|e| e.cubes.len() + e.cylinders.len() + e.spheres.len())
+        .sum();
+    assert_eq!(drawn, shapes);
+    for (e, body) in scene.entities.iter().zip(&env.model().bodies) {
+        assert_eq!(e.frame_id, body.name);
+        assert!(e.frame_locked);
     }
     assert_eq!(tf_links, 13);
     let _ = std::fs::remove_dir_all(&dir);

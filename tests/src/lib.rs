@@ -325,3 +325,161 @@ impl Cluster {
 pub fn mcap_is_finalized(path: &Path) -> bool {
     std::fs::read(path).is_ok_and(|b| matches!(mcap::Summary::read(&b), Ok(Some(_))))
 }
+
+/// A Foxglove WebSocket client, as the Foxglove app is one: it connects with the protocol's
+/// subprotocol, reads the server's channel advertisements, subscribes, and reads message data
+/// (Foxglove's published WebSocket protocol, `foxglove.sdk.v1`).
+pub struct FoxgloveClient {
+    ws: tungstenite::WebSocket<std::net::TcpStream>,
+    /// Advertised channels by topic: (channel id, message encoding, schema name).
+    pub channels: std::collections::BTreeMap<String, (u64, String, String)>,
+    subscriptions: std::collections::BTreeMap<u32, String>,
+}
+
+/// One message a live server sent.
+pub struct LiveMessage {
+    pub topic: String,
+    pub log_time_ns: u64,
+    pub data: Vec<u8>,
+}
+
+impl FoxgloveClient {
+    /// Connects to a live server on loopback, retrying until `limit` (the server may still be
+    /// starting).
+    pub fn connect(port: u16, limit: Duration) -> Self {
+        let until = Instant::now() + limit;
+        loop {
+            if let Ok(c) = Self::try_connect(port) {
+                return c;
+            }
+            assert!(Instant::now() < until, "no live server on port {port}");
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    }
+
+    fn try_connect(port: u16) -> Result<Self, String> {
+        use tungstenite::client::IntoClientRequest;
+        let stream =
+            std::net::TcpStream::connect(("127.0.0.1", port)).map_err(|e| e.to_string())?;
+        stream
+            .set_read_timeout(Some(Duration::from_millis(500)))
+            .map_err(|e| e.to_string())?;
+        let mut req = format!("ws://127.0.0.1:{port}/")
+            .into_client_request()
+            .map_err(|e| e.to_string())?;
+        req.headers_mut().insert(
+            "Sec-WebSocket-Protocol",
+            tungstenite::http::HeaderValue::from_static("foxglove.sdk.v1"),
+        );
+        let (ws, resp) = tungstenite::client(req, stream).map_err(|e| e.to_string())?;
+        let proto = resp
+            .headers()
+            .get("Sec-WebSocket-Protocol")
+            .and_then(|v| v.to_str().ok());
+        if proto != Some("foxglove.sdk.v1") {
+            return Err(format!("subprotocol {proto:?}"));
+        }
+        Ok(Self {
+            ws,
+            channels: Default::default(),
+            subscriptions: Default::default(),
+        })
+    }
+
+    /// Reads what the server sends until `topics` are all advertised (or `limit`).
+    pub fn wait_for_channels(&mut self, topics: &[&str], limit: Duration) {
+        let until = Instant::now() + limit;
+        while !topics.iter().all(|t| self.channels.contains_key(*t)) {
+            assert!(
+                Instant::now() < until,
+                "channels {topics:?} not advertised; seen {:?}",
+                self.channels.keys().collect::<Vec<_>>()
+            );
+            self.read_one();
+        }
+    }
+
+    /// Subscribes to an advertised topic.
+    pub fn subscribe(&mut self, topic: &str) {
+        let (id, _, _) = self.channels[topic];
+        let sub = self.subscriptions.len() as u32 + 1;
+        self.subscriptions.insert(sub, topic.to_string());
+        let msg = serde_json::json!({"op": "subscribe",
+            "subscriptions": [{"id": sub, "channelId": id}]});
+        self.ws
+            .send(tungstenite::Message::Text(msg.to_string().into()))
+            .expect("send subscribe");
+    }
+
+    /// The next message of a subscription (None after `limit`).
+    pub fn next_message(&mut self, limit: Duration) -> Option<LiveMessage> {
+        let until = Instant::now() + limit;
+        while Instant::now() < until {
+            if let Some(m) = self.read_one() {
+                return Some(m);
+            }
+        }
+        None
+    }
+
+    /// Messages until each of `topics` has `n` (panics after `limit`).
+    pub fn collect(&mut self, topics: &[&str], n: usize, limit: Duration) -> Vec<LiveMessage> {
+        let until = Instant::now() + limit;
+        let mut got: Vec<LiveMessage> = Vec::new();
+        let count = |got: &Vec<LiveMessage>, t: &str| got.iter().filter(|m| m.topic == t).count();
+        while !topics.iter().all(|t| count(&got, t) >= n) {
+            assert!(
+                Instant::now() < until,
+                "fewer than {n} messages of {topics:?}: {:?}",
+                topics.iter().map(|t| count(&got, t)).collect::<Vec<_>>()
+            );
+            if let Some(m) = self.read_one() {
+                got.push(m);
+            }
+        }
+        got
+    }
+
+    /// One frame: advertisements are noted, message data returned.
+    fn read_one(&mut self) -> Option<LiveMessage> {
+        match self.ws.read() {
+            Ok(tungstenite::Message::Text(t)) => {
+                let v: serde_json::Value = serde_json::from_str(&t).expect("server JSON");
+                if v["op"] == "advertise" {
+                    for c in v["channels"].as_array().into_iter().flatten() {
+                        self.channels.insert(
+                            c["topic"].as_str().unwrap_or_default().to_string(),
+                            (
+                                c["id"].as_u64().unwrap_or_default(),
+                                c["encoding"].as_str().unwrap_or_default().to_string(),
+                                c["schemaName"].as_str().unwrap_or_default().to_string(),
+                            ),
+                        );
+                    }
+                }
+                None
+            }
+            // Message data: opcode 1, subscription id (u32 LE), log time (u64 LE), payload.
+            Ok(tungstenite::Message::Binary(b)) if b.len() >= 13 && b[0] == 1 => {
+                let sub = u32::from_le_bytes(b[1..5].try_into().expect("4 bytes"));
+                let log_time_ns = u64::from_le_bytes(b[5..13].try_into().expect("8 bytes"));
+                let topic = self.subscriptions.get(&sub)?.clone();
+                Some(LiveMessage {
+                    topic,
+                    log_time_ns,
+                    data: b[13..].to_vec(),
+                })
+            }
+            Ok(_) => None,
+            Err(tungstenite::Error::Io(e))
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                None
+            }
+            Err(e) => panic!("live server connection: {e}"),
+        }
+    }
+}
