@@ -167,6 +167,10 @@ fn play_records_a_command_script_to_mcap() {
         let m = m.unwrap();
         assert!(m.log_time > 1_700_000_000_000_000_000, "epoch ns");
         *count.entry(m.channel.topic.clone()).or_default() += 1;
+        if m.channel.message_encoding != "json" {
+            // /tf and /robot: Foxglove's protobuf schemas (decoded in the simulator's tests).
+            continue;
+        }
         let v: serde_json::Value = serde_json::from_slice(&m.data).unwrap();
         if m.channel.topic == "/estimates" {
             let e = &v["estimates"]["base_lin_vel"];
@@ -199,6 +203,8 @@ fn play_records_a_command_script_to_mcap() {
     ] {
         assert_eq!(count.get(topic), Some(&100), "{topic}: {count:?}");
     }
+    // The robot's body, sent at the start (a 1 s play: no resend).
+    assert_eq!(count.get("/robot"), Some(&1), "{count:?}");
     assert!(
         yaw_late.is_some_and(|y| (y - 0.3).abs() < 1e-6),
         "the script's second segment is the last command: {yaw_late:?}"

@@ -31,8 +31,6 @@ pub enum RecordError {
         path: String,
         source: std::io::Error,
     },
-    #[error("MCAP write failed: {0}")]
-    Mcap(#[from] mcap::McapError),
     #[error("recording: {0}")]
     Foxglove(#[from] foxglove::FoxgloveError),
     #[error("JSON encoding failed: {0}")]

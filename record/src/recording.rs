@@ -103,7 +103,7 @@ impl Recording {
                 })?;
                 let topics: BTreeSet<String> =
                     channels.iter().map(|c| c.topic().to_string()).collect();
-                let options = mcap::WriteOptions::new().profile("");
+                let options = foxglove::McapWriteOptions::new().profile("");
                 let handle = context
                     .mcap_writer_with_options(options)
                     // On a shared live context other roles' channels exist: only ours go here.

@@ -333,6 +333,8 @@ pub struct FoxgloveClient {
     ws: tungstenite::WebSocket<std::net::TcpStream>,
     /// Advertised channels by topic: (channel id, message encoding, schema name).
     pub channels: std::collections::BTreeMap<String, (u64, String, String)>,
+    /// What the server said it lets clients do (`serverInfo`'s capabilities).
+    pub capabilities: Option<Vec<String>>,
     subscriptions: std::collections::BTreeMap<u32, String>,
 }
 
@@ -382,6 +384,7 @@ impl FoxgloveClient {
         Ok(Self {
             ws,
             channels: Default::default(),
+            capabilities: None,
             subscriptions: Default::default(),
         })
     }
@@ -445,6 +448,16 @@ impl FoxgloveClient {
         match self.ws.read() {
             Ok(tungstenite::Message::Text(t)) => {
                 let v: serde_json::Value = serde_json::from_str(&t).expect("server JSON");
+                if v["op"] == "serverInfo" {
+                    self.capabilities = Some(
+                        v["capabilities"]
+                            .as_array()
+                            .into_iter()
+                            .flatten()
+                            .filter_map(|c| c.as_str().map(String::from))
+                            .collect(),
+                    );
+                }
                 if v["op"] == "advertise" {
                     for c in v["channels"].as_array().into_iter().flatten() {
                         self.channels.insert(
@@ -482,4 +495,36 @@ impl FoxgloveClient {
             Err(e) => panic!("live server connection: {e}"),
         }
     }
+}
+
+/// The plot paths of a Foxglove layout file on `topic`, each as the part after the topic
+/// (`.field[index]…`).
+pub fn layout_paths(layout: &Path, topic: &str) -> Vec<String> {
+    let text = std::fs::read_to_string(layout).expect("layout file");
+    let v: serde_json::Value = serde_json::from_str(&text).expect("layout JSON");
+    let mut out = Vec::new();
+    for panel in v["configById"].as_object().expect("configById").values() {
+        let paths = panel["paths"].as_array().into_iter().flatten();
+        for p in paths.chain(std::iter::once(&panel["xAxisPath"])) {
+            if let Some(rest) = p["value"].as_str().and_then(|s| s.strip_prefix(topic)) {
+                if rest.starts_with('.') {
+                    out.push(rest.to_string());
+                }
+            }
+        }
+    }
+    out
+}
+
+/// A Foxglove message path (`.field.sub[index]`) in a JSON message.
+pub fn resolve_path<'a>(v: &'a serde_json::Value, rest: &str) -> Option<&'a serde_json::Value> {
+    let mut v = v;
+    for part in rest.split('.').filter(|p| !p.is_empty()) {
+        let (field, indices) = part.split_once('[').unwrap_or((part, ""));
+        v = v.get(field)?;
+        for i in indices.split('[').filter(|i| !i.is_empty()) {
+            v = v.get(i.trim_end_matches(']').parse::<usize>().ok()?)?;
+        }
+    }
+    Some(v)
 }

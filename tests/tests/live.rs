@@ -59,11 +59,25 @@ fn foxglove_clients_see_the_learner_the_robot_and_a_play_live() {
         })
         .collect();
     assert!(iterations.windows(2).all(|w| w[1] > w[0]), "{iterations:?}");
+    // Every path the training layout plots is a number in the metrics.
+    let layout = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../deploy/foxglove/training-layout.json");
+    let last: serde_json::Value = serde_json::from_slice(&got[got.len() - 1].data).expect("JSON");
+    let paths = layout_paths(&layout, "/metrics");
+    assert!(paths.len() >= 5, "{paths:?}");
+    for p in &paths {
+        assert!(
+            resolve_path(&last, p).is_some_and(|v| v.is_number()),
+            "/metrics{p}"
+        );
+    }
 
     // The robot: 100 Hz telemetry. One client vanishes after subscribing and one subscribes
     // and never reads: the first still gets a steady stream and the loop keeps ticking.
     let mut watcher = FoxgloveClient::connect(robot_live, LONG);
     watcher.wait_for_channels(&["/telemetry"], LONG);
+    // A viewer may subscribe and nothing else: no publishing, services or parameters.
+    assert_eq!(watcher.capabilities.as_deref(), Some(&[][..]));
     watcher.subscribe("/telemetry");
     {
         let mut gone = FoxgloveClient::connect(robot_live, LONG);
@@ -73,8 +87,10 @@ fn foxglove_clients_see_the_learner_the_robot_and_a_play_live() {
     let mut stalled = FoxgloveClient::connect(robot_live, LONG);
     stalled.wait_for_channels(&["/telemetry"], LONG);
     stalled.subscribe("/telemetry");
-    let ticks0 = wait_for("robot status", LONG, &[&robot], || {
-        robot_status(&s, "r1").and_then(|st| st["ticks"].as_u64())
+    let ticks0 = wait_for("the robot driven by the policy", LONG, &[&robot], || {
+        robot_status(&s, "r1")
+            .filter(|st| st["mode"] == "policy")
+            .and_then(|st| st["ticks"].as_u64())
     });
     let got = watcher.collect(&["/telemetry"], 300, LONG);
     let stamps: Vec<f64> = got
@@ -88,6 +104,21 @@ fn foxglove_clients_see_the_learner_the_robot_and_a_play_live() {
         })
         .collect();
     assert!(stamps.windows(2).all(|w| w[1] > w[0]), "out of order");
+    // The robot agent's paths of the training layout (inference is a number while the policy
+    // drives).
+    let driving = got
+        .iter()
+        .map(|m| serde_json::from_slice::<serde_json::Value>(&m.data).expect("JSON"))
+        .find(|v| v["mode"] == "policy")
+        .expect("telemetry of the policy driving");
+    let paths = layout_paths(&layout, "/telemetry");
+    assert!(paths.len() >= 3, "{paths:?}");
+    for p in &paths {
+        assert!(
+            resolve_path(&driving, p).is_some_and(|v| v.is_number()),
+            "/telemetry{p}"
+        );
+    }
     // Wall-clock log times, a tick apart on average.
     let span_s = (got[got.len() - 1].log_time_ns - got[0].log_time_ns) as f64 / 1e9;
     let per_tick_s = span_s / (got.len() - 1) as f64;
