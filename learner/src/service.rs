@@ -617,13 +617,16 @@ impl Learner {
     /// An iteration's metrics to the stream, `metrics.jsonl`, the MCAP, the terminal and the
     /// live history; a checkpoint every `checkpoint_every`.
     fn persist(&mut self, links: &Links, m: IterationMetrics) -> Result<()> {
-        let json = serde_json::to_value(&m)?;
-        let _ = links.metrics_pub.put(json.to_string()).wait();
+        let json = serde_json::to_string(&m)?;
         use std::io::Write;
         writeln!(self.jsonl, "{json}")?;
         crate::metrics::write_scalars(&mut self.events, &m)?;
-        self.recorder
-            .write_json("/metrics", keyest_proto::wire::unix_ns(), &json)?;
+        self.recorder.write_json_bytes(
+            "/metrics",
+            keyest_proto::wire::unix_ns(),
+            json.as_bytes(),
+        )?;
+        let _ = links.metrics_pub.put(json).wait();
         self.recorder.flush()?;
         if (self.iteration - self.first_iteration - 1).is_multiple_of(HEADER_EVERY) {
             println!("{}", IterationMetrics::header());

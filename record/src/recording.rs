@@ -162,13 +162,16 @@ impl Recording {
         t_ns: u64,
         value: &serde_json::Value,
     ) -> Result<(), RecordError> {
-        let ch = self
-            .json
-            .get(topic)
-            .ok_or_else(|| RecordError::UnknownChannel(topic.to_string()))?;
+        let ch = declared(&self.json, topic)?;
         if ch.has_sinks() {
             ch.log_with_meta(&serde_json::to_vec(value)?, at(t_ns));
         }
+        Ok(())
+    }
+
+    /// The same for a message already encoded as JSON (a role that also publishes it).
+    pub fn write_json_bytes(&self, topic: &str, t_ns: u64, json: &[u8]) -> Result<(), RecordError> {
+        declared(&self.json, topic)?.log_with_meta(json, at(t_ns));
         Ok(())
     }
 
@@ -179,11 +182,7 @@ impl Recording {
         t_ns: u64,
         msg: &FrameTransforms,
     ) -> Result<(), RecordError> {
-        let ch = self
-            .transforms
-            .get(topic)
-            .ok_or_else(|| RecordError::UnknownChannel(topic.to_string()))?;
-        ch.log_with_meta(msg, at(t_ns));
+        declared(&self.transforms, topic)?.log_with_meta(msg, at(t_ns));
         Ok(())
     }
 
@@ -194,19 +193,8 @@ impl Recording {
         t_ns: u64,
         msg: &SceneUpdate,
     ) -> Result<(), RecordError> {
-        let ch = self
-            .scenes
-            .get(topic)
-            .ok_or_else(|| RecordError::UnknownChannel(topic.to_string()))?;
-        ch.log_with_meta(msg, at(t_ns));
+        declared(&self.scenes, topic)?.log_with_meta(msg, at(t_ns));
         Ok(())
-    }
-
-    /// Whether anything (a file, a live client) takes messages of `topic` now.
-    pub fn is_watched(&self, topic: &str) -> bool {
-        self.json.get(topic).is_some_and(|c| c.has_sinks())
-            || self.transforms.get(topic).is_some_and(|c| c.has_sinks())
-            || self.scenes.get(topic).is_some_and(|c| c.has_sinks())
     }
 
     /// File writes that failed so far.
@@ -259,6 +247,13 @@ impl Drop for Recording {
     fn drop(&mut self) {
         self.close_channels();
     }
+}
+
+/// The channel of `topic` among those of one kind.
+fn declared<'a, C>(channels: &'a BTreeMap<String, C>, topic: &str) -> Result<&'a C, RecordError> {
+    channels
+        .get(topic)
+        .ok_or_else(|| RecordError::UnknownChannel(topic.to_string()))
 }
 
 fn at(t_ns: u64) -> PartialMetadata {

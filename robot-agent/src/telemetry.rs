@@ -99,20 +99,18 @@ impl Telemetry {
             .spawn(move || {
                 let mut warn = keyest_net::RateLimitedLog::new(Duration::from_secs(5));
                 for s in rx {
-                    let tele = to_json(&s);
-                    let _ = publisher.put(tele.to_string()).wait();
-                    if let Some(r) = &recording {
-                        if let Err(e) = r.write_json("/telemetry", s.unix_ns, &tele) {
-                            thread_counts.record_errors.fetch_add(1, Ordering::Relaxed);
-                            warn.warn(|| format!("robot agent: telemetry record failed: {e}"));
-                        }
-                        let lost = r.write_errors();
-                        if lost > 0 {
-                            thread_counts.record_errors.store(lost, Ordering::Relaxed);
-                            warn.warn(|| {
-                                format!("robot agent: {lost} telemetry file writes failed")
-                            });
-                        }
+                    let tele = to_json(&s).to_string();
+                    let Some(r) = &recording else {
+                        let _ = publisher.put(tele).wait();
+                        continue;
+                    };
+                    if let Err(e) = r.write_json_bytes("/telemetry", s.unix_ns, tele.as_bytes()) {
+                        warn.warn(|| format!("robot agent: telemetry record failed: {e}"));
+                    }
+                    let _ = publisher.put(tele).wait();
+                    let lost = r.write_errors();
+                    if lost > thread_counts.record_errors.swap(lost, Ordering::Relaxed) {
+                        warn.warn(|| format!("robot agent: {lost} telemetry file writes failed"));
                     }
                 }
                 if let Some(r) = recording {
