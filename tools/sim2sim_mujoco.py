@@ -7,16 +7,12 @@ the tracking protocol of `keyest eval` on flat ground in MuJoCo: constant comman
 randomization and no observation noise. With `--keyest-eval EVAL.json` (a `keyest eval`
 output) it takes that run's commands and prints keyest's outcome of each beside MuJoCo's.
 
-What is the same as keyest's simulator: the URDF (MuJoCo's importer fuses the fixed links), the
-PD law tau = kp (target - q) - kd qdot at the physics rate clipped at the URDF effort limits
-(position actuators with an affine bias and a force range), the physics step and substeps
-(from the policy and PD rates), the rotor armature, gravity, the observation (projected
-gravity and angular velocity in the base frame, joint offsets and velocities, the previous
-clipped action, the gait phase as sin/cos, the command), the 50-frame history filled with the
-first frame, the fall rule (base height under `fall_height_m` or tilt over `fall_tilt_rad`,
-or a forbidden link touching the ground) and the error measure (commanded minus base-frame
-velocity of the base's centre of mass, RMS over upright steps). What differs is the engine:
-MuJoCo's soft contacts and joint limits against rapier's (docs/learning.md, sim2sim).
+The robot is tools/wukong_mujoco.py's (what it shares with keyest's simulator and what differs);
+the actor's side here is keyest's too: the PD targets default + scale * clipped action, the
+physics step and substeps from the policy and PD rates, the observation (the previous clipped
+action, the gait phase as sin/cos, the command beside the measured state), the 50-frame history
+filled with the first frame, and the error measure (commanded minus base-frame velocity of the
+base's centre of mass, RMS over upright steps).
 
 Usage: python3 tools/sim2sim_mujoco.py ACTOR.onnx SIM.toml [--keyest-eval EVAL.json]
        [--commands 64] [--seconds 10] [--out RESULT.json]
@@ -26,7 +22,6 @@ import argparse
 import json
 import math
 import sys
-import tomllib
 
 import mujoco
 import numpy as np
@@ -49,29 +44,13 @@ if "keyest.frame_layout" not in meta or "keyest.control" not in meta:
     sys.exit(f"{a.onnx}: no keyest.frame_layout / keyest.control metadata (export it with this keyest)")
 layout = json.loads(meta["keyest.frame_layout"])
 control = json.loads(meta["keyest.control"])
-def load_config(path):
-    """A TOML config with its `extends` chain merged (the later file's tables win)."""
-    import os
-    with open(path, "rb") as f:
-        doc = tomllib.load(f)
-    base = doc.pop("extends", None)
-    if base is None:
-        return doc
-    merged = load_config(os.path.join(os.path.dirname(path), base))
-    for k, v in doc.items():
-        merged[k] = {**merged.get(k, {}), **v} if isinstance(v, dict) else v
-    return merged
-
+from wukong_mujoco import Wukong, load_config, need as need_in
 
 sim = load_config(a.sim_config)
 
 
 def need(section, key):
-    try:
-        return sim[section][key]
-    except KeyError:
-        sys.exit(f"{a.sim_config}: no [{section}] {key} (give a config written out in full, as "
-                 "models/<name>/sim.toml are, or `keyest sim --print-default-config`'s)")
+    return need_in(sim, a.sim_config, section, key)
 
 
 if sim.get("terrain", {}).get("kind", "flat") != "flat":
@@ -88,54 +67,12 @@ POLICY_DT = PD_DT * SUBSTEPS
 DEFAULT = np.array(control["default_angle_rad"])
 SCALE = np.array(control["action_scale"])
 CLIP = control["action_clip"]
-FALL_H, FALL_TILT = need("episode", "fall_height_m"), need("episode", "fall_tilt_rad")
-FORBIDDEN = set(need("episode", "forbidden_contact_links"))
-INIT_HEIGHT_M = need("episode", "init_base_height_m")
 GAIT_HZ = need("gait", "frequency_hz")[0]
 SWING = need("gait", "swing_ratio")[0]
-GRAVITY = need("physics", "gravity_m_s2")
-ARMATURE = need("physics", "armature_kg_m2")
-JOINT_DAMPING = need("physics", "joint_damping_nms")
 
-
-def build():
-    spec = mujoco.MjSpec.from_file(a.urdf)
-    spec.option.timestep = PD_DT
-    spec.option.gravity = [0.0, 0.0, -GRAVITY]
-    spec.body("SACRUM").add_freejoint()
-    for g in spec.geoms:
-        g.contype, g.conaffinity = 1, 0
-    for k, name in enumerate(JOINTS):
-        j = spec.joint(name)
-        j.armature = ARMATURE
-        j.damping = [JOINT_DAMPING] * 3
-        kp, kd = control["kp_nm_rad"][k], control["kd_nms_rad"][k]
-        act = spec.add_actuator()
-        act.name, act.target = name, name
-        act.trntype = mujoco.mjtTrn.mjTRN_JOINT
-        act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
-        act.gainprm[0] = kp
-        act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
-        act.biasprm[0], act.biasprm[1], act.biasprm[2] = 0.0, -kp, -kd
-        act.forcelimited = True
-        effort = j.actfrcrange[1] if j.actfrcrange[1] > 0 else 1e9
-        act.forcerange = [-effort, effort]
-    ground = spec.worldbody.add_geom()
-    ground.name = "ground"
-    ground.type = mujoco.mjtGeom.mjGEOM_PLANE
-    ground.size = [0, 0, 1]
-    ground.contype, ground.conaffinity = 0, 1
-    ground.friction = [1.0, 0.005, 0.0001]
-    return spec.compile()
-
-
-model = build()
-EFFORTS = [float(model.actuator_forcerange[k][1]) for k in range(len(JOINTS))]
-base = model.body("SACRUM").id
-qadr = np.array([model.jnt_qposadr[model.joint(n).id] for n in JOINTS])
-vadr = np.array([model.jnt_dofadr[model.joint(n).id] for n in JOINTS])
-ground = model.geom("ground").id
-forbidden_bodies = {model.body(n).id for n in FORBIDDEN if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_BODY, n) >= 0}
+robot = Wukong(sim, a.sim_config, control["kp_nm_rad"], control["kd_nms_rad"], joints=JOINTS,
+               pd_dt_s=PD_DT, urdf=a.urdf)
+model = robot.model
 
 
 def put(frame, fields, name, values, offset=0):
@@ -144,12 +81,13 @@ def put(frame, fields, name, values, offset=0):
 
 
 def observe(data, prev_action, phase, cmd):
-    rot = data.xmat[base].reshape(3, 3)  # body to world
+    gravity, ang_vel = robot.imu(data)
+    q, qd = robot.joint_state(data)
     frame = np.zeros(FRAME, dtype=np.float32)
-    put(frame, OBS, "projected_gravity", rot.T @ np.array([0.0, 0.0, -1.0]))
-    put(frame, OBS, "base_ang_vel", data.qvel[3:6])  # a free joint's angular velocity is local
-    put(frame, OBS, "joint_pos", data.qpos[qadr] - DEFAULT)
-    put(frame, OBS, "joint_vel", data.qvel[vadr])
+    put(frame, OBS, "projected_gravity", gravity)
+    put(frame, OBS, "base_ang_vel", ang_vel)
+    put(frame, OBS, "joint_pos", q - DEFAULT)
+    put(frame, OBS, "joint_vel", qd)
     put(frame, OBS, "prev_action", prev_action)
     c = layout["command_offset"]
     put(frame, CMD, "gait_phase", [math.sin(2 * math.pi * phase), math.cos(2 * math.pi * phase)], c)
@@ -160,32 +98,8 @@ def observe(data, prev_action, phase, cmd):
     return frame
 
 
-def base_velocity(data):
-    """Base-frame planar velocity of the base's centre of mass, m/s (rapier's linvel is the CoM's)."""
-    rot = data.xmat[base].reshape(3, 3)
-    w_world = rot @ data.qvel[3:6]
-    v = data.qvel[0:3] + np.cross(w_world, data.xipos[base] - data.xpos[base])
-    return (rot.T @ v)[:2]
-
-
-def fallen(data):
-    up_z = data.xmat[base].reshape(3, 3)[2, 2]
-    if data.qpos[2] < FALL_H or math.acos(max(-1.0, min(1.0, up_z))) > FALL_TILT:
-        return True
-    for c in data.contact[: data.ncon]:
-        pair = {model.geom_bodyid[c.geom1], model.geom_bodyid[c.geom2]}
-        if model.geom_bodyid[ground] in pair and pair & forbidden_bodies:
-            return True
-    return False
-
-
 def trial(cmd, yaw):
-    data = mujoco.MjData(model)
-    data.qpos[2] = INIT_HEIGHT_M
-    data.qpos[3:7] = [math.cos(yaw / 2), 0.0, 0.0, math.sin(yaw / 2)]
-    data.qpos[qadr] = DEFAULT
-    data.ctrl[:] = DEFAULT
-    mujoco.mj_forward(model, data)
+    data = robot.reset(DEFAULT, yaw)
     prev = np.zeros(len(JOINTS), dtype=np.float32)
     phase = 0.0
     frame = observe(data, prev, phase, cmd)
@@ -196,15 +110,15 @@ def trial(cmd, yaw):
         act = np.clip(np.nan_to_num(action), -CLIP, CLIP)
         data.ctrl[:] = DEFAULT + SCALE * act
         mujoco.mj_step(model, data, nstep=SUBSTEPS)
-        peak_torque = max(peak_torque, float(np.max(np.abs(data.actuator_force) / EFFORTS)))
+        peak_torque = max(peak_torque, robot.peak_torque_of_limit(data))
         phase = (phase + GAIT_HZ * POLICY_DT) % 1.0
         prev = act.astype(np.float32)
         frame = observe(data, prev, phase, cmd)
         history = np.concatenate([history[FRAME:], frame])
-        if fallen(data):
+        if robot.fallen(data):
             fell = True
             break
-        v = base_velocity(data)
+        v = robot.base_velocity(data)
         err2.append([(cmd[0] - v[0]) ** 2, (cmd[1] - v[1]) ** 2])
         upright += 1
     e = np.array(err2) if err2 else np.zeros((1, 2))

@@ -63,17 +63,27 @@ fn sim_config(path: Option<&Path>) -> Result<SimConfig> {
     Ok(SimConfig::from_file_or_default(path)?)
 }
 
-/// The sim config of a weights file's run: `--sim-config`, else `sim.toml` beside the weights.
-fn run_sim_config(weights: &Path, explicit: Option<&Path>) -> Result<SimConfig> {
-    if explicit.is_some() {
-        return sim_config(explicit);
+/// The policy's weights and its run's simulator config (saying which file it is).
+fn policy_and_sim(
+    p: &crate::args::PolicyArgs,
+    explicit: Option<&Path>,
+) -> Result<(PathBuf, PolicyWeights, SimConfig)> {
+    let path = p.weights_path()?;
+    let weights = load_weights(&path)?;
+    let sim_path = p.sim_config_path(explicit)?;
+    match &sim_path {
+        Some(s) => println!(
+            "policy {}, simulator config {}",
+            path.display(),
+            s.display()
+        ),
+        None => println!(
+            "policy {}, the built-in simulator config (no sim.toml near the weights)",
+            path.display()
+        ),
     }
-    let beside = weights.with_file_name("sim.toml");
-    if beside.exists() {
-        Ok(SimConfig::from_file(&beside)?)
-    } else {
-        Ok(SimConfig::default())
-    }
+    let sim = sim_config(sim_path.as_deref())?;
+    Ok((path, weights, sim))
 }
 
 /// Writes `value` as JSON to `path` when one was given.
@@ -93,10 +103,10 @@ fn load_weights(path: &Path) -> Result<PolicyWeights> {
 
 #[derive(Args, Debug)]
 pub struct Eval {
-    /// Weights file (policy.safetensors of a run).
-    #[arg(long)]
-    weights: PathBuf,
-    /// Simulator config of the run (default: sim.toml beside the weights, else the defaults).
+    #[command(flatten)]
+    policy: crate::args::PolicyArgs,
+    /// Simulator config of the run (default: the model's sim.toml, or the nearest one near the
+    /// weights, else the defaults).
     #[arg(long)]
     sim_config: Option<PathBuf>,
     #[command(flatten)]
@@ -107,14 +117,10 @@ pub struct Eval {
 }
 
 pub fn eval(a: Eval) -> Result<()> {
-    let weights = load_weights(&a.weights)?;
-    let sim = run_sim_config(&a.weights, a.sim_config.as_deref())?;
+    let (path, weights, sim) = policy_and_sim(&a.policy, a.sim_config.as_deref())?;
     let cfg = a.eval.config()?;
-    let sha = compare::sha256_file(&a.weights)?;
-    let metrics = a
-        .weights
-        .parent()
-        .and_then(|d| compare::read_metrics(d).ok());
+    let sha = compare::sha256_file(&path)?;
+    let metrics = path.parent().and_then(|d| compare::read_metrics(d).ok());
     let e = protocol::evaluate(&weights, sha, &sim, &cfg, metrics.as_deref())?;
     println!(
         "{} v{}: tracking RMS {:.3} m/s (sagittal {:.3}, coronal {:.3}), falls {:.0} %; \
@@ -147,10 +153,10 @@ pub fn eval(a: Eval) -> Result<()> {
 
 #[derive(Args, Debug)]
 pub struct Saliency {
-    /// Weights file (policy.safetensors of a run).
-    #[arg(long)]
-    weights: PathBuf,
-    /// Simulator config of the run (default: sim.toml beside the weights, else the defaults).
+    #[command(flatten)]
+    policy: crate::args::PolicyArgs,
+    /// Simulator config of the run (default: the model's sim.toml, or the nearest one near the
+    /// weights, else the defaults).
     #[arg(long)]
     sim_config: Option<PathBuf>,
     /// Backbone inputs attributed (N).
@@ -171,8 +177,7 @@ pub struct Saliency {
 }
 
 pub fn saliency(a: Saliency) -> Result<()> {
-    let weights = load_weights(&a.weights)?;
-    let sim = run_sim_config(&a.weights, a.sim_config.as_deref())?;
+    let (_, weights, sim) = policy_and_sim(&a.policy, a.sim_config.as_deref())?;
     let r = saliency::policy_saliency(&weights, &sim, a.samples, a.num_envs, a.seed, a.steps)?;
     println!(
         "{}: {} samples, p = {}, ε = {:.4}",
@@ -302,10 +307,10 @@ pub fn compare(a: Compare) -> Result<()> {
 
 #[derive(Args, Debug)]
 pub struct Play {
-    /// Weights file (policy.safetensors of a run).
-    #[arg(long)]
-    weights: PathBuf,
-    /// Simulator config of the run (default: sim.toml beside the weights, else the defaults).
+    #[command(flatten)]
+    policy: crate::args::PolicyArgs,
+    /// Simulator config of the run (default: the model's sim.toml, or the nearest one near the
+    /// weights, else the defaults).
     #[arg(long)]
     sim_config: Option<PathBuf>,
     /// Ground, overriding the simulator config's.
@@ -335,11 +340,19 @@ pub struct Play {
 }
 
 pub fn play(a: Play) -> Result<()> {
-    let weights = load_weights(&a.weights)?;
-    let mut sim = run_sim_config(&a.weights, a.sim_config.as_deref())?;
+    let (_, weights, mut sim) = policy_and_sim(&a.policy, a.sim_config.as_deref())?;
     if let Some(t) = a.terrain {
         sim.terrain.kind = t;
     }
+    // Before any wait for a viewer: weights the simulator cannot drive fail now.
+    keyest_policy::accept::check_control(&weights, Some(&sim.control_constants())).map_err(
+        |e| {
+            anyhow::anyhow!(
+                "the weights' control constants differ from the simulator config's: {e} \
+             (give the run's sim.toml with --sim-config, or --model DIR)"
+            )
+        },
+    )?;
     let script = if a.commands.is_empty() {
         vec!["0.5,0,0".parse().map_err(anyhow::Error::msg)?]
     } else {
@@ -384,9 +397,8 @@ pub fn play(a: Play) -> Result<()> {
 
 #[derive(Args, Debug)]
 pub struct Export {
-    /// Weights file (policy.safetensors of a run).
-    #[arg(long)]
-    weights: PathBuf,
+    #[command(flatten)]
+    policy: crate::args::PolicyArgs,
     /// Write the actor (history → action means and estimates) as an ONNX model here.
     #[arg(long)]
     onnx: PathBuf,
@@ -401,7 +413,7 @@ pub struct Export {
 
 pub fn export(a: Export) -> Result<()> {
     use rand::{Rng, SeedableRng};
-    let weights = load_weights(&a.weights)?;
+    let weights = load_weights(&a.policy.weights_path()?)?;
     let bytes = keyest_policy::onnx::export_actor(&weights)?;
     std::fs::write(&a.onnx, &bytes).with_context(|| format!("writing {}", a.onnx.display()))?;
     println!(

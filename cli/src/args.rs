@@ -225,6 +225,95 @@ impl SimArgs {
     }
 }
 
+/// The policy a tool runs: a weights file, or a model directory (`models/<name>`, or a run's
+/// directory) standing for its newest checkpoint's weights and its `sim.toml`.
+#[derive(Args, Debug, Clone, Default)]
+pub struct PolicyArgs {
+    /// Weights file (a run's or a checkpoint's policy.safetensors); its simulator config is
+    /// the nearest sim.toml beside it or up to three folders above (a model's or a run's).
+    #[arg(long, conflicts_with = "model")]
+    pub weights: Option<PathBuf>,
+    /// Model directory (models/<name> or runs/<name>): the policy of its newest checkpoint
+    /// (`checkpoint/latest` or `checkpoints/latest`), else its policy.safetensors, with its
+    /// sim.toml.
+    #[arg(long)]
+    pub model: Option<PathBuf>,
+}
+
+impl PolicyArgs {
+    /// The weights file meant.
+    pub fn weights_path(&self) -> Result<PathBuf> {
+        match (&self.weights, &self.model) {
+            (Some(w), _) => Ok(w.clone()),
+            (None, Some(m)) => model_weights(m),
+            (None, None) => bail!("give --weights FILE or --model DIR"),
+        }
+    }
+
+    /// The simulator config of the policy's run: `explicit`, else the nearest `sim.toml` (the
+    /// model's, or near the weights); None: the built-in defaults.
+    pub fn sim_config_path(&self, explicit: Option<&Path>) -> Result<Option<PathBuf>> {
+        if let Some(p) = explicit {
+            return Ok(Some(p.to_path_buf()));
+        }
+        if let Some(m) = &self.model {
+            let p = m.join("sim.toml");
+            if !p.is_file() {
+                bail!(
+                    "{}: a model directory holds its sim.toml, and this one has none (give --sim-config)",
+                    m.display()
+                );
+            }
+            return Ok(Some(p));
+        }
+        Ok(self.weights_path().ok().and_then(|w| sim_config_near(&w)))
+    }
+}
+
+/// The newest checkpoint's weights of a model or run directory, else its policy.safetensors.
+pub fn model_weights(dir: &Path) -> Result<PathBuf> {
+    if !dir.is_dir() {
+        bail!("model directory {} does not exist", dir.display());
+    }
+    for ck in ["checkpoint", "checkpoints"] {
+        let latest = dir.join(ck).join("latest");
+        if let Ok(name) = std::fs::read_to_string(&latest) {
+            let p = dir.join(ck).join(name.trim()).join("policy.safetensors");
+            if !p.is_file() {
+                bail!(
+                    "{} names {}, which has no policy.safetensors",
+                    latest.display(),
+                    name.trim()
+                );
+            }
+            return Ok(p);
+        }
+    }
+    let p = dir.join("policy.safetensors");
+    if p.is_file() {
+        return Ok(p);
+    }
+    bail!(
+        "{}: no checkpoint/latest, checkpoints/latest or policy.safetensors (is it a model directory?)",
+        dir.display()
+    )
+}
+
+/// The `sim.toml` nearest a weights file: beside it, or up to three folders above it (a
+/// checkpoint's file sits in `<model>/checkpoint/iter-N/`).
+pub fn sim_config_near(weights: &Path) -> Option<PathBuf> {
+    let mut dir = weights.parent();
+    for _ in 0..4 {
+        let d = dir?;
+        let p = d.join("sim.toml");
+        if p.is_file() {
+            return Some(p);
+        }
+        dir = d.parent();
+    }
+    None
+}
+
 /// What to train: a training config, else a preset and a variant, with overrides.
 #[derive(Args, Debug, Clone, Default)]
 pub struct TrainArgs {

@@ -68,7 +68,29 @@ enum Command {
     Certs(keys::Certs),
 }
 
+/// glibc's allocator gives a freed block back to the kernel when it is over the mmap threshold,
+/// or when the heap's free top passes the trim threshold; the next allocation of the same
+/// size then faults its pages in and has the kernel zero them again. An iteration of training
+/// allocates and frees the same buffers (observations per step, a mini-batch's activations)
+/// hundreds of times: at 98,304 samples an iteration that cost a million page faults and a
+/// fifth of the CPU time in the kernel (docs/benchmarks.md, "Batch scale"). Blocks up to
+/// glibc's largest mmap threshold (32 MiB) now stay in the heap and the heap keeps up to 1 GiB
+/// free; the larger buffers (the rollout, a mini-batch's histories) are reused by the learner
+/// itself. Memory is then held at the iteration's peak instead of returned between steps.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+fn keep_freed_memory_for_reuse() {
+    // SAFETY: mallopt only changes allocator parameters; called before any thread starts.
+    unsafe {
+        libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20);
+        libc::mallopt(libc::M_TRIM_THRESHOLD, 1 << 30);
+    }
+}
+
+#[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+fn keep_freed_memory_for_reuse() {}
+
 fn main() -> Result<()> {
+    keep_freed_memory_for_reuse();
     keyest_net::init_logging();
     match Cli::parse().command {
         Command::Up(a) => up::up(a),

@@ -236,9 +236,11 @@ pub struct Agent {
     /// Record 100 Hz telemetry to this MCAP file [config: record].
     #[arg(long)]
     record: Option<PathBuf>,
-    /// Start from this weights file instead of waiting for the learner [config: weights_file].
-    #[arg(long)]
-    weights: Option<PathBuf>,
+    /// Start from this weights file (`--weights`) or model directory's newest checkpoint
+    /// (`--model`, with its sim.toml) instead of waiting for the learner [config:
+    /// weights_file; the simulator config, when none is given, is the one nearest the weights].
+    #[command(flatten)]
+    policy: args::PolicyArgs,
     #[command(flatten)]
     trust: TrustArgs,
     /// The telemetry live in Foxglove.
@@ -275,8 +277,14 @@ pub fn agent(a: Agent) -> Result<()> {
     if a.record.is_some() {
         cfg.record = a.record;
     }
-    if a.weights.is_some() {
-        cfg.weights_file = a.weights;
+    if a.policy.weights.is_some() || a.policy.model.is_some() {
+        cfg.weights_file = Some(a.policy.weights_path()?);
+        if cfg.sim_config.is_none() {
+            cfg.sim_config = a.policy.sim_config_path(None)?;
+        }
+    }
+    if let (None, Some(w)) = (&cfg.sim_config, &cfg.weights_file) {
+        cfg.sim_config = args::sim_config_near(w);
     }
     if a.live.foxglove.is_some() {
         cfg.foxglove = a.live.foxglove;

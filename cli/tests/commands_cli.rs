@@ -256,3 +256,76 @@ fn the_shipped_zenoh_configs_are_what_keyest_certs_writes() {
     // Only the configs: no certificate or key is written.
     assert!(!dir.join("ca.pem").exists() && !dir.join("worker.key").exists());
 }
+
+/// The repository's root (the models live there).
+fn repo() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+#[test]
+fn a_model_directory_stands_for_its_newest_checkpoint_and_its_simulator_config() {
+    let dir = scratch("model-dir");
+    let model = repo().join("models/key2-recipe");
+    let latest = std::fs::read_to_string(model.join("checkpoint/latest")).unwrap();
+    let onnx = dir.join("actor.onnx");
+    let out = stdout(
+        &keyest()
+            .arg("export")
+            .arg("--model")
+            .arg(&model)
+            .arg("--onnx")
+            .arg(&onnx)
+            .output()
+            .unwrap(),
+    );
+    assert!(onnx.is_file(), "{out}");
+    let v: u64 = latest.trim().trim_start_matches("iter-").parse().unwrap();
+    assert!(out.contains(&format!("v{v}")), "{out}");
+    // A checkpoint's file finds the model's sim.toml two folders up: the play runs (its
+    // control constants are checked against that config).
+    let weights = model
+        .join("checkpoint")
+        .join(latest.trim())
+        .join("policy.safetensors");
+    let out = stdout(
+        &keyest()
+            .arg("play")
+            .arg("--weights")
+            .arg(&weights)
+            .args(["--seconds", "0.5", "--out"])
+            .arg(dir.join("p.mcap"))
+            .output()
+            .unwrap(),
+    );
+    assert!(out.contains("key2-recipe/sim.toml"), "{out}");
+    // What is not a model says so, naming it; both flags at once are refused.
+    let bad = keyest()
+        .args(["eval", "--model"])
+        .arg(&dir)
+        .output()
+        .unwrap();
+    assert!(!bad.status.success());
+    let err = String::from_utf8_lossy(&bad.stderr);
+    assert!(err.contains("is it a model directory"), "{err}");
+    let both = keyest()
+        .args(["eval", "--model"])
+        .arg(&model)
+        .arg("--weights")
+        .arg(&weights)
+        .output()
+        .unwrap();
+    assert!(!both.status.success());
+    // A simulator config the weights were not trained for fails before any wait for a viewer.
+    let wrong = keyest()
+        .args(["play", "--model"])
+        .arg(&model)
+        .arg("--sim-config")
+        .arg(repo().join("configs/flat-tracking.toml"))
+        .args(["--foxglove", "0", "--seconds", "0.5", "--out"])
+        .arg(dir.join("q.mcap"))
+        .output()
+        .unwrap();
+    assert!(!wrong.status.success());
+    let err = String::from_utf8_lossy(&wrong.stderr);
+    assert!(err.contains("control constants differ"), "{err}");
+}

@@ -21,7 +21,7 @@ use rayon::prelude::*;
 const LN_2PI: f32 = 1.837_877_1;
 
 /// A mini-batch in host memory, row-major.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct HostBatch {
     pub len: usize,
     /// `B × 2450`, normalized.

@@ -261,12 +261,14 @@ pub struct UpdateStats {
     pub action_std: f64,
 }
 
-fn gather(src: &[f32], width: usize, idx: &[usize]) -> Vec<f32> {
-    let mut out = Vec::with_capacity(idx.len() * width);
+/// The rows `idx` (each `width` wide) of `src` into `out`, replacing what it held and keeping
+/// its allocation.
+fn gather_into(out: &mut Vec<f32>, src: &[f32], width: usize, idx: &[usize]) {
+    out.clear();
+    out.reserve(idx.len() * width);
     for &i in idx {
         out.extend_from_slice(&src[i * width..(i + 1) * width]);
     }
-    out
 }
 
 /// The learner's state between updates.
@@ -277,6 +279,8 @@ pub struct Ppo {
     pub cfg: PpoConfig,
     /// How the update differentiates its losses (by hand on the CPU unless told otherwise).
     pub gradients: Gradients,
+    /// The mini-batch buffers, kept from one update to the next.
+    host_scratch: HostBatch,
 }
 
 /// How an update gets its gradients: the same losses, two ways.
@@ -298,6 +302,7 @@ impl Ppo {
             optimizer,
             cfg,
             gradients: Gradients::ByHand,
+            host_scratch: HostBatch::default(),
         })
     }
 
@@ -310,29 +315,50 @@ impl Ppo {
         adv: &[f32],
         rng: &mut Pcg64,
     ) -> HostBatch {
+        let mut out = HostBatch::default();
+        self.fill_host_batch(&mut out, r, idx, adv, rng);
+        out
+    }
+
+    /// [`Ppo::host_batch`] into `out`, reusing its buffers: at the paper's batch sizes a
+    /// mini-batch's histories alone are 240 MB, and allocating them afresh for every
+    /// mini-batch spent a quarter of the update's CPU time in the kernel's page faults.
+    pub fn fill_host_batch(
+        &self,
+        out: &mut HostBatch,
+        r: &Rollout,
+        idx: &[usize],
+        adv: &[f32],
+        rng: &mut Pcg64,
+    ) {
         let b = idx.len();
-        let pick = |v: &[f32]| idx.iter().map(|&i| v[i]).collect::<Vec<f32>>();
         let latent = if self.model.variant.has_latent() {
             self.model.config.latent_dim
         } else {
             0
         };
-        let latent_noise =
-            (latent > 0).then(|| (0..b * latent).map(|_| standard_normal(rng)).collect());
-        HostBatch {
-            len: b,
-            histories: gather(&r.histories, HISTORY_DIM, idx),
-            privileged: gather(&r.privileged, privileged::DIM, idx),
-            privileged_raw: gather(&r.privileged_raw, privileged::DIM, idx),
-            actions: gather(&r.actions, NUM_JOINTS, idx),
-            old_log_probs: pick(&r.log_probs),
-            old_values: pick(&r.values),
-            returns: pick(&r.returns),
-            advantages: pick(adv),
-            old_means: gather(&r.action_means, NUM_JOINTS, idx),
-            old_log_std: r.log_std.clone(),
-            latent_noise,
-        }
+        out.len = b;
+        gather_into(&mut out.histories, &r.histories, HISTORY_DIM, idx);
+        gather_into(&mut out.privileged, &r.privileged, privileged::DIM, idx);
+        gather_into(
+            &mut out.privileged_raw,
+            &r.privileged_raw,
+            privileged::DIM,
+            idx,
+        );
+        gather_into(&mut out.actions, &r.actions, NUM_JOINTS, idx);
+        gather_into(&mut out.old_log_probs, &r.log_probs, 1, idx);
+        gather_into(&mut out.old_values, &r.values, 1, idx);
+        gather_into(&mut out.returns, &r.returns, 1, idx);
+        gather_into(&mut out.advantages, adv, 1, idx);
+        gather_into(&mut out.old_means, &r.action_means, NUM_JOINTS, idx);
+        out.old_log_std.clone_from(&r.log_std);
+        out.latent_noise = (latent > 0).then(|| {
+            let mut z = out.latent_noise.take().unwrap_or_default();
+            z.clear();
+            z.extend((0..b * latent).map(|_| standard_normal(rng)));
+            z
+        });
     }
 
     /// The rows `idx` of a rollout as a mini-batch of tensors, with advantages `adv`.
@@ -360,15 +386,16 @@ impl Ppo {
         let net = FlatNetworks::new(&self.model, &self.optimizer.segments);
         let mut flat = optimizer::flatten(&params)?;
         let mut grad = vec![0.0f32; flat.len()];
+        let mut host = std::mem::take(&mut self.host_scratch);
         for _ in 0..self.cfg.learning_epochs {
             let mut order: Vec<usize> = (0..n).collect();
             order.shuffle(rng);
             for chunk in order.chunks(mb_size).take(self.cfg.mini_batches) {
-                let host = self.host_batch(r, chunk, &adv, rng);
+                self.fill_host_batch(&mut host, r, chunk, &adv, rng);
                 let l = if by_hand {
                     backprop::loss_and_gradient(&net, &flat, &self.cfg, &host, &mut grad)
                 } else {
-                    self.autograd_loss_and_gradient(host, &params, &mut grad)?
+                    self.autograd_loss_and_gradient(std::mem::take(&mut host), &params, &mut grad)?
                 };
                 self.learning_rate =
                     adapt_learning_rate(self.learning_rate, l.approx_kl, &self.cfg);
@@ -391,6 +418,7 @@ impl Ppo {
         if by_hand {
             optimizer::unflatten_into(&params, &flat)?;
         }
+        self.host_scratch = host;
         let action_std = self
             .model
             .log_std

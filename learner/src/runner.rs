@@ -67,6 +67,8 @@ pub struct Runner<E: TrainEnv> {
     ended_command_scale: Vec<f32>,
     /// Their RMS velocity errors, m/s (the command curriculum's criterion).
     ended_rms_error_m_s: Vec<f64>,
+    /// The last iteration's rollout, kept so the next one reuses its buffers.
+    rollout: Rollout,
 }
 
 impl<E: TrainEnv> Runner<E> {
@@ -101,6 +103,7 @@ impl<E: TrainEnv> Runner<E> {
             ended_randomization_scale: Vec::new(),
             ended_command_scale: Vec::new(),
             ended_rms_error_m_s: Vec::new(),
+            rollout: Rollout::default(),
         };
         r.env.set_randomization_scale(r.randomization.scale);
         r.env.set_command_scale(r.commands.scale);
@@ -199,16 +202,22 @@ impl<E: TrainEnv> Runner<E> {
 
     /// Collects one rollout.
     pub fn collect(&mut self) -> anyhow::Result<Rollout> {
+        let mut r = Rollout::default();
+        self.collect_into(&mut r)?;
+        Ok(r)
+    }
+
+    /// Collects one rollout into `r`, replacing what it held and keeping its buffers.
+    pub fn collect_into(&mut self, r: &mut Rollout) -> anyhow::Result<()> {
         let n = self.env.num_envs();
         let steps = self.cfg.ppo.steps_per_env;
         let gamma = self.cfg.ppo.gamma as f32;
         let reward_scale = self.cfg.ppo.reward_scale as f32;
         let log_std: Vec<f32> = self.ppo.model.log_std.as_tensor().to_vec1()?;
         let std: Vec<f32> = log_std.iter().map(|l| l.exp()).collect();
-        let mut r = Rollout {
-            log_std: log_std.clone(),
-            ..Default::default()
-        };
+        r.clear();
+        r.log_std.extend_from_slice(&log_std);
+        r.histories.reserve(n * steps * HISTORY_DIM);
         for _ in 0..steps {
             let Evaluation {
                 histories: h,
@@ -272,7 +281,7 @@ impl<E: TrainEnv> Runner<E> {
         );
         r.advantages = adv;
         r.returns = ret;
-        Ok(r)
+        Ok(())
     }
 
     /// One iteration: collect, update, metrics; checkpoint into `run_dir` when due.
@@ -282,7 +291,8 @@ impl<E: TrainEnv> Runner<E> {
         self.ended_randomization_scale.clear();
         self.ended_command_scale.clear();
         self.ended_rms_error_m_s.clear();
-        let rollout = self.collect()?;
+        let mut rollout = std::mem::take(&mut self.rollout);
+        self.collect_into(&mut rollout)?;
         let t_collect = t0.elapsed().as_secs_f64();
         let dt = self.policy_dt_s;
         let lengths: Vec<f64> = self.ended_steps.iter().map(|&l| l as f64 * dt).collect();
@@ -320,6 +330,8 @@ impl<E: TrainEnv> Runner<E> {
         let t1 = Instant::now();
         let stats = self.ppo.update(&rollout, &mut self.rng)?;
         let t_learn = t1.elapsed().as_secs_f64();
+        let samples = rollout.len();
+        self.rollout = rollout;
         self.iteration += 1;
         let levels = self.env.terrain_levels();
         let mut m = IterationMetrics::new(IterationInputs {
@@ -329,7 +341,7 @@ impl<E: TrainEnv> Runner<E> {
             policy_dt_s: self.policy_dt_s,
             terrain_levels: &levels,
             stats,
-            samples: rollout.len(),
+            samples,
             learning_epochs: self.cfg.ppo.learning_epochs,
             collect_s: t_collect,
             learn_s: t_learn,

@@ -30,6 +30,41 @@ pub struct Rollout {
 }
 
 impl Rollout {
+    /// Empties every buffer, keeping its allocation for the next iteration's rollout (at the
+    /// paper's batch size the histories alone are 1.9 GB).
+    pub fn clear(&mut self) {
+        let Self {
+            histories,
+            privileged,
+            privileged_raw,
+            actions,
+            log_probs,
+            values,
+            action_means,
+            log_std,
+            rewards,
+            dones,
+            returns,
+            advantages,
+        } = self;
+        for v in [
+            histories,
+            privileged,
+            privileged_raw,
+            actions,
+            log_probs,
+            values,
+            action_means,
+            log_std,
+            rewards,
+            returns,
+            advantages,
+        ] {
+            v.clear();
+        }
+        dones.clear();
+    }
+
     pub fn len(&self) -> usize {
         self.rewards.len()
     }

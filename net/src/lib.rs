@@ -211,14 +211,55 @@ pub fn stop_on_signals() -> std::io::Result<Arc<AtomicBool>> {
 /// Logging for every keyest binary, to stderr: `RUST_LOG` when set (`RUST_LOG=debug`,
 /// `RUST_LOG=keyest_learner=debug,zenoh=info`), else keyest's at info and Zenoh's at warn.
 /// Colours only on a terminal, so log files stay plain text.
+///
+/// Without `RUST_LOG`, one Zenoh warning is left out: "Scouting delay elapsed before start
+/// conditions are met", which a peer logs when it opens before every peer it connects to has
+/// answered (in `keyest up` the roles open side by side). Nothing is lost: the peer goes on
+/// connecting, and one that cannot be reached is warned about on its own ("Unable to connect").
 pub fn init_logging() {
     use std::io::IsTerminal;
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
+    let user_filter = tracing_subscriber::EnvFilter::try_from_default_env().ok();
+    let quiet = user_filter.is_none().then_some(QuietStartWarning);
+    let filter =
+        user_filter.unwrap_or_else(|| tracing_subscriber::EnvFilter::new("info,zenoh=warn"));
+    let fmt = tracing_subscriber::fmt::layer()
         .with_writer(std::io::stderr)
         .with_ansi(std::io::stderr().is_terminal())
-        .with_target(false)
+        .with_target(false);
+    let _ = tracing_subscriber::registry()
+        .with(filter)
+        .with(quiet)
+        .with(fmt)
         .try_init();
+}
+
+/// Drops Zenoh's start-condition warning.
+struct QuietStartWarning;
+
+impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for QuietStartWarning {
+    fn event_enabled(
+        &self,
+        event: &tracing::Event<'_>,
+        _: tracing_subscriber::layer::Context<'_, S>,
+    ) -> bool {
+        let m = event.metadata();
+        if *m.level() != tracing::Level::WARN
+            || !m.target().starts_with("zenoh::net::runtime::orchestrator")
+        {
+            return true;
+        }
+        struct Message(bool);
+        impl tracing::field::Visit for Message {
+            fn record_debug(&mut self, f: &tracing::field::Field, v: &dyn std::fmt::Debug) {
+                if f.name() == "message" {
+                    self.0 = format!("{v:?}").starts_with("Scouting delay elapsed");
+                }
+            }
+        }
+        let mut is_it = Message(false);
+        event.record(&mut is_it);
+        !is_it.0
+    }
 }

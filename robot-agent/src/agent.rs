@@ -1,104 +1,23 @@
 //! The fixed-rate control loop, its weights validator and status (telemetry: `telemetry.rs`).
 
+use crate::config::{AgentConfig, InterfaceKind};
 use crate::controller::{Controller, Decision};
 use crate::interface::{RobotInterface, SimRobot, ZenohRobot};
 use crate::stats::{percentiles, Percentiles};
 use crate::telemetry::{Sample, Telemetry};
 use anyhow::Result;
 use keyest_net::zenoh::{self, Wait};
-use keyest_net::NetConfig;
-use keyest_policy::{PolicyWeights, Refusal, SingleStepActor, Variant, WeightsGate};
+use keyest_policy::{PolicyWeights, Refusal, SingleStepActor, WeightsGate};
 use keyest_proto::keys;
 use keyest_proto::sign::TrustedKeys;
 use keyest_proto::wire::{unix_ns, CmdVel, JointTargets};
-use keyest_sim::config::{SimConfig, TerrainKind};
-use serde::{Deserialize, Serialize};
+use keyest_sim::config::SimConfig;
+use serde::Serialize;
 use std::collections::BTreeMap;
-use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-
-/// Which robot the agent drives.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum InterfaceKind {
-    /// The simulator (default).
-    Sim,
-    /// A real robot's driver over Zenoh.
-    ZenohBridge,
-}
-
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct AgentConfig {
-    /// The training run whose weights to follow.
-    pub run: String,
-    pub robot_id: String,
-    pub net: NetConfig,
-    pub interface: InterfaceKind,
-    /// Control rate, Hz (the paper's policy rate: 100).
-    pub rate_hz: f64,
-    /// Stop after this long (0: run until stopped), s.
-    pub seconds: f64,
-    /// A bridge state older than this is stale (damping), ms.
-    pub stale_after_ms: f64,
-    /// Only accept weights of this variant (any when absent).
-    pub variant: Option<Variant>,
-    /// Simulator config of the simulated robot and of the control constants (default pose,
-    /// action scale, clip, gait): it must match the training run's.
-    pub sim_config: Option<PathBuf>,
-    /// Ground of the simulated robot, overriding the simulator config's (as the workers'
-    /// `terrain`: a robot should walk where its policy trains).
-    pub terrain: Option<TerrainKind>,
-    pub seed: u64,
-    /// Record 100 Hz telemetry to this MCAP file.
-    pub record: Option<PathBuf>,
-    /// Serve the telemetry live to Foxglove (WebSocket) at this address.
-    pub foxglove: Option<keyest_record::LiveAddr>,
-    /// Start without weights from a file (else the learner's broadcast).
-    pub weights_file: Option<PathBuf>,
-    /// Public keys (`*.pub` of `keyest keygen`) whose weights this agent runs; without one
-    /// the agent refuses to start unless `allow_unsigned_weights` is set. A `weights_file`
-    /// given locally is the operator's and needs no signature.
-    pub trusted_keys: Vec<PathBuf>,
-    /// Run weights nobody signed (no `trusted_keys`): any peer that can put on the weights key
-    /// then drives this robot. Off by default; logged at start and reported in the status.
-    pub allow_unsigned_weights: bool,
-    /// Ask for real-time scheduling (SCHED_FIFO) for the loop thread; without the privilege
-    /// the loop runs at normal priority and says so.
-    pub realtime: bool,
-}
-
-impl Default for AgentConfig {
-    fn default() -> Self {
-        Self {
-            run: "local".into(),
-            robot_id: "sim0".into(),
-            net: NetConfig {
-                listen: vec![],
-                connect: vec![keyest_net::DEFAULT_LEARNER_ENDPOINT.into()],
-                zenoh_config: None,
-                mode: keyest_net::Mode::Peer,
-            },
-            interface: InterfaceKind::Sim,
-            rate_hz: 100.0,
-            seconds: 0.0,
-            stale_after_ms: 30.0,
-            variant: None,
-            sim_config: None,
-            terrain: None,
-            seed: 7,
-            record: None,
-            foxglove: None,
-            weights_file: None,
-            trusted_keys: Vec::new(),
-            allow_unsigned_weights: false,
-            realtime: true,
-        }
-    }
-}
 
 /// What the loop measured.
 #[derive(Debug, Clone, Default, Serialize)]
@@ -134,6 +53,12 @@ pub struct AgentReport {
     pub cmd_vel_refused: u64,
     /// Malformed robot states refused (Zenoh bridge).
     pub states_refused: u64,
+    /// Falls of the robot: upright to tilted past the training's fall limit in the measured
+    /// state, plus those a robot reports itself (the simulated robot, which resets at once).
+    pub robot_falls: u64,
+    /// Times the robot started over by itself (the simulated robot's new episodes); each
+    /// restarts the policy as a training episode starts.
+    pub robot_resets: u64,
     /// Policy periods the simulated robot fell behind the wall clock on its own thread (its
     /// physics, not the agent's loop; 0 for a real robot).
     pub robot_late_steps: u64,
@@ -318,10 +243,18 @@ pub fn run_with(
     request_realtime(&cfg.robot_id, cfg.realtime);
     let mut clock = TickClock::new(cfg.rate_hz);
     let mut mode = ModeLog::new(&cfg.robot_id);
+    let mut resets_seen = robot.resets();
     while !stop.load(Ordering::Relaxed) && (cfg.seconds <= 0.0 || clock.elapsed_s() < cfg.seconds) {
         let (deadline, woke) = clock.wait();
         let swap_us = intake.swap_into(&mut controller, &shared);
         let state = robot.read_state();
+        // A robot that started over (counted with the state just read) starts the policy
+        // over: the new episode's state never meets the old one's history.
+        let resets = robot.resets();
+        if resets != resets_seen {
+            resets_seen = resets;
+            controller.restart();
+        }
         let command = links.command();
         let d = controller.decide(&state, &command);
         let msg = JointTargets {
@@ -357,7 +290,7 @@ pub fn run_with(
             swap_us,
             missed: Instant::now() > deadline + clock.period,
         };
-        shared.count_tick(&tick, &d, robot.as_ref(), &telemetry);
+        shared.count_tick(&tick, &d, robot.as_ref(), &telemetry, controller.falls());
         clock.advance();
     }
     let final_damping = leave_damping(robot.as_mut(), &sim, &controller, &clock);
@@ -424,9 +357,12 @@ impl ModeLog {
         }
     }
 
+    /// Logs `d` when its mode or the kind of its reason changed: the reason's figures (a stale
+    /// state's age) change every tick and are not a new reason.
     fn note(&mut self, d: &Decision) {
         let new_mode = if d.damping { "damping" } else { "policy" };
-        if new_mode != self.mode.0 || (d.damping && d.reason != self.mode.1) {
+        let kind = |r: &str| r.split(" (").next().unwrap_or_default().to_string();
+        if new_mode != self.mode.0 || (d.damping && kind(&d.reason) != kind(&self.mode.1)) {
             let why = if d.damping {
                 format!(" ({})", d.reason)
             } else {
@@ -545,6 +481,7 @@ impl Shared {
         d: &Decision,
         robot: &dyn RobotInterface,
         telemetry: &Telemetry,
+        falls_seen: u64,
     ) {
         {
             let mut w = self.timing.lock().unwrap_or_else(|p| p.into_inner());
@@ -561,6 +498,8 @@ impl Shared {
         rep.ticks += 1;
         rep.states_refused = robot.states_refused();
         rep.robot_late_steps = robot.late_steps();
+        rep.robot_falls = falls_seen + robot.falls();
+        rep.robot_resets = robot.resets();
         rep.record_errors = telemetry.record_errors();
         rep.telemetry_dropped = telemetry.dropped();
         rep.mode = if d.damping { "damping" } else { "policy" }.into();

@@ -4,8 +4,15 @@
 //!
 //! Damping targets are the measured joint positions: the PD then only resists motion
 //! (τ = −Kd·q̇). A non-finite action, or a panic inside the forward pass, latches damping until
-//! new weights arrive: the loop outlives any fault of the network it runs. Leaving damping
-//! starts a fresh history and action memory, as an episode start does in training.
+//! new weights arrive: the loop outlives any fault of the network it runs. A robot tilted past
+//! the training's fall limit (`episode.fall_tilt_rad`) has fallen: it is counted and damped
+//! until it stands again.
+//!
+//! The policy takes over as a training episode starts: a fresh history filled with the first
+//! frame, a zero previous action and the gait clock at phase 0 (where every episode starts with
+//! `initial_state` off, and one of the phases it draws with it on). The clock stands at 0 while
+//! the robot damps, so the first state, leaving damping, and a robot that reset itself
+//! ([`Controller::restart`]) all start the stride from its beginning, never in the middle of one.
 
 use keyest_policy::{Histories, SingleStepActor};
 use keyest_proto::observe::{
@@ -36,6 +43,12 @@ pub struct Controller {
     gait_phase: f32,
     /// Why the policy may not drive until new weights arrive (a non-finite action, a panic).
     latched: Option<String>,
+    /// Tilt of the base from upright past which the robot has fallen, rad (training's rule).
+    fall_tilt_rad: f32,
+    /// The last state read was past `fall_tilt_rad`.
+    fallen: bool,
+    /// Upright-to-fallen transitions seen.
+    falls: u64,
     default_rad: [f32; NUM_JOINTS],
     action_scale: [f32; NUM_JOINTS],
     action_clip: f32,
@@ -54,6 +67,9 @@ impl Controller {
             prev_action: [0.0; NUM_JOINTS],
             gait_phase: 0.0,
             latched: None,
+            fall_tilt_rad: sim.episode.fall_tilt_rad,
+            fallen: false,
+            falls: 0,
             default_rad: std::array::from_fn(|k| c.default_angle_rad[k % 6]),
             action_scale: std::array::from_fn(|k| c.action_scale[k % 6]),
             action_clip: c.action_clip,
@@ -77,6 +93,24 @@ impl Controller {
         Some(&h[h.len() - keyest_proto::frame::DIM..])
     }
 
+    /// Falls seen in the measured state (upright to tilted past the training's limit).
+    pub fn falls(&self) -> u64 {
+        self.falls
+    }
+
+    /// The gait phase the next policy tick observes, cycles.
+    pub fn gait_phase(&self) -> f32 {
+        self.gait_phase
+    }
+
+    /// Starts the policy afresh at the next tick, as a training episode starts: the robot
+    /// reset itself (a simulated robot after a fall or a time-out).
+    pub fn restart(&mut self) {
+        self.history = None;
+        self.prev_action = [0.0; NUM_JOINTS];
+        self.gait_phase = 0.0;
+    }
+
     /// The version driving (0 before any weights).
     pub fn policy_version(&self) -> u64 {
         self.policy.as_ref().map(|p| p.policy_version).unwrap_or(0)
@@ -92,8 +126,19 @@ impl Controller {
             Ok(s) => s.joint_pos_rad,
             Err(_) => self.default_rad,
         };
+        if let Ok(s) = state {
+            let fallen = tilt_rad(&s.projected_gravity) > self.fall_tilt_rad;
+            if fallen && !self.fallen {
+                self.falls += 1;
+            }
+            self.fallen = fallen;
+        }
         let outcome = match (state, self.policy.is_some()) {
             (Err(e), _) => Err(format!("state: {e}")),
+            (Ok(_), _) if self.fallen => Err(format!(
+                "fallen (tilted past {:.2} rad)",
+                self.fall_tilt_rad
+            )),
             (Ok(_), false) => Err("no weights yet".to_string()),
             (Ok(_), true) if self.latched.is_some() => {
                 Err(self.latched.clone().unwrap_or_default())
@@ -108,8 +153,7 @@ impl Controller {
                 inference_us: Some(us),
             },
             Err(reason) => {
-                self.history = None;
-                self.prev_action = [0.0; NUM_JOINTS];
+                self.restart();
                 Decision {
                     joint_pos_target_rad: hold,
                     damping: true,
@@ -118,7 +162,9 @@ impl Controller {
                 }
             }
         };
-        self.gait_phase = (self.gait_phase + self.gait_hz * self.dt_s).rem_euclid(1.0);
+        if !d.damping {
+            self.gait_phase = (self.gait_phase + self.gait_hz * self.dt_s).rem_euclid(1.0);
+        }
         d
     }
 
@@ -174,6 +220,12 @@ impl Controller {
         let targets = std::array::from_fn(|j| self.default_rad[j] + self.action_scale[j] * a[j]);
         Ok((targets, us))
     }
+}
+
+/// Angle between the base's up axis and the world's, rad, from the gravity direction in the
+/// base frame (upright: (0, 0, −1)).
+pub fn tilt_rad(projected_gravity: &[f32; 3]) -> f32 {
+    (-projected_gravity[2]).clamp(-1.0, 1.0).acos()
 }
 
 /// Runs `f`, turning a panic inside it into `Err` with the panic's message: a fault in the
@@ -338,6 +390,73 @@ mod tests {
         assert!(c.decide::<String>(&Ok(good.clone()), &STILL).damping);
         c.swap_in(actor());
         assert!(!c.decide::<String>(&Ok(good), &STILL).damping);
+    }
+
+    /// The gait phase in the command block of the newest frame the policy saw, cycles.
+    fn observed_phase(c: &Controller) -> f32 {
+        let scale = keyest_proto::command::FIELDS[keyest_proto::command::GAIT_PHASE].scale;
+        let block = &c.latest_frame().unwrap()[frame::COMMAND_OFFSET..];
+        let tau = std::f32::consts::TAU;
+        (block[0] / scale).atan2(block[1] / scale).rem_euclid(tau) / tau
+    }
+
+    #[test]
+    fn the_policy_takes_over_at_the_episode_start_phase_however_long_it_damped() {
+        let mut c = Controller::new(&SimConfig::default(), 100.0);
+        let s = standing(&c);
+        // 37 ticks without weights: a running clock would stand at 37 · f · dt.
+        for _ in 0..37 {
+            assert!(c.decide::<String>(&Ok(s.clone()), &STILL).damping);
+        }
+        assert_eq!(c.gait_phase(), 0.0);
+        c.swap_in(actor());
+        assert!(!c.decide::<String>(&Ok(s.clone()), &STILL).damping);
+        assert!(observed_phase(&c).abs() < 1e-5, "{}", observed_phase(&c));
+        for _ in 0..20 {
+            c.decide::<String>(&Ok(s.clone()), &STILL);
+        }
+        let expected = (20.0 * c.gait_hz * c.dt_s).rem_euclid(1.0);
+        assert!((observed_phase(&c) - expected).abs() < 1e-4);
+        // A lost state damps; the next good one starts the stride again.
+        assert!(
+            c.decide::<String>(&Err("stale".to_string()), &STILL)
+                .damping
+        );
+        assert!(!c.decide::<String>(&Ok(s.clone()), &STILL).damping);
+        assert!(observed_phase(&c).abs() < 1e-5);
+        // So does a robot that reset itself.
+        c.decide::<String>(&Ok(s.clone()), &STILL);
+        c.restart();
+        c.decide::<String>(&Ok(s), &STILL);
+        assert!(observed_phase(&c).abs() < 1e-5);
+    }
+
+    #[test]
+    fn a_robot_tilted_past_the_fall_limit_is_counted_once_and_damped_until_it_stands() {
+        let mut c = Controller::new(&SimConfig::default(), 100.0);
+        c.swap_in(actor());
+        let up = standing(&c);
+        let limit = SimConfig::default().episode.fall_tilt_rad;
+        let mut down = up.clone();
+        let a = limit + 0.1;
+        down.projected_gravity = [a.sin(), 0.0, -a.cos()];
+        assert!((tilt_rad(&down.projected_gravity) - a).abs() < 1e-5);
+        assert!(!c.decide::<String>(&Ok(up.clone()), &STILL).damping);
+        for _ in 0..5 {
+            let d = c.decide::<String>(&Ok(down.clone()), &STILL);
+            assert!(d.damping && d.reason.starts_with("fallen"), "{d:?}");
+            assert_eq!(d.joint_pos_target_rad, down.joint_pos_rad);
+        }
+        assert_eq!(c.falls(), 1);
+        assert!(!c.decide::<String>(&Ok(up.clone()), &STILL).damping);
+        c.decide::<String>(&Ok(down), &STILL);
+        assert_eq!(c.falls(), 2);
+        // Tilted just inside the limit is upright.
+        let mut leaning = up;
+        let b = limit - 0.05;
+        leaning.projected_gravity = [0.0, b.sin(), -b.cos()];
+        assert!(!c.decide::<String>(&Ok(leaning), &STILL).damping);
+        assert_eq!(c.falls(), 2);
     }
 
     #[test]

@@ -39,6 +39,17 @@ pub trait RobotInterface: Send {
     fn late_steps(&self) -> u64 {
         0
     }
+    /// Times the robot started over by itself (a simulated robot's new episode after a fall
+    /// or a time-out) up to the last state read; the controller then restarts its policy as
+    /// training starts an episode.
+    fn resets(&self) -> u64 {
+        0
+    }
+    /// Falls the robot itself reports (the simulated robot resets at once, so the agent never
+    /// sees it tilted); 0 where only the measured state tells.
+    fn falls(&self) -> u64 {
+        0
+    }
 }
 
 /// The simulator as a robot: the same model, PD and randomization as training, advancing in
@@ -51,6 +62,8 @@ pub trait RobotInterface: Send {
 pub struct SimRobot {
     plant: Arc<Plant>,
     thread: Option<std::thread::JoinHandle<()>>,
+    /// The plant's reset count when the last state was read.
+    resets_at_read: u64,
 }
 
 /// What the agent and the simulated robot's thread share.
@@ -59,6 +72,8 @@ struct Plant {
     targets: Mutex<Option<JointTargets>>,
     stop: AtomicBool,
     late_steps: AtomicU64,
+    resets: AtomicU64,
+    falls: AtomicU64,
     failed: Mutex<Option<String>>,
 }
 
@@ -87,8 +102,9 @@ impl SimBody {
     }
 
     /// One policy period of physics toward `t` (damping, or no targets yet: hold where the
-    /// joints are, so the PD becomes pure damping, τ = −Kd·q̇).
-    fn step(&mut self, t: Option<&JointTargets>) -> Result<(), String> {
+    /// joints are, so the PD becomes pure damping, τ = −Kd·q̇); whether the episode ended, and
+    /// whether by a fall.
+    fn step(&mut self, t: Option<&JointTargets>) -> Result<Option<bool>, String> {
         let target = match t {
             Some(t) if !t.damping => t.joint_pos_target_rad,
             _ => self.env.joint_state().pos_rad,
@@ -97,9 +113,9 @@ impl SimBody {
         let act: [f32; NUM_JOINTS] =
             std::array::from_fn(|k| (target[k] - self.default_rad[k]) / self.scale[k]);
         // A fall resets the simulated robot (a new episode with new randomization).
-        self.env.finish_step_with(&act).map_err(|e| e.to_string())?;
+        let r = self.env.finish_step_with(&act).map_err(|e| e.to_string())?;
         self.t_s += self.env.config().policy_dt_s() as f64;
-        Ok(())
+        Ok(r.episode.is_some().then_some(r.terminated))
     }
 }
 
@@ -121,6 +137,8 @@ impl SimRobot {
             targets: Mutex::new(None),
             stop: AtomicBool::new(false),
             late_steps: AtomicU64::new(0),
+            resets: AtomicU64::new(0),
+            falls: AtomicU64::new(0),
             failed: Mutex::new(None),
         });
         let p = plant.clone();
@@ -130,6 +148,7 @@ impl SimRobot {
         Ok(Self {
             plant,
             thread: Some(thread),
+            resets_at_read: 0,
         })
     }
 }
@@ -152,11 +171,22 @@ fn advance_in_real_time(mut body: SimBody, plant: &Plant, period: Duration) {
         }
         let stopping = plant.stop.load(Ordering::Relaxed);
         let targets = lock(&plant.targets).clone();
-        if let Err(e) = body.step(targets.as_ref()) {
-            *lock(&plant.failed) = Some(e);
-            return;
+        let ended = match body.step(targets.as_ref()) {
+            Ok(ended) => ended,
+            Err(e) => {
+                *lock(&plant.failed) = Some(e);
+                return;
+            }
+        };
+        // The reset is counted under the state's lock, so a reader that sees the new
+        // episode's state also sees its reset.
+        let mut state = lock(&plant.state);
+        if let Some(fell) = ended {
+            plant.falls.fetch_add(u64::from(fell), Ordering::Relaxed);
+            plant.resets.fetch_add(1, Ordering::Relaxed);
         }
-        *lock(&plant.state) = body.state();
+        *state = body.state();
+        drop(state);
         if stopping {
             return;
         }
@@ -173,7 +203,9 @@ impl RobotInterface for SimRobot {
         if let Some(e) = lock(&self.plant.failed).as_ref() {
             return Err(RobotError::Other(format!("simulated robot stopped: {e}")));
         }
-        Ok(lock(&self.plant.state).clone())
+        let state = lock(&self.plant.state);
+        self.resets_at_read = self.plant.resets.load(Ordering::Relaxed);
+        Ok(state.clone())
     }
 
     fn send(&mut self, t: &JointTargets) -> Result<(), RobotError> {
@@ -190,6 +222,14 @@ impl RobotInterface for SimRobot {
 
     fn late_steps(&self) -> u64 {
         self.plant.late_steps.load(Ordering::Relaxed)
+    }
+
+    fn resets(&self) -> u64 {
+        self.resets_at_read
+    }
+
+    fn falls(&self) -> u64 {
+        self.plant.falls.load(Ordering::Relaxed)
     }
 }
 

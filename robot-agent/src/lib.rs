@@ -9,7 +9,9 @@
 //! finite) on a validator thread and swapped in between ticks by moving one pointer. With no
 //! weights, a stale state or a non-finite action the agent sends damping targets (the PD holds
 //! the joints where they are: τ = −Kd·q̇) and says why; it leaves a NaN damping only for new
-//! weights. It keeps running on the last good weights when the learner is gone.
+//! weights. It keeps running on the last good weights when the learner is gone. A robot tilted
+//! past the training's fall limit is counted as a fall and damped until it stands; the policy
+//! takes over as a training episode starts (fresh history, zero previous action, gait phase 0).
 //!
 //! The simulated robot advances on its own thread in real time, as a body does beside its
 //! controller: the tick's work is the agent's alone.
@@ -19,10 +21,12 @@
 //! (`keyest-policy`), the physics (`keyest-sim`) or the messages (`keyest-proto`).
 
 mod agent;
+pub mod config;
 pub mod controller;
 pub mod interface;
 pub mod stats;
 pub mod telemetry;
 
-pub use agent::{run, run_with, AgentConfig, AgentReport, InterfaceKind};
+pub use agent::{run, run_with, AgentReport};
+pub use config::{AgentConfig, InterfaceKind};
 pub use interface::{RobotError, RobotInterface, SimRobot, ZenohRobot};

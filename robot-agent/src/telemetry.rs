@@ -4,7 +4,7 @@
 //! (`keyest/<run>/robot/<id>/telemetry`), and logs it to the MCAP file and live Foxglove
 //! clients (`/telemetry`) when asked for.
 
-use crate::agent::AgentConfig;
+use crate::config::AgentConfig;
 use anyhow::Result;
 use keyest_net::zenoh::{self, Wait};
 use keyest_proto::NUM_JOINTS;

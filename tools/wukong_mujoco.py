@@ -1,0 +1,134 @@
+"""Wukong-IV in MuJoCo, built from the same URDF and simulator config keyest trains with.
+
+Shared by tools/sim2sim_mujoco.py (a policy run by an independent numpy/onnxruntime actor) and
+tools/mujoco_bridge_robot.py (a robot behind keyest's Zenoh bridge, driven by `keyest agent`).
+What is the same as keyest's simulator: the URDF (MuJoCo's importer fuses the fixed links), the
+PD law tau = kp (target - q) - kd qdot at the physics rate clipped at the URDF effort limits
+(position actuators with an affine bias and a force range), the rotor armature, joint damping,
+gravity, the measured quantities (projected gravity and angular velocity in the base frame,
+joint positions and velocities), the fall rule (base height under `fall_height_m` or tilt over
+`fall_tilt_rad`, or a forbidden link touching the ground) and the velocity measure (base-frame
+planar velocity of the base's centre of mass). What differs is the engine: MuJoCo's soft
+contacts and joint limits against keyest's.
+"""
+import math
+import os
+import sys
+import tomllib
+
+import mujoco
+import numpy as np
+
+# The policy's joints in action order (keyest_proto::JOINT_NAMES): right leg, then left.
+JOINT_NAMES = [f"{j}_{side}" for side in "RL"
+               for j in ("Hip_Z", "Hip_X", "Hip_Y", "Knee", "Ankle_Y", "Ankle_X")]
+
+
+def load_config(path):
+    """A TOML config with its `extends` chain merged (the later file's tables win)."""
+    with open(path, "rb") as f:
+        doc = tomllib.load(f)
+    base = doc.pop("extends", None)
+    if base is None:
+        return doc
+    merged = load_config(os.path.join(os.path.dirname(path), base))
+    for k, v in doc.items():
+        merged[k] = {**merged.get(k, {}), **v} if isinstance(v, dict) else v
+    return merged
+
+
+def need(sim, path, section, key):
+    try:
+        return sim[section][key]
+    except KeyError:
+        sys.exit(f"{path}: no [{section}] {key} (give a config written out in full, as "
+                 "models/<name>/sim.toml are, or `keyest sim --print-default-config`'s)")
+
+
+class Wukong:
+    """The robot on flat ground: model, the joints' addresses, and what a driver measures."""
+
+    def __init__(self, sim, sim_path, kp, kd, joints=JOINT_NAMES, pd_dt_s=None,
+                 urdf="sim/assets/wukong4.urdf"):
+        self.joints = list(joints)
+        self.pd_dt_s = pd_dt_s or need(sim, sim_path, "physics", "dt_s")
+        self.fall_height_m = need(sim, sim_path, "episode", "fall_height_m")
+        self.fall_tilt_rad = need(sim, sim_path, "episode", "fall_tilt_rad")
+        self.init_height_m = need(sim, sim_path, "episode", "init_base_height_m")
+        forbidden = set(need(sim, sim_path, "episode", "forbidden_contact_links"))
+        spec = mujoco.MjSpec.from_file(urdf)
+        spec.option.timestep = self.pd_dt_s
+        spec.option.gravity = [0.0, 0.0, -need(sim, sim_path, "physics", "gravity_m_s2")]
+        spec.body("SACRUM").add_freejoint()
+        for g in spec.geoms:
+            g.contype, g.conaffinity = 1, 0
+        armature = need(sim, sim_path, "physics", "armature_kg_m2")
+        damping = need(sim, sim_path, "physics", "joint_damping_nms")
+        for k, name in enumerate(self.joints):
+            j = spec.joint(name)
+            j.armature = armature
+            j.damping = [damping] * 3
+            act = spec.add_actuator()
+            act.name, act.target = name, name
+            act.trntype = mujoco.mjtTrn.mjTRN_JOINT
+            act.gaintype = mujoco.mjtGain.mjGAIN_FIXED
+            act.gainprm[0] = kp[k]
+            act.biastype = mujoco.mjtBias.mjBIAS_AFFINE
+            act.biasprm[0], act.biasprm[1], act.biasprm[2] = 0.0, -kp[k], -kd[k]
+            act.forcelimited = True
+            effort = j.actfrcrange[1] if j.actfrcrange[1] > 0 else 1e9
+            act.forcerange = [-effort, effort]
+        ground = spec.worldbody.add_geom()
+        ground.name = "ground"
+        ground.type = mujoco.mjtGeom.mjGEOM_PLANE
+        ground.size = [0, 0, 1]
+        ground.contype, ground.conaffinity = 0, 1
+        ground.friction = [1.0, 0.005, 0.0001]
+        m = self.model = spec.compile()
+        self.kp, self.kd = np.array(kp, dtype=float), np.array(kd, dtype=float)
+        self.efforts = np.array([float(m.actuator_forcerange[k][1]) for k in range(len(self.joints))])
+        self.base = m.body("SACRUM").id
+        self.qadr = np.array([m.jnt_qposadr[m.joint(n).id] for n in self.joints])
+        self.vadr = np.array([m.jnt_dofadr[m.joint(n).id] for n in self.joints])
+        self.ground = m.geom("ground").id
+        self.forbidden_bodies = {m.body(n).id for n in forbidden
+                                 if mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_BODY, n) >= 0}
+
+    def reset(self, default_rad, yaw_rad=0.0):
+        """A fresh robot at rest: base at the initial height, joints at `default_rad`."""
+        data = mujoco.MjData(self.model)
+        data.qpos[2] = self.init_height_m
+        data.qpos[3:7] = [math.cos(yaw_rad / 2), 0.0, 0.0, math.sin(yaw_rad / 2)]
+        data.qpos[self.qadr] = default_rad
+        data.ctrl[:] = default_rad
+        mujoco.mj_forward(self.model, data)
+        return data
+
+    def imu(self, data):
+        """Gravity direction and angular velocity in the base frame."""
+        rot = data.xmat[self.base].reshape(3, 3)  # body to world
+        # A free joint's angular velocity is already in the body frame.
+        return rot.T @ np.array([0.0, 0.0, -1.0]), np.array(data.qvel[3:6])
+
+    def joint_state(self, data):
+        return np.array(data.qpos[self.qadr]), np.array(data.qvel[self.vadr])
+
+    def base_velocity(self, data):
+        """Base-frame planar velocity of the base's centre of mass, m/s."""
+        rot = data.xmat[self.base].reshape(3, 3)
+        w_world = rot @ data.qvel[3:6]
+        v = data.qvel[0:3] + np.cross(w_world, data.xipos[self.base] - data.xpos[self.base])
+        return (rot.T @ v)[:2]
+
+    def fallen(self, data):
+        up_z = data.xmat[self.base].reshape(3, 3)[2, 2]
+        if data.qpos[2] < self.fall_height_m or math.acos(max(-1.0, min(1.0, up_z))) > self.fall_tilt_rad:
+            return True
+        for c in data.contact[: data.ncon]:
+            pair = {self.model.geom_bodyid[c.geom1], self.model.geom_bodyid[c.geom2]}
+            if self.model.geom_bodyid[self.ground] in pair and pair & self.forbidden_bodies:
+                return True
+        return False
+
+    def peak_torque_of_limit(self, data):
+        return float(np.max(np.abs(data.actuator_force) / self.efforts))
