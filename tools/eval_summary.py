@@ -7,8 +7,12 @@ For each `keyest eval` file: falls and pooled planar RMS over all trials (with t
 standard error of the falls and a bootstrap one of the RMS), then per direction of the
 command (forward: vx >= 0.2 m/s; backward: vx <= -0.2; lateral: |vx| < 0.2, where |vy|
 carries the command), the share of falls in a trial's first 2 s, and (where the file
-records each trial's sampled robot) falls binned by each factor's low and high third. The
-protocol's commands have no yaw rate, so there is no yaw column. Standard library only.
+records each trial's sampled robot) falls binned by each factor's low and high third. Where
+the file records each trial's settled velocity (its mean after the first 2 s), each direction
+also gets its tracking gain: the least-squares slope of the velocity walked along the
+commanded axis against the command (1: tracked, 0: stands still), over the trials upright
+past 2 s. The protocol's commands have no yaw rate, so there is no yaw column. Standard
+library only.
 """
 
 import json
@@ -55,6 +59,18 @@ def falls(trials):
     return sum(t["fell"] for t in trials) / len(trials) if trials else float("nan")
 
 
+# Which command component a direction's gain reads.
+AXIS = {"forward": 0, "backward": 0, "lateral": 1}
+
+
+def tracking_gain(trials, axis):
+    """Slope through 0 of the settled velocity on `axis` against the command on it."""
+    pairs = [(t["command_m_s"][axis], t["settled_velocity_m_s"][axis])
+             for t in trials if t.get("settled_velocity_m_s")]
+    den = sum(c * c for c, _ in pairs)
+    return sum(c * v for c, v in pairs) / den if den > 0 else float("nan")
+
+
 def summarize(path):
     d = json.load(open(path))
     trials = d["tracking"]["trials"]
@@ -69,7 +85,8 @@ def summarize(path):
     out["falls_standard_error"] = math.sqrt(out["falls"] * (1 - out["falls"]) / len(trials))
     for name, test in DIRECTIONS.items():
         sel = [t for t in trials if test(*t["command_m_s"])]
-        out[name] = {"trials": len(sel), "falls": falls(sel), "rms_planar_m_s": pooled_rms(sel)}
+        out[name] = {"trials": len(sel), "falls": falls(sel), "rms_planar_m_s": pooled_rms(sel),
+                     "tracking_gain": tracking_gain(sel, AXIS[name])}
     fell = [t for t in trials if t["fell"]]
     out["falls_in_first_2s"] = (
         sum(t["upright_s"] <= 2.0 for t in fell) / len(fell) if fell else 0.0
@@ -106,6 +123,10 @@ def main(argv):
             + " | ".join(cells)
             + f" | {r['falls_in_first_2s']:.0%} |"
         )
+    if any(r["forward"]["tracking_gain"] == r["forward"]["tracking_gain"] for r in rows):
+        print("\ntracking gain (settled velocity along the command / command; 1 tracks, 0 stands):")
+        for r in rows:
+            print(f"  {r['file']}: " + ", ".join(f"{k} {r[k]['tracking_gain']:.2f}" for k in DIRECTIONS))
     for r in rows:
         if "falls_by_factor" in r:
             print(f"\n{r['file']}: falls in the low / high third of each factor")

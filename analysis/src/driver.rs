@@ -49,6 +49,11 @@ impl Driver {
         self.env.len()
     }
 
+    /// Every env's raw 50-frame history, row-major (oldest frame first).
+    pub fn histories(&self) -> &Histories {
+        &self.histories
+    }
+
     /// Width of the backbone's input: current frame, latent, estimates.
     pub fn backbone_input_dim(&self) -> usize {
         let v = self.weights.model.variant;

@@ -8,6 +8,8 @@
 //! - [`saliency`]: integrated gradients and the importance measures of section II-E.
 //! - [`play`]: one robot through a command script, recorded to MCAP with estimates beside
 //!   their truth (`keyest play`).
+//! - [`probe`]: linear probes of the randomized robot parameters from the latent and the
+//!   backbone's last hidden layer (what the actor's representations carry about the robot).
 //! - [`compare`]: trains the six variants over several seeds under one budget, evaluates each,
 //!   resumes a partly done comparison, and writes the paper's Table I as Markdown and CSV.
 //!
@@ -17,6 +19,7 @@
 pub mod compare;
 pub mod driver;
 pub mod play;
+pub mod probe;
 pub mod protocol;
 pub mod saliency;
 

@@ -289,10 +289,18 @@ pub struct TrackingTrial {
     pub rms_sagittal_m_s: f64,
     pub rms_coronal_m_s: f64,
     pub rms_planar_m_s: f64,
+    /// Mean base velocity (sagittal, coronal) over the upright steps after the first
+    /// [`SETTLE_S`], m/s: what the robot walks at once it is under way (absent in
+    /// evaluations written before it was recorded, and for a trial that fell before).
+    #[serde(default)]
+    pub settled_velocity_m_s: Option<[f64; 2]>,
     /// The robot the trial drew (absent in evaluations written before it was recorded).
     #[serde(default)]
     pub params: Option<TrialParams>,
 }
+
+/// Time a trial's robot gets to reach its command before its mean velocity is taken, s.
+pub const SETTLE_S: f32 = 2.0;
 
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct TrackingResult {
@@ -456,6 +464,9 @@ struct TrialUnderWay {
     steps: usize,
     sagittal: Rms,
     coronal: Rms,
+    /// Sums of the base velocity (sagittal, coronal) after [`SETTLE_S`], and their count.
+    settled_sum: [f64; 2],
+    settled_steps: usize,
 }
 
 impl TrialUnderWay {
@@ -478,6 +489,10 @@ impl TrialUnderWay {
             rms_sagittal_m_s: self.sagittal.value(),
             rms_coronal_m_s: self.coronal.value(),
             rms_planar_m_s: planar.value(),
+            settled_velocity_m_s: (self.settled_steps > 0).then(|| {
+                let n = self.settled_steps as f64;
+                [self.settled_sum[0] / n, self.settled_sum[1] / n]
+            }),
             params: Some(self.params),
         }
     }
@@ -493,6 +508,7 @@ pub fn tracking(
     let sim = eval_sim(base, cfg, TerrainKind::Flat);
     let dt = sim.policy_dt_s();
     let trial_steps = (cfg.tracking_duration_s / dt).round() as usize;
+    let settle_steps = (SETTLE_S / dt).round() as usize;
     let commands = tracking_commands(cfg);
     let n = cfg.num_envs.min(commands.len());
     let mut d = driver(weights, sim, cfg, n, cfg.seed)?;
@@ -536,6 +552,11 @@ pub fn tracking(
                 trial.sagittal.push((c[0] - v[0]) as f64);
                 trial.coronal.push((c[1] - v[1]) as f64);
                 trial.steps += 1;
+                if trial.steps > settle_steps {
+                    trial.settled_sum[0] += v[0] as f64;
+                    trial.settled_sum[1] += v[1] as f64;
+                    trial.settled_steps += 1;
+                }
             }
             if fell || trial.steps >= trial_steps {
                 trials[trial.index] = Some(trial.finish(c, fell, dt));

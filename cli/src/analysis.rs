@@ -152,6 +152,62 @@ pub fn eval(a: Eval) -> Result<()> {
 }
 
 #[derive(Args, Debug)]
+pub struct Probe {
+    #[command(flatten)]
+    policy: crate::args::PolicyArgs,
+    /// Simulator config of the run (default: the model's sim.toml, or the nearest one near the
+    /// weights, else the defaults).
+    #[arg(long)]
+    sim_config: Option<PathBuf>,
+    /// Robots run at once (even ones fit the read-out, odd ones test it).
+    #[arg(long, default_value_t = 64)]
+    num_envs: usize,
+    /// Simulated seconds.
+    #[arg(long, default_value_t = 30.0)]
+    seconds: f32,
+    /// Fraction of the randomization ranges the robots are drawn from (1: the paper's).
+    #[arg(long, default_value_t = 1.0)]
+    randomization_scale: f32,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Write the result as JSON here.
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+pub fn probe(a: Probe) -> Result<()> {
+    let (_, weights, sim) = policy_and_sim(&a.policy, a.sim_config.as_deref())?;
+    let cfg = keyest_analysis::probe::ProbeConfig {
+        num_envs: a.num_envs,
+        seconds: a.seconds,
+        randomization_scale: a.randomization_scale,
+        seed: a.seed,
+        ..Default::default()
+    };
+    let r = keyest_analysis::probe::probe(&weights, &sim, &cfg)?;
+    println!(
+        "linear probes of the randomized parameters, R² on {} test samples (fit on {}):",
+        r.test_samples, r.train_samples
+    );
+    print!("{:>22} {:>5} {:>9}", "representation", "width", "variance");
+    for p in &r.parameters {
+        print!(" {p:>14}");
+    }
+    println!();
+    for f in &r.fits {
+        print!(
+            "{:>22} {:>5} {:>9.4}",
+            f.representation, f.width, f.mean_feature_variance
+        );
+        for v in &f.r2 {
+            print!(" {v:>14.3}");
+        }
+        println!();
+    }
+    write_out(a.out.as_deref(), &r)
+}
+
+#[derive(Args, Debug)]
 pub struct Saliency {
     #[command(flatten)]
     policy: crate::args::PolicyArgs,

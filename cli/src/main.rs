@@ -60,6 +60,9 @@ enum Command {
     Export(analysis::Export),
     /// Integrated-gradients saliency of one weights file.
     Saliency(analysis::Saliency),
+    /// Linear probes of the randomized robot parameters from a policy's latent and last hidden
+    /// layer: what the actor knows of the robot it runs on.
+    Probe(analysis::Probe),
     /// Train, evaluate and tabulate the six variants over several seeds (resumable).
     Compare(analysis::Compare),
     /// An Ed25519 key pair: the learner signs weights, workers and agents trust its public key.
@@ -106,6 +109,7 @@ fn main() -> Result<()> {
         Command::Play(a) => analysis::play(a),
         Command::Export(a) => analysis::export(a),
         Command::Saliency(a) => analysis::saliency(a),
+        Command::Probe(a) => analysis::probe(a),
         Command::Compare(a) => analysis::compare(a),
         Command::Keygen(a) => keys::keygen(a),
         Command::Certs(a) => keys::certs(a),

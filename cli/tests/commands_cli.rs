@@ -5,9 +5,9 @@
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-const SUBCOMMANDS: [&str; 16] = [
+const SUBCOMMANDS: [&str; 17] = [
     "up", "train", "learner", "worker", "agent", "router", "metrics", "status", "sim", "play",
-    "export", "eval", "saliency", "compare", "keygen", "certs",
+    "export", "eval", "saliency", "probe", "compare", "keygen", "certs",
 ];
 
 /// `keyest` with none of the caller's KEYEST_* variables.
