@@ -61,6 +61,9 @@ pub struct EvalConfig {
     /// (`keyest_sim::Env::set_randomization_scale`): 1 is the paper's protocol; a policy
     /// trained with the randomization curriculum is also judged at the scale it reached.
     pub randomization_scale: f32,
+    /// Start every trial at a uniform gait phase instead of 0 (still at the default pose, at
+    /// rest): a policy a robot agent may hand a stride at any moment is judged from all of them.
+    pub random_start_phase: bool,
 }
 
 impl Default for EvalConfig {
@@ -78,6 +81,7 @@ impl Default for EvalConfig {
             traversal_speed_m_s: 0.5,
             traversal_time_limit_s: 30.0,
             randomization_scale: 1.0,
+            random_start_phase: false,
         }
     }
 }
@@ -392,9 +396,15 @@ fn eval_sim(base: &SimConfig, cfg: &EvalConfig, kind: TerrainKind) -> SimConfig 
         .max(TEMPLATE_DURATION_S);
     s.episode.length_s = longest + 1.0;
     s.commands.resample_interval_s = 10.0 * s.episode.length_s;
-    // Every trial starts at the default pose, at rest, at gait phase 0, and is never pushed:
-    // one start for every policy, whatever its training drew.
-    s.initial_state.enabled = false;
+    // Every trial starts at the default pose, at rest, at gait phase 0 (or a uniform one when
+    // asked), and is never pushed: one start for every policy, whatever its training drew.
+    s.initial_state = keyest_sim::config::InitialStateConfig {
+        enabled: cfg.random_start_phase,
+        joint_pos_rad: 0.0,
+        base_lin_vel_m_s: 0.0,
+        base_ang_vel_rad_s: 0.0,
+        random_gait_phase: true,
+    };
     s.pushes.enabled = false;
     s
 }

@@ -30,6 +30,10 @@ pub struct EvalArgs {
     /// randomization curriculum reached, to judge a policy where it was trained).
     #[arg(long)]
     randomization_scale: Option<f32>,
+    /// Overrides: start every trial at a uniform gait phase instead of 0 (at rest, default
+    /// pose), as a robot agent may hand the policy a stride at any moment.
+    #[arg(long)]
+    random_start_phase: bool,
 }
 
 impl EvalArgs {
@@ -53,6 +57,9 @@ impl EvalArgs {
         }
         if let Some(s) = self.randomization_scale {
             c.randomization_scale = s;
+        }
+        if self.random_start_phase {
+            c.random_start_phase = true;
         }
         c.validate()?;
         Ok(c)

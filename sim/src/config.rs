@@ -143,6 +143,11 @@ pub struct CommandConfig {
     pub yaw_rate_rad_s: [f32; 2],
     /// Commands are resampled this often, s (docs/robot.md: 10 s).
     pub resample_interval_s: f32,
+    /// Share of commands drawn along one direction only — forward, backward, lateral or yaw,
+    /// each as likely, the other components 0 — instead of uniformly over the ranges' box
+    /// (0: the box only). The box gives backward commands 40 % of the forward axis and lateral
+    /// ones no axis of their own; a policy that stands still for them loses little reward.
+    pub single_axis_fraction: f32,
 }
 
 /// The periodic gait signal (paper's ref. gaitSig: periodic reward composition).
@@ -444,6 +449,7 @@ impl Default for CommandConfig {
             lin_vel_y_m_s: [-0.3, 0.3],
             yaw_rate_rad_s: [-0.4, 0.4],
             resample_interval_s: 10.0,
+            single_axis_fraction: 0.0,
         }
     }
 }
@@ -704,6 +710,12 @@ impl SimConfig {
         ck.range(m.lin_vel_y_m_s, "commands.lin_vel_y_m_s");
         ck.range(m.yaw_rate_rad_s, "commands.yaw_rate_rad_s");
         ck.positive(m.resample_interval_s, "commands.resample_interval_s");
+        ck.that(
+            (0.0..=1.0).contains(&m.single_axis_fraction),
+            "commands.single_axis_fraction",
+            m.single_axis_fraction,
+            "must be in [0, 1]",
+        );
         let gc = &self.gait;
         ck.range(gc.frequency_hz, "gait.frequency_hz");
         ck.positive(gc.frequency_hz[0], "gait.frequency_hz[0]");

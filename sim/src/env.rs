@@ -440,6 +440,22 @@ impl Env {
             gait_frequency_hz: self.sample(g.frequency_hz),
             swing_ratio: self.sample(g.swing_ratio),
         };
+        // Drawn after the box's draws, and only when asked: a fraction of 0 leaves every
+        // run's random sequence as it was.
+        if c.single_axis_fraction > 0.0 && self.rng.gen::<f32>() < c.single_axis_fraction {
+            let x = scaled(c.lin_vel_x_m_s);
+            let (forward, backward) = ([x[0].max(0.0), x[1]], [x[0], x[1].min(0.0)]);
+            let (vx, vy, yaw) = match self.rng.gen_range(0..4) {
+                0 => (self.sample(forward), 0.0, 0.0),
+                1 => (self.sample(backward), 0.0, 0.0),
+                2 => (0.0, self.sample(scaled(c.lin_vel_y_m_s)), 0.0),
+                _ => (0.0, 0.0, self.sample(scaled(c.yaw_rate_rad_s))),
+            };
+            let cmd = &mut self.command;
+            cmd.lin_vel_x_m_s = vx;
+            cmd.lin_vel_y_m_s = vy;
+            cmd.yaw_rate_rad_s = yaw;
+        }
     }
 
     /// Replaces the env's random generator and starts a new episode (the trainer cuts every

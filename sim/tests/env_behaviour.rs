@@ -708,3 +708,51 @@ fn staggered_clocks_spread_the_first_time_outs_and_leave_later_episodes_whole() 
         );
     }
 }
+
+#[test]
+fn single_axis_commands_give_each_direction_its_share_and_zero_leaves_the_box_as_it_was() {
+    let mut cfg = flat_nominal();
+    let box_commands = |cfg: &keyest_sim::config::SimConfig| {
+        let mut env = Env::new(EnvShared::wukong4(cfg.clone()).expect("shared"), 9).expect("env");
+        (0..400)
+            .map(|_| {
+                env.reset().expect("reset");
+                let c = env.command;
+                [c.lin_vel_x_m_s, c.lin_vel_y_m_s, c.yaw_rate_rad_s]
+            })
+            .collect::<Vec<_>>()
+    };
+    let uniform = box_commands(&cfg);
+    // Every component drawn: no command lies on an axis.
+    assert!(uniform.iter().all(|c| c.iter().all(|&v| v != 0.0)));
+    cfg.commands.single_axis_fraction = 0.5;
+    let mixed = box_commands(&cfg);
+    let on_axis: Vec<&[f32; 3]> = mixed
+        .iter()
+        .filter(|c| c.iter().filter(|&&v| v == 0.0).count() == 2)
+        .collect();
+    let share = on_axis.len() as f32 / mixed.len() as f32;
+    assert!((0.4..0.6).contains(&share), "single-axis share {share}");
+    let count = |f: &dyn Fn(&[f32; 3]) -> bool| on_axis.iter().filter(|c| f(c)).count();
+    let per_kind = [
+        count(&|c| c[0] > 0.0),
+        count(&|c| c[0] < 0.0),
+        count(&|c| c[1] != 0.0),
+        count(&|c| c[2] != 0.0),
+    ];
+    for (k, n) in per_kind.iter().enumerate() {
+        assert!(
+            (25..=75).contains(n),
+            "direction {k}: {n} of {} (forward, backward, lateral, yaw)",
+            on_axis.len()
+        );
+    }
+    let r = &cfg.commands;
+    assert!(mixed
+        .iter()
+        .all(|c| c[0] >= r.lin_vel_x_m_s[0] && c[0] <= r.lin_vel_x_m_s[1]));
+    // A fraction past 1 is refused, naming the field.
+    cfg.commands.single_axis_fraction = 1.5;
+    let e = cfg.validate().unwrap_err().to_string();
+    assert!(e.contains("single_axis_fraction"), "{e}");
+}
