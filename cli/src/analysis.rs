@@ -175,6 +175,7 @@ pub struct Probe {
     /// Fraction of the randomization ranges the robots are drawn from (1: the paper's).
     #[arg(long, default_value_t = 1.0)]
     randomization_scale: f32,
+    /// Seed of the robots' draws and their commands.
     #[arg(long, default_value_t = 0)]
     seed: u64,
     /// Write the result as JSON here.
