@@ -239,6 +239,9 @@ if agent is not None:
     result["agent_report"] = report
     if report["robot_falls"] != driver_falls:
         failures.append(f"the agent counted {report['robot_falls']} falls, the driver saw {driver_falls}")
+    if report["robot_falls_under_policy"] != driver_falls:
+        failures.append(f"the agent counted {report['robot_falls_under_policy']} falls under the policy, "
+                        f"the driver saw {driver_falls} (every trial's fall comes while the policy drives)")
     print(f"agent: {report['ticks']} ticks, {report['deadline_misses']} deadline misses, "
           f"{report['robot_falls']} falls counted, {report['damping_ticks']} damping ticks, "
           f"{report['states_refused']} states refused")

@@ -227,7 +227,7 @@ fn report_robot(h: ScopedJoinHandle<'_, Result<AgentReport>>, run_dir: &Path) ->
     println!(
         "robot agent sim0: {} ticks, {} deadline misses, jitter p99 {:.0} µs, \
          inference p50 {:.0} µs, {} weight swaps (p99 {:.1} ms after publication); \
-         the simulated robot fell {} times and {} periods behind real time",
+         the simulated robot fell {} times ({} under the policy) and {} periods behind real time",
         r.ticks,
         r.deadline_misses,
         r.loop_jitter.p99_us,
@@ -235,6 +235,7 @@ fn report_robot(h: ScopedJoinHandle<'_, Result<AgentReport>>, run_dir: &Path) ->
         r.weights_swapped,
         r.weight_swap_latency.p99_us / 1e3,
         r.robot_falls,
+        r.robot_falls_under_policy,
         r.robot_late_steps
     );
     println!("robot agent report: {}", path.display());

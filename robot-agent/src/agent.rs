@@ -56,6 +56,9 @@ pub struct AgentReport {
     /// Falls of the robot: upright to tilted past the training's fall limit in the measured
     /// state, plus those a robot reports itself (the simulated robot, which resets at once).
     pub robot_falls: u64,
+    /// Those of them that came while the policy drove (the tick before was not damping): a
+    /// robot left damping, waiting for weights or a state, collapses and falls too.
+    pub robot_falls_under_policy: u64,
     /// Times the robot started over by itself (the simulated robot's new episodes); each
     /// restarts the policy as a training episode starts.
     pub robot_resets: u64,
@@ -244,6 +247,7 @@ pub fn run_with(
     let mut clock = TickClock::new(cfg.rate_hz);
     let mut mode = ModeLog::new(&cfg.robot_id);
     let mut resets_seen = robot.resets();
+    let mut falls = FallBook::default();
     while !stop.load(Ordering::Relaxed) && (cfg.seconds <= 0.0 || clock.elapsed_s() < cfg.seconds) {
         let (deadline, woke) = clock.wait();
         let swap_us = intake.swap_into(&mut controller, &shared);
@@ -290,7 +294,8 @@ pub fn run_with(
             swap_us,
             missed: Instant::now() > deadline + clock.period,
         };
-        shared.count_tick(&tick, &d, robot.as_ref(), &telemetry, controller.falls());
+        falls.note(controller.falls() + robot.falls(), &d);
+        shared.count_tick(&tick, &d, robot.as_ref(), &telemetry, &falls);
         clock.advance();
     }
     let final_damping = leave_damping(robot.as_mut(), &sim, &controller, &clock);
@@ -464,6 +469,26 @@ fn zenoh_error(e: zenoh::Error) -> anyhow::Error {
     anyhow::anyhow!("zenoh: {e}")
 }
 
+/// The robot's falls, and which of them came while the policy drove.
+#[derive(Default)]
+struct FallBook {
+    total: u64,
+    under_policy: u64,
+    /// The last tick's decision was the policy's.
+    driving: bool,
+}
+
+impl FallBook {
+    /// This tick's fall count (the measured state's and the robot's own) and decision.
+    fn note(&mut self, total: u64, d: &Decision) {
+        if self.driving {
+            self.under_policy += total.saturating_sub(self.total);
+        }
+        self.total = total;
+        self.driving = !d.damping;
+    }
+}
+
 /// One tick's timings.
 struct TickTimes {
     jitter_us: f64,
@@ -481,7 +506,7 @@ impl Shared {
         d: &Decision,
         robot: &dyn RobotInterface,
         telemetry: &Telemetry,
-        falls_seen: u64,
+        falls: &FallBook,
     ) {
         {
             let mut w = self.timing.lock().unwrap_or_else(|p| p.into_inner());
@@ -498,7 +523,8 @@ impl Shared {
         rep.ticks += 1;
         rep.states_refused = robot.states_refused();
         rep.robot_late_steps = robot.late_steps();
-        rep.robot_falls = falls_seen + robot.falls();
+        rep.robot_falls = falls.total;
+        rep.robot_falls_under_policy = falls.under_policy;
         rep.robot_resets = robot.resets();
         rep.record_errors = telemetry.record_errors();
         rep.telemetry_dropped = telemetry.dropped();
