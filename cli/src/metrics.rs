@@ -224,13 +224,14 @@ pub fn status(a: Status) -> Result<()> {
         keys::check_chunk("id", id).map_err(anyhow::Error::msg)?;
     }
     let session = a.net.session()?;
-    let ask = |key: String| -> Result<Option<serde_json::Value>> {
-        let replies = query_json(&session, &key, a.attempts.max(1))?;
+    let ask_with = |key: String, attempts: usize| -> Result<Option<serde_json::Value>> {
+        let replies = query_json(&session, &key, attempts.max(1))?;
         Ok(replies
             .into_iter()
             .next()
             .and_then(|(_, body)| serde_json::from_str(&body).ok()))
     };
+    let ask = |key: String| ask_with(key, a.attempts);
     let workers = || ask(keys::metrics_item(&run, "workers"));
     match (a.role.as_deref(), id) {
         (Some("router"), _) => {
@@ -252,7 +253,21 @@ pub fn status(a: Status) -> Result<()> {
             None => anyhow::bail!("no learner of run {run} answered via {}", a.net.connect),
         },
         (Some("worker"), Some(id)) => {
-            let w = workers()?.map(|v| v[&id].clone()).unwrap_or_default();
+            // The learner's view of its workers follows their liveliness tokens, which reach a
+            // fresh session through a router a moment after it opens: ask again until the
+            // worker is seen alive or the attempts' time is up.
+            // A learner that does not answer is not asked again (its query already was).
+            let deadline = std::time::Instant::now() + Duration::from_secs(2 * a.attempts as u64);
+            let mut view = workers()?;
+            let w = loop {
+                let w = view.as_ref().map(|v| v[&id].clone()).unwrap_or_default();
+                let done = w["alive"].as_bool() == Some(true) || view.is_none();
+                if done || std::time::Instant::now() >= deadline {
+                    break w;
+                }
+                std::thread::sleep(Duration::from_millis(200));
+                view = ask_with(keys::metrics_item(&run, "workers"), 1)?;
+            };
             if w["alive"].as_bool() != Some(true) {
                 anyhow::bail!("no live worker {id} in run {run} via {}", a.net.connect);
             }
