@@ -42,15 +42,9 @@ path, name, cfg, wall, user, sys_s, cpu, faults, rss = sys.argv[1:]
 rows = [json.loads(l) for l in open(path)]
 later = rows[1:] or rows
 per_it = sum(r["wall_time_s"] for r in later) / len(later)
-def load(p):
-    import os, tomllib
-    doc = tomllib.load(open(p, "rb"))
-    base = doc.pop("extends", None)
-    merged = load(os.path.join(os.path.dirname(p), base)) if base else {}
-    for k, v in doc.items():
-        merged[k] = {**merged.get(k, {}), **v} if isinstance(v, dict) else v
-    return merged
-ppo = load(cfg)["ppo"]
+sys.path.insert(0, "tools")
+from keyest_config import load_config
+ppo = load_config(cfg)["ppo"]
 batch = ppo["num_envs"] * ppo["steps_per_env"]
 print(f"{name:>9} {cfg.split('/')[-1]:>22} {batch:7d} samples {per_it:7.2f} s/it {batch / per_it:7.0f} samples/s  cpu {cpu:>5}  "
       f"kernel {float(sys_s):6.1f} s  faults {int(faults) / 1e6:5.2f} M  rss {int(rss) / 1e6:5.2f} GB")

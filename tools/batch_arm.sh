@@ -18,20 +18,8 @@ sim=${SIM:-$from/sim.toml}
 run=runs/$name
 start=$(sed 's/^iter-0*//' "$from/checkpoint/latest")
 # envs x steps of the config, following its `extends` chain.
-per_iteration=$(python3 - "$train" <<'PY'
-import os, sys, tomllib
-def load(path):
-    with open(path, "rb") as f:
-        doc = tomllib.load(f)
-    base = doc.pop("extends", None)
-    merged = load(os.path.join(os.path.dirname(path), base)) if base else {}
-    for k, v in doc.items():
-        merged[k] = {**merged.get(k, {}), **v} if isinstance(v, dict) else v
-    return merged
-ppo = load(sys.argv[1])["ppo"]
-print(ppo["num_envs"] * ppo["steps_per_env"])
-PY
-)
+read -r envs steps < <(python3 tools/keyest_config.py "$train" ppo.num_envs ppo.steps_per_env | paste -sd' ')
+per_iteration=$((envs * steps))
 iterations=$(( (samples + per_iteration - 1) / per_iteration ))
 end=$((start + iterations))
 echo "$name: $per_iteration samples an iteration, iterations $start -> $end"

@@ -12,29 +12,16 @@ planar velocity of the base's centre of mass). What differs is the engine: MuJoC
 contacts and joint limits against keyest's.
 """
 import math
-import os
 import sys
-import tomllib
 
 import mujoco
 import numpy as np
 
+from keyest_config import load_config  # noqa: F401 (re-exported for the tools)
+
 # The policy's joints in action order (keyest_proto::JOINT_NAMES): right leg, then left.
 JOINT_NAMES = [f"{j}_{side}" for side in "RL"
                for j in ("Hip_Z", "Hip_X", "Hip_Y", "Knee", "Ankle_Y", "Ankle_X")]
-
-
-def load_config(path):
-    """A TOML config with its `extends` chain merged (the later file's tables win)."""
-    with open(path, "rb") as f:
-        doc = tomllib.load(f)
-    base = doc.pop("extends", None)
-    if base is None:
-        return doc
-    merged = load_config(os.path.join(os.path.dirname(path), base))
-    for k, v in doc.items():
-        merged[k] = {**merged.get(k, {}), **v} if isinstance(v, dict) else v
-    return merged
 
 
 def need(sim, path, section, key):

@@ -256,11 +256,12 @@ fn fit(
         .map(|p| solve(&l, dim, &xty.iter().map(|v| v[p]).collect::<Vec<_>>()))
         .collect();
     let mut r2 = Vec::with_capacity(9);
+    let test_rows: Vec<Vec<f64>> = test.iter().map(|s| row(s)).collect();
     for (p, c) in coef.iter().enumerate() {
         let y_mean = test.iter().map(|s| s.target[p]).sum::<f64>() / test.len() as f64;
         let (mut res, mut tot) = (0.0, 0.0);
-        for s in &test {
-            let pred: f64 = row(s).iter().zip(c).map(|(a, b)| a * b).sum();
+        for (s, r) in test.iter().zip(&test_rows) {
+            let pred: f64 = r.iter().zip(c).map(|(a, b)| a * b).sum();
             res += (s.target[p] - pred).powi(2);
             tot += (s.target[p] - y_mean).powi(2);
         }

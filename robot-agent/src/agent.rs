@@ -366,8 +366,9 @@ impl ModeLog {
     /// state's age) change every tick and are not a new reason.
     fn note(&mut self, d: &Decision) {
         let new_mode = if d.damping { "damping" } else { "policy" };
-        let kind = |r: &str| r.split(" (").next().unwrap_or_default().to_string();
-        if new_mode != self.mode.0 || (d.damping && kind(&d.reason) != kind(&self.mode.1)) {
+        if new_mode != self.mode.0
+            || (d.damping && reason_kind(&d.reason) != reason_kind(&self.mode.1))
+        {
             let why = if d.damping {
                 format!(" ({})", d.reason)
             } else {
@@ -377,6 +378,12 @@ impl ModeLog {
             self.mode = (new_mode, d.reason.clone());
         }
     }
+}
+
+/// A damping reason without its figures ("state: robot state is stale (34.5 ms old, …)" is
+/// "state: robot state is stale").
+fn reason_kind(reason: &str) -> &str {
+    reason.split(" (").next().unwrap_or_default()
 }
 
 /// SCHED_FIFO for the loop's thread when asked, saying what it got.
