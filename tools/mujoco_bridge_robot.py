@@ -39,7 +39,7 @@ import zenoh
 
 from wukong_mujoco import JOINT_NAMES, Wukong, load_config, need
 
-MAGIC, WIRE_VERSION = b"KEYE", 3
+MAGIC, WIRE_VERSION = b"KEYE", 4
 KIND_ROBOT_STATE, KIND_JOINT_TARGETS, KIND_CMD_VEL = 3, 4, 5
 N = len(JOINT_NAMES)
 

@@ -6,7 +6,7 @@
 use crate::config::WorkerConfig;
 use keyest_policy::history::gaussian_log_prob;
 use keyest_policy::{Histories, Policy, PolicyWeights};
-use keyest_proto::wire::{EpisodeSummary, TrajectoryChunk};
+use keyest_proto::wire::{CurriculumScales, EpisodeSummary, TrajectoryChunk};
 use keyest_proto::NUM_JOINTS;
 use keyest_sim::VecEnv;
 use rand::{Rng, SeedableRng};
@@ -23,6 +23,8 @@ pub struct Collector {
     rng: Pcg64,
     sequence: u64,
     steps: usize,
+    /// The envs' base seed (a restart before the first chunk draws them again from it).
+    env_seed: u64,
     /// Samples per second of the last chunk (simulation and inference).
     pub last_samples_per_s: f64,
     /// Wall time of the last chunk, and the part of it spent in batched inference, s.
@@ -49,6 +51,7 @@ impl Collector {
             rng: Pcg64::seed_from_u64(cfg.seed ^ id_hash),
             sequence: 0,
             steps: cfg.steps_per_chunk,
+            env_seed: cfg.seed,
             last_samples_per_s: 0.0,
             last_chunk_s: 0.0,
             last_inference_s: 0.0,
@@ -59,6 +62,25 @@ impl Collector {
     pub fn set_policy(&mut self, weights: PolicyWeights, learner_session: u64) {
         self.policy = Some(Policy::new(weights));
         self.learner_session = learner_session;
+    }
+
+    /// Draws each env's next robot and command at the learner's curricula. Before the first
+    /// chunk every env starts over at them: its first episode was drawn at the full ranges
+    /// when the worker built it, before it knew the run's scales.
+    pub fn set_curriculum(&mut self, s: CurriculumScales) -> Result<(), keyest_sim::env::EnvError> {
+        let changed = self.env.randomization_scale() != s.randomization
+            || self.env.command_scale() != s.commands;
+        self.env.set_randomization_scale(s.randomization);
+        self.env.set_command_scale(s.commands);
+        if changed && self.sequence == 0 {
+            for (i, e) in self.env.envs_mut().iter_mut().enumerate() {
+                e.reseed_and_reset(keyest_sim::vec_env::seed_for(self.env_seed, i))?;
+                e.stagger_episode_clock();
+            }
+            self.histories = Histories::filled(&self.env.frames());
+            self.privileged_now = self.env.privileged();
+        }
+        Ok(())
     }
 
     pub fn policy_version(&self) -> Option<u64> {
@@ -169,6 +191,8 @@ fn summary(env: usize, info: &keyest_sim::EpisodeInfo) -> EpisodeSummary {
         timed_out: info.reason.is_truncation(),
         rms_lin_vel_error_m_s: info.rms_lin_vel_error_m_s,
         terrain_level: info.terrain_level as u32,
+        randomization_scale: info.randomization_scale,
+        command_scale: info.command_scale,
         term_sums: info.term_sums.to_vec(),
     }
 }

@@ -5,7 +5,8 @@
 //! the newest weights (late joiners) and subscribe to new ones. While it holds weights and a
 //! learner is alive it collects `steps_per_chunk` steps of `num_envs` envs and publishes them
 //! (congestion control Block), tagged with worker id, chunk sequence, learner session and
-//! policy version; new weights are validated in the subscriber and swapped in between chunks.
+//! policy version; new weights are validated in the subscriber and swapped in between chunks,
+//! with the curricula' scales they carry (the envs' next robots and commands are drawn at them).
 //! Without a learner it waits, keeping its weights and its episodes; it never exits on a lost
 //! peer, only on `stop`.
 //!
@@ -95,7 +96,8 @@ fn work(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> {
         cfg.run
     );
     while !stop.load(Ordering::Relaxed) {
-        held.take_new(&links.inbox, &mut collector, &counters);
+        held.take_new(&links.inbox, &mut collector, &counters)
+            .context("applying the learner's curricula")?;
         let alive = links.learner_alive.load(Ordering::SeqCst);
         if alive != learner_seen {
             let what = if alive {
@@ -181,14 +183,14 @@ impl Held {
         inbox: &Mutex<Inbox>,
         collector: &mut Collector,
         counters: &WorkerCounters,
-    ) {
+    ) -> Result<()> {
         let Some((msg, w)) = inbox
             .lock()
             .unwrap_or_else(|p| p.into_inner())
             .newest
             .take()
         else {
-            return;
+            return Ok(());
         };
         let same = self
             .message
@@ -196,11 +198,13 @@ impl Held {
             .is_some_and(|h| h.learner_session == msg.learner_session && h.version == msg.version);
         if !same {
             collector.set_policy(w, msg.learner_session);
+            collector.set_curriculum(msg.curriculum)?;
             counters.weights_swapped.fetch_add(1, Ordering::Relaxed);
             self.message = Some(msg);
             self.chunks = 0;
             self.since = Instant::now();
         }
+        Ok(())
     }
 }
 

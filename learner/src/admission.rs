@@ -118,6 +118,8 @@ mod tests {
                 timed_out: false,
                 rms_lin_vel_error_m_s: 0.2,
                 terrain_level: 0,
+                randomization_scale: 1.0,
+                command_scale: 1.0,
                 term_sums: vec![0.5; 4],
             }],
         }

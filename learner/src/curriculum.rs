@@ -22,7 +22,12 @@
 //!
 //! A resumed run takes both scales from its checkpoint; a curriculum turned off in the resumed
 //! config holds its checkpointed scale rather than jumping to the full ranges.
+//!
+//! [`Curricula`] moves both from an iteration's ended episodes, the same in `keyest train` and
+//! in the cluster's learner: there the scales go out with every weights version, the workers
+//! draw their next robots and commands at them and report each episode's scales back.
 
+use keyest_proto::wire::CurriculumScales;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 
@@ -222,6 +227,75 @@ impl CommandCurriculum {
             return Some(self.scale);
         }
         None
+    }
+}
+
+/// A finished episode as the curricula judge it.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EndedEpisode {
+    pub length_s: f64,
+    /// RMS planar velocity error over the episode, m/s.
+    pub rms_error_m_s: f64,
+    /// The scales the episode ran at (its robot's draw, its first command's).
+    pub randomization_scale: f32,
+    pub command_scale: f32,
+}
+
+/// Both curricula: the state `keyest train`'s runner and the cluster's learner move alike
+/// from the episodes that ended in an iteration, checkpoint, and hand to their envs (the
+/// runner's own, or the workers' with every weights version).
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct Curricula {
+    pub randomization: RandomizationCurriculum,
+    pub commands: CommandCurriculum,
+}
+
+impl Curricula {
+    /// The state of a run's first iteration.
+    pub fn start(
+        randomization: &RandomizationCurriculumConfig,
+        commands: &CommandCurriculumConfig,
+    ) -> Self {
+        Self {
+            randomization: RandomizationCurriculum::start(randomization),
+            commands: CommandCurriculum::start(commands),
+        }
+    }
+
+    /// The fractions of the configured ranges the envs draw from.
+    pub fn scales(&self) -> CurriculumScales {
+        CurriculumScales {
+            randomization: self.randomization.scale,
+            commands: self.commands.scale,
+        }
+    }
+
+    /// Counts an iteration's finished episodes; true when either scale was raised. Each
+    /// curriculum is judged by the episodes run at its current scale: right after a raise,
+    /// the episodes that end are the long ones begun before it (and on the cluster, those
+    /// of chunks collected under the previous weights).
+    pub fn observe(
+        &mut self,
+        randomization: &RandomizationCurriculumConfig,
+        commands: &CommandCurriculumConfig,
+        ended: &[EndedEpisode],
+    ) -> bool {
+        let at = |a: f32, b: f32| (a - b).abs() < 1e-6;
+        let (r_scale, c_scale) = (self.randomization.scale, self.commands.scale);
+        let at_randomization = ended
+            .iter()
+            .filter(|e| at(e.randomization_scale, r_scale))
+            .map(|e| e.length_s);
+        let at_commands = ended
+            .iter()
+            .filter(|e| at(e.command_scale, c_scale))
+            .map(|e| (e.length_s, e.rms_error_m_s));
+        let raised_r = self
+            .randomization
+            .observe(randomization, at_randomization, c_scale)
+            .is_some();
+        let raised_c = self.commands.observe(commands, at_commands).is_some();
+        raised_r || raised_c
     }
 }
 

@@ -129,9 +129,8 @@ pub fn episode_end(s: &EpisodeSummary) -> EpisodeEnd {
             .collect(),
         rms_lin_vel_error_m_s: s.rms_lin_vel_error_m_s,
         terrain_level: s.terrain_level as usize,
-        // The cluster's workers sample the full ranges.
-        randomization_scale: 1.0,
-        command_scale: 1.0,
+        randomization_scale: s.randomization_scale,
+        command_scale: s.command_scale,
     }
 }
 

@@ -12,7 +12,7 @@
 
 use crate::checkpoint::{self, Checkpoint, CheckpointError};
 use crate::config::TrainConfig;
-use crate::curriculum::{CommandCurriculum, RandomizationCurriculum};
+use crate::curriculum::{Curricula, EndedEpisode};
 use crate::env::{EpisodeEnd, TrainEnv};
 use crate::metrics::{IterationInputs, IterationMetrics, EPISODE_WINDOW};
 use crate::ppo::{self, Ppo};
@@ -57,16 +57,10 @@ pub struct Runner<E: TrainEnv> {
     privileged_now: Vec<f32>,
     recent: VecDeque<EpisodeEnd>,
     policy_dt_s: f64,
-    randomization: RandomizationCurriculum,
-    commands: CommandCurriculum,
-    /// Lengths (policy steps) of the episodes that ended in the current iteration's rollout
-    /// (`recent` is a capped window, so it cannot count them).
-    ended_steps: Vec<usize>,
-    /// The randomization scale each ended episode ran at.
-    ended_randomization_scale: Vec<f32>,
-    ended_command_scale: Vec<f32>,
-    /// Their RMS velocity errors, m/s (the command curriculum's criterion).
-    ended_rms_error_m_s: Vec<f64>,
+    curricula: Curricula,
+    /// The episodes that ended in the current iteration's rollout (`recent` is a capped
+    /// window, so it cannot count them).
+    ended: Vec<EndedEpisode>,
     /// The last iteration's rollout, kept so the next one reuses its buffers.
     rollout: Rollout,
 }
@@ -82,8 +76,7 @@ impl<E: TrainEnv> Runner<E> {
         cfg.validate()?;
         let model = ActorCritic::new(cfg.variant, cfg.network.clone(), cfg.seed, device)?;
         let ppo = Ppo::new(model, cfg.ppo.clone())?;
-        let randomization = RandomizationCurriculum::start(&cfg.randomization_curriculum);
-        let commands = CommandCurriculum::start(&cfg.command_curriculum);
+        let curricula = Curricula::start(&cfg.randomization_curriculum, &cfg.command_curriculum);
         let mut r = Self {
             rng: Pcg64::seed_from_u64(iteration_seed(cfg.seed, 0)),
             cfg,
@@ -97,16 +90,11 @@ impl<E: TrainEnv> Runner<E> {
             privileged_now: Vec::new(),
             recent: VecDeque::new(),
             policy_dt_s,
-            randomization,
-            commands,
-            ended_steps: Vec::new(),
-            ended_randomization_scale: Vec::new(),
-            ended_command_scale: Vec::new(),
-            ended_rms_error_m_s: Vec::new(),
+            curricula,
+            ended: Vec::new(),
             rollout: Rollout::default(),
         };
-        r.env.set_randomization_scale(r.randomization.scale);
-        r.env.set_command_scale(r.commands.scale);
+        r.apply_curricula();
         r.env.reset_all(iteration_seed(r.cfg.seed, 0))?;
         r.refill_histories();
         Ok(r)
@@ -133,12 +121,20 @@ impl<E: TrainEnv> Runner<E> {
         self.iteration = ck.iteration;
         self.metrics = ck.metrics;
         self.env.set_terrain_levels(&ck.terrain_levels);
-        self.randomization = ck.randomization.clone();
-        self.env.set_randomization_scale(self.randomization.scale);
-        self.commands = ck.commands.clone();
-        self.env.set_command_scale(self.commands.scale);
+        self.curricula = Curricula {
+            randomization: ck.randomization.clone(),
+            commands: ck.commands.clone(),
+        };
+        self.apply_curricula();
         self.cut_episodes()?;
         Ok(())
+    }
+
+    /// Hands the curricula' scales to the envs (their next robots and commands).
+    fn apply_curricula(&mut self) {
+        let s = self.curricula.scales();
+        self.env.set_randomization_scale(s.randomization);
+        self.env.set_command_scale(s.commands);
     }
 
     /// Cuts every episode and reseeds (the checkpoint boundary).
@@ -258,11 +254,12 @@ impl<E: TrainEnv> Runner<E> {
             self.privileged_norm.update(&t.privileged);
             self.privileged_now = t.privileged;
             for ep in t.episodes {
-                self.ended_steps.push(ep.length_steps);
-                self.ended_randomization_scale.push(ep.randomization_scale);
-                self.ended_command_scale.push(ep.command_scale);
-                self.ended_rms_error_m_s
-                    .push(f64::from(ep.rms_lin_vel_error_m_s));
+                self.ended.push(EndedEpisode {
+                    length_s: ep.length_steps as f64 * self.policy_dt_s,
+                    rms_error_m_s: f64::from(ep.rms_lin_vel_error_m_s),
+                    randomization_scale: ep.randomization_scale,
+                    command_scale: ep.command_scale,
+                });
                 self.recent.push_back(ep);
                 while self.recent.len() > EPISODE_WINDOW {
                     self.recent.pop_front();
@@ -287,45 +284,18 @@ impl<E: TrainEnv> Runner<E> {
     /// One iteration: collect, update, metrics; checkpoint into `run_dir` when due.
     pub fn iterate(&mut self, run_dir: Option<&Path>) -> anyhow::Result<&IterationMetrics> {
         let t0 = Instant::now();
-        self.ended_steps.clear();
-        self.ended_randomization_scale.clear();
-        self.ended_command_scale.clear();
-        self.ended_rms_error_m_s.clear();
+        self.ended.clear();
         let mut rollout = std::mem::take(&mut self.rollout);
         self.collect_into(&mut rollout)?;
         let t_collect = t0.elapsed().as_secs_f64();
-        let dt = self.policy_dt_s;
-        let lengths: Vec<f64> = self.ended_steps.iter().map(|&l| l as f64 * dt).collect();
-        let scale_before = self.randomization.scale;
-        let command_scale_before = self.commands.scale;
-        // Each curriculum is judged by the episodes begun at its current scale: right after a
-        // raise, the episodes that end are the long ones begun before it.
-        let tracking: Vec<(f64, f64)> = lengths
-            .iter()
-            .copied()
-            .zip(self.ended_rms_error_m_s.iter().copied())
-            .zip(&self.ended_command_scale)
-            .filter(|(_, &s)| (s - command_scale_before).abs() < 1e-6)
-            .map(|(t, _)| t)
-            .collect();
-        let at_scale: Vec<f64> = lengths
-            .iter()
-            .zip(&self.ended_randomization_scale)
-            .filter(|(_, &s)| (s - scale_before).abs() < 1e-6)
-            .map(|(&l, _)| l)
-            .collect();
-        if let Some(scale) = self.randomization.observe(
-            &self.cfg.randomization_curriculum,
-            at_scale,
-            command_scale_before,
+        let scales_before = self.curricula.scales();
+        let cfg = &self.cfg;
+        if self.curricula.observe(
+            &cfg.randomization_curriculum,
+            &cfg.command_curriculum,
+            &self.ended,
         ) {
-            self.env.set_randomization_scale(scale);
-        }
-        if let Some(scale) = self
-            .commands
-            .observe(&self.cfg.command_curriculum, tracking)
-        {
-            self.env.set_command_scale(scale);
+            self.apply_curricula();
         }
         let t1 = Instant::now();
         let stats = self.ppo.update(&rollout, &mut self.rng)?;
@@ -336,7 +306,7 @@ impl<E: TrainEnv> Runner<E> {
         let levels = self.env.terrain_levels();
         let mut m = IterationMetrics::new(IterationInputs {
             iteration: self.iteration,
-            episodes: self.ended_steps.len(),
+            episodes: self.ended.len(),
             recent: self.recent.make_contiguous(),
             policy_dt_s: self.policy_dt_s,
             terrain_levels: &levels,
@@ -346,8 +316,8 @@ impl<E: TrainEnv> Runner<E> {
             collect_s: t_collect,
             learn_s: t_learn,
         });
-        m.randomization_scale = scale_before as f64;
-        m.command_scale = command_scale_before as f64;
+        m.randomization_scale = scales_before.randomization as f64;
+        m.command_scale = scales_before.commands as f64;
         self.metrics.push(m);
         if self.iteration.is_multiple_of(self.cfg.checkpoint_every) {
             self.cut_episodes()?;
@@ -369,8 +339,8 @@ impl<E: TrainEnv> Runner<E> {
             learning_rate: self.ppo.learning_rate,
             iteration: self.iteration,
             terrain_levels: self.env.terrain_levels(),
-            randomization: self.randomization.clone(),
-            commands: self.commands.clone(),
+            randomization: self.curricula.randomization.clone(),
+            commands: self.curricula.commands.clone(),
             seed: self.cfg.seed,
             reward_scale: self.cfg.ppo.reward_scale,
             metrics: self.metrics.clone(),

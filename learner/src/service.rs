@@ -13,6 +13,7 @@
 use crate::admission::{self, DropReason, LearnerState};
 use crate::checkpoint::{self, Checkpoint};
 use crate::config::TrainConfig;
+use crate::curriculum::{Curricula, EndedEpisode};
 use crate::env::EpisodeEnd;
 use crate::ingest;
 use crate::metrics::{IterationInputs, IterationMetrics, EPISODE_WINDOW};
@@ -288,7 +289,10 @@ struct Learner {
     pending: Vec<TrajectoryChunk>,
     pending_samples: usize,
     recent: VecDeque<EpisodeEnd>,
-    episodes_this_iteration: usize,
+    /// The episodes that ended in the chunks of the iteration being assembled.
+    ended: Vec<EndedEpisode>,
+    /// Where the curricula stand; their scales go out with every weights version.
+    curricula: Curricula,
     rng: Pcg64,
     collect_started: Instant,
     control: ControlConstants,
@@ -305,13 +309,6 @@ struct Learner {
 fn check_service_config(cfg: &ServiceConfig) -> Result<()> {
     keys::check_chunk("run name", &cfg.run).map_err(anyhow::Error::msg)?;
     cfg.train.validate()?;
-    if cfg.train.randomization_curriculum.enabled || cfg.train.command_curriculum.enabled {
-        anyhow::bail!(
-            "randomization_curriculum.enabled / command_curriculum.enabled: the cluster's \
-             actor workers sample the full randomization and command ranges; the curricula \
-             run in keyest train only"
-        );
-    }
     Ok(())
 }
 
@@ -341,6 +338,7 @@ struct Model {
     privileged_norm: RunningNorm,
     iteration: usize,
     history: Vec<IterationMetrics>,
+    curricula: Curricula,
 }
 
 impl Model {
@@ -354,6 +352,7 @@ impl Model {
             privileged_norm: RunningNorm::new(privileged::DIM),
             iteration: 0,
             history: Vec::new(),
+            curricula: Curricula::start(&train.randomization_curriculum, &train.command_curriculum),
         };
         if cfg.resume {
             let ck_dir = run_dir.checkpoints();
@@ -364,6 +363,10 @@ impl Model {
             m.privileged_norm = ck.weights.privileged_norm.clone();
             m.iteration = ck.iteration;
             m.history = ck.metrics;
+            m.curricula = Curricula {
+                randomization: ck.randomization,
+                commands: ck.commands,
+            };
             tracing::info!(
                 "learner: resumed {} at iteration {}",
                 ck_dir.display(),
@@ -391,6 +394,7 @@ impl Learner {
             privileged_norm,
             iteration,
             history,
+            curricula,
         } = Model::build_or_resume(&cfg, &run_dir)?;
         let session_id = new_session_id();
         let live = Arc::new(Mutex::new(Live {
@@ -453,7 +457,8 @@ impl Learner {
             pending: Vec::new(),
             pending_samples: 0,
             recent: VecDeque::new(),
-            episodes_this_iteration: 0,
+            ended: Vec::new(),
+            curricula,
             rng,
             collect_started: Instant::now(),
             control,
@@ -514,8 +519,13 @@ impl Learner {
             l.pending_samples = pending_samples;
         }
         for e in &chunk.episodes {
+            self.ended.push(EndedEpisode {
+                length_s: f64::from(e.length_steps) * self.cfg.policy_dt_s,
+                rms_error_m_s: f64::from(e.rms_lin_vel_error_m_s),
+                randomization_scale: e.randomization_scale,
+                command_scale: e.command_scale,
+            });
             self.recent.push_back(ingest::episode_end(e));
-            self.episodes_this_iteration += 1;
             while self.recent.len() > EPISODE_WINDOW {
                 self.recent.pop_front();
             }
@@ -550,6 +560,15 @@ impl Learner {
                 .update(&c.privileged[n * privileged::DIM..]);
         }
         let rollout = ingest::concat(parts);
+        // The row records the scales the batch was collected under; the raised ones go out
+        // with this iteration's weights.
+        let scales = self.curricula.scales();
+        let train = &self.cfg.train;
+        self.curricula.observe(
+            &train.randomization_curriculum,
+            &train.command_curriculum,
+            &self.ended,
+        );
         let stats = self.ppo.update(&rollout, &mut self.rng)?;
         self.iteration += 1;
         let version = self.version();
@@ -560,9 +579,9 @@ impl Learner {
         let lag = self.cfg.max_policy_lag;
         self.behaviour.retain(|v, _| version - v <= lag);
         let levels: Vec<usize> = self.recent.iter().map(|e| e.terrain_level).collect();
-        let m = IterationMetrics::new(IterationInputs {
+        let mut m = IterationMetrics::new(IterationInputs {
             iteration: self.iteration,
-            episodes: self.episodes_this_iteration,
+            episodes: self.ended.len(),
             recent: self.recent.make_contiguous(),
             policy_dt_s: self.cfg.policy_dt_s,
             terrain_levels: &levels,
@@ -572,7 +591,9 @@ impl Learner {
             collect_s,
             learn_s: t_learn.elapsed().as_secs_f64(),
         });
-        self.episodes_this_iteration = 0;
+        m.randomization_scale = f64::from(scales.randomization);
+        m.command_scale = f64::from(scales.commands);
+        self.ended.clear();
         self.pending_samples = 0;
         Ok(m)
     }
@@ -597,6 +618,7 @@ impl Learner {
             self.cfg.train.variant.name(),
             w.to_bytes()?,
         );
+        msg.curriculum = self.curricula.scales();
         if let Some(k) = &self.signer {
             k.sign(&mut msg);
         }
@@ -655,6 +677,7 @@ impl Learner {
             self.weights(),
             &self.ppo,
             &self.cfg.train,
+            &self.curricula,
             metrics,
         )
     }
@@ -971,6 +994,7 @@ fn save_checkpoint(
     weights: PolicyWeights,
     ppo: &Ppo,
     train: &TrainConfig,
+    curricula: &Curricula,
     metrics: Vec<IterationMetrics>,
 ) -> Result<()> {
     let iteration = weights.policy_version as usize;
@@ -982,10 +1006,10 @@ fn save_checkpoint(
         adam_step: ppo.optimizer.step,
         learning_rate: ppo.learning_rate,
         iteration,
-        // The curriculum lives in the workers' envs.
+        // Terrain levels live in the workers' envs (docs/cluster.md, "Curricula").
         terrain_levels: Vec::new(),
-        randomization: Default::default(),
-        commands: Default::default(),
+        randomization: curricula.randomization.clone(),
+        commands: curricula.commands.clone(),
         seed: train.seed,
         reward_scale: train.ppo.reward_scale,
         metrics,

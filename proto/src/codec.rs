@@ -11,8 +11,9 @@ use thiserror::Error;
 pub const MAGIC: [u8; 4] = *b"KEYE";
 /// Wire format version this build writes and reads.
 /// (2: weights messages carry an optional Ed25519 signature; 3: a trajectory's privileged
-/// state holds the robot's parameters and the clean observation, 154 floats a step.)
-pub const WIRE_VERSION: u16 = 3;
+/// state holds the robot's parameters and the clean observation, 154 floats a step; 4: weights
+/// carry the curricula' scales and episode summaries the scales they ran at.)
+pub const WIRE_VERSION: u16 = 4;
 /// Header length in bytes.
 pub const HEADER_LEN: usize = 8;
 

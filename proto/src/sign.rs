@@ -2,7 +2,7 @@
 //!
 //! The sha256 in a weights message proves only that the file arrived whole; anyone who can put
 //! on `keyest/<run>/weights` can compute it. The learner therefore signs (learner session,
-//! version, variant, sha256) with its key, and workers and robot agents accept only signatures
+//! version, variant, curriculum scales, sha256) with its key, and workers and robot agents accept only signatures
 //! by keys they were given. The publication time is left out: it serves latency figures only.
 //!
 //! Key files are one line of lower-case hex: 64 digits, the 32-byte Ed25519 secret seed
@@ -13,7 +13,7 @@ use ed25519_dalek::{Signer, SigningKey, VerifyingKey};
 use std::path::Path;
 
 /// Separates these signatures from any other use of the same key.
-const DOMAIN: &[u8] = b"keyest weights ed25519 v1";
+const DOMAIN: &[u8] = b"keyest weights ed25519 v2";
 
 /// What is wrong with a key file or a signature.
 #[derive(Debug, thiserror::Error)]
@@ -85,12 +85,14 @@ fn read_hex32(path: &Path) -> Result<[u8; 32], SignError> {
 
 /// The bytes a signature covers.
 fn signed_bytes(m: &WeightsMessage) -> Vec<u8> {
-    let mut b = Vec::with_capacity(DOMAIN.len() + 8 + 8 + 4 + m.variant.len() + 32);
+    let mut b = Vec::with_capacity(DOMAIN.len() + 8 + 8 + 4 + m.variant.len() + 8 + 32);
     b.extend_from_slice(DOMAIN);
     b.extend_from_slice(&m.learner_session.to_le_bytes());
     b.extend_from_slice(&m.version.to_le_bytes());
     b.extend_from_slice(&(m.variant.len() as u32).to_le_bytes());
     b.extend_from_slice(m.variant.as_bytes());
+    b.extend_from_slice(&m.curriculum.randomization.to_le_bytes());
+    b.extend_from_slice(&m.curriculum.commands.to_le_bytes());
     b.extend_from_slice(&m.sha256);
     b
 }

@@ -64,6 +64,11 @@ pub struct EpisodeSummary {
     pub timed_out: bool,
     pub rms_lin_vel_error_m_s: f32,
     pub terrain_level: u32,
+    /// The randomization scale the episode's robot was drawn at (the curriculum's criterion
+    /// counts only episodes run at its current scale).
+    pub randomization_scale: f32,
+    /// The command scale the episode's first command was drawn at.
+    pub command_scale: f32,
     /// Per-term reward sums, in the simulator's term order.
     pub term_sums: Vec<f32>,
 }
@@ -143,6 +148,8 @@ impl TrajectoryChunk {
             w.u8(e.timed_out as u8);
             w.f32(e.rms_lin_vel_error_m_s);
             w.u32(e.terrain_level);
+            w.f32(e.randomization_scale);
+            w.f32(e.command_scale);
             w.f32s(&e.term_sums);
         }
         w.finish()
@@ -227,6 +234,8 @@ impl EpisodeSummary {
         };
         let rms = r.f32("episode.rms_lin_vel_error_m_s")?;
         let terrain_level = r.u32("episode.terrain_level")?;
+        let randomization_scale = scale("episode.randomization_scale", r)?;
+        let command_scale = scale("episode.command_scale", r)?;
         // The term count is the array's own; bound it before reading.
         let mut peek = r.peek_u32("episode.term_sums")? as usize;
         peek = in_range("episode.term_sums", peek, 0, MAX_REWARD_TERMS)?;
@@ -238,8 +247,42 @@ impl EpisodeSummary {
             timed_out,
             rms_lin_vel_error_m_s: rms,
             terrain_level,
+            randomization_scale,
+            command_scale,
             term_sums,
         })
+    }
+}
+
+/// A curriculum scale (a fraction of the configured ranges): finite, within 0..=1.
+fn scale(field: &'static str, r: &mut Reader<'_>) -> Result<f32, DecodeError> {
+    let v = r.f32(field)?;
+    if !(0.0..=1.0).contains(&v) {
+        return Err(DecodeError::Implausible {
+            field,
+            value: v.to_string(),
+            allowed: "0..=1".into(),
+        });
+    }
+    Ok(v)
+}
+
+/// Where the learner's curricula stand: the fractions of the configured randomization and
+/// command ranges the workers' envs draw from (their next reset and command on). Both 1 with
+/// the curricula off; robot agents ignore them.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct CurriculumScales {
+    pub randomization: f32,
+    pub commands: f32,
+}
+
+impl Default for CurriculumScales {
+    /// The full ranges.
+    fn default() -> Self {
+        Self {
+            randomization: 1.0,
+            commands: 1.0,
+        }
     }
 }
 
@@ -252,6 +295,8 @@ pub struct WeightsMessage {
     pub published_unix_ns: u64,
     /// Variant name (the policy crate checks it against the file's own metadata).
     pub variant: String,
+    /// The curricula the workers collect this version's chunks under (signed with the rest).
+    pub curriculum: CurriculumScales,
     pub sha256: [u8; 32],
     /// The safetensors weights file.
     pub safetensors: Vec<u8>,
@@ -269,6 +314,7 @@ impl WeightsMessage {
             version,
             published_unix_ns: unix_ns(),
             variant: variant.to_owned(),
+            curriculum: CurriculumScales::default(),
             sha256: sha,
             safetensors,
             signature: None,
@@ -281,6 +327,8 @@ impl WeightsMessage {
         w.u64(self.version);
         w.u64(self.published_unix_ns);
         w.str(&self.variant);
+        w.f32(self.curriculum.randomization);
+        w.f32(self.curriculum.commands);
         w.bytes_fixed(&self.sha256);
         w.blob(&self.safetensors);
         match &self.signature {
@@ -310,6 +358,10 @@ impl WeightsMessage {
         let published_unix_ns = r.u64("published_unix_ns")?;
         let variant = r.str("variant", MAX_ID_LEN)?;
         check_id("variant", &variant)?;
+        let curriculum = CurriculumScales {
+            randomization: scale("curriculum.randomization", &mut r)?,
+            commands: scale("curriculum.commands", &mut r)?,
+        };
         let sha = r.bytes_fixed::<32>("sha256")?;
         let file = r.blob("safetensors", MAX_WEIGHTS_BYTES)?;
         let signature = match r.u8("signature kind")? {
@@ -332,6 +384,7 @@ impl WeightsMessage {
             version,
             published_unix_ns,
             variant,
+            curriculum,
             sha256: sha,
             safetensors: file.to_vec(),
             signature,

@@ -38,6 +38,8 @@ fn chunk(n: usize, t: usize) -> TrajectoryChunk {
             timed_out: false,
             rms_lin_vel_error_m_s: 0.4,
             terrain_level: 2,
+            randomization_scale: 0.5,
+            command_scale: 0.25,
             term_sums: vec![1.0; 10],
         }],
     }
@@ -238,6 +240,39 @@ fn weights_message_checks_its_hash() {
     let mut signed = m.clone();
     keyest_proto::sign::WeightsSigner::from_secret([5; 32]).sign(&mut signed);
     assert_eq!(WeightsMessage::decode(&signed.encode()).unwrap(), signed);
+    // The curricula' scales round-trip; one outside 0..=1 or NaN is refused by name, and
+    // the signature covers them.
+    let mut staged = m.clone();
+    staged.curriculum = CurriculumScales {
+        randomization: 0.3,
+        commands: 0.7,
+    };
+    assert_eq!(WeightsMessage::decode(&staged.encode()).unwrap(), staged);
+    for (value, field) in [
+        (1.5, "curriculum.randomization"),
+        (f32::NAN, "curriculum.randomization"),
+        (-0.1, "curriculum.commands"),
+    ] {
+        let mut bad = m.clone();
+        if field.ends_with("commands") {
+            bad.curriculum.commands = value;
+        } else {
+            bad.curriculum.randomization = value;
+        }
+        let e = WeightsMessage::decode(&bad.encode()).unwrap_err();
+        assert!(e.to_string().contains(field), "{value}: {e}");
+    }
+    let key = keyest_proto::sign::WeightsSigner::from_secret([5; 32]);
+    let mut signed_staged = staged.clone();
+    key.sign(&mut signed_staged);
+    let mut altered = signed_staged.clone();
+    altered.curriculum.randomization = 1.0;
+    let trusted = keyest_proto::sign::TrustedKeys::from_public(&[key.public()]).unwrap();
+    assert!(trusted.check(&signed_staged).is_ok());
+    assert!(
+        trusted.check(&altered).is_err(),
+        "an altered curriculum breaks the signature"
+    );
     let mut bad = m.clone();
     bad.variant = "no such/variant".into();
     assert!(matches!(
