@@ -6,7 +6,7 @@ use anyhow::Result;
 use clap::{Args, ValueEnum};
 use keyest_actor_worker::WorkerConfig;
 use keyest_learner::service::{self, ServiceConfig};
-use keyest_robot_agent::{AgentConfig, InterfaceKind};
+use keyest_robot_agent::{AgentConfig, InterfaceKind, RecordFormat};
 use std::path::PathBuf;
 
 #[derive(Args, Debug)]
@@ -209,6 +209,18 @@ enum Interface {
     Sim,
     /// A real robot's driver over Zenoh (`keyest/<run>/robot/<id>/state` in, `command` out).
     ZenohBridge,
+    /// A ROS 2 robot over rmw_zenoh: JointState, Imu and cmd_vel in, Float64MultiArray out
+    /// (docs/robot.md; topics and joints in the config's `[ros2]`).
+    Ros2,
+}
+
+/// `--record-format`.
+#[derive(Copy, Clone, Debug, ValueEnum)]
+enum RecordFormatArg {
+    /// keyest's `/telemetry` as JSON.
+    Foxglove,
+    /// sensor_msgs/JointState, geometry_msgs/TwistStamped and Twist as CDR.
+    Ros2,
 }
 
 #[derive(Args, Debug)]
@@ -233,9 +245,20 @@ pub struct Agent {
     /// Stop after this many seconds (0: run until stopped) [config: seconds].
     #[arg(long)]
     seconds: Option<f64>,
+    /// The ROS 2 robot's ROS_DOMAIN_ID [config: ros2.domain_id; default: 0].
+    #[arg(long, env = "ROS_DOMAIN_ID")]
+    ros_domain_id: Option<u32>,
+    /// A robot state older than this is stale and the agent damps, ms (bridge and ROS 2)
+    /// [config: stale_after_ms; default: 30].
+    #[arg(long)]
+    stale_after_ms: Option<f64>,
     /// Record 100 Hz telemetry to this MCAP file [config: record].
     #[arg(long)]
     record: Option<PathBuf>,
+    /// What the recording holds: keyest's JSON telemetry (Foxglove's layout) or ROS 2
+    /// messages as rosbag2 writes MCAP [config: record_format; default: foxglove].
+    #[arg(long, value_enum)]
+    record_format: Option<RecordFormatArg>,
     /// Start from this weights file (`--weights`) or model directory's newest checkpoint
     /// (`--model`, with its sim.toml) instead of waiting for the learner [config:
     /// weights_file; the simulator config, when none is given, is the one nearest the weights].
@@ -263,6 +286,7 @@ pub fn agent(a: Agent) -> Result<()> {
     match a.interface {
         Some(Interface::Sim) => cfg.interface = InterfaceKind::Sim,
         Some(Interface::ZenohBridge) => cfg.interface = InterfaceKind::ZenohBridge,
+        Some(Interface::Ros2) => cfg.interface = InterfaceKind::Ros2,
         None => {}
     }
     if a.sim.sim_config.is_some() {
@@ -274,8 +298,19 @@ pub fn agent(a: Agent) -> Result<()> {
     if let Some(v) = a.seconds {
         cfg.seconds = v;
     }
+    if let Some(v) = a.ros_domain_id {
+        cfg.ros2.domain_id = v;
+    }
+    if let Some(v) = a.stale_after_ms {
+        cfg.stale_after_ms = v;
+    }
     if a.record.is_some() {
         cfg.record = a.record;
+    }
+    match a.record_format {
+        Some(RecordFormatArg::Foxglove) => cfg.record_format = RecordFormat::Foxglove,
+        Some(RecordFormatArg::Ros2) => cfg.record_format = RecordFormat::Ros2,
+        None => {}
     }
     if a.policy.weights.is_some() || a.policy.model.is_some() {
         cfg.weights_file = Some(a.policy.weights_path()?);

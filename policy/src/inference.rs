@@ -137,6 +137,9 @@ pub struct SingleStepActor {
     backbone: Vec<HostLinear>,
     estimate_dim: usize,
     latent_dim: usize,
+    variant: crate::Variant,
+    /// The last `act`'s explicit estimates (the privileged layout's scaled units).
+    estimates: Vec<f32>,
     input: Vec<f32>,
     a: Vec<f32>,
     b: Vec<f32>,
@@ -161,6 +164,8 @@ impl SingleStepActor {
             backbone: host_mlp(&model.backbone)?,
             estimate_dim,
             latent_dim,
+            variant: model.variant,
+            estimates: Vec::with_capacity(estimate_dim),
             input: Vec::with_capacity(HISTORY_DIM),
             a: Vec::new(),
             b: Vec::new(),
@@ -191,11 +196,30 @@ impl SingleStepActor {
         self.input.drain(..HISTORY_DIM - frame::DIM);
         self.input.extend_from_slice(&enc[est..est + lat]);
         self.input.extend_from_slice(&enc[..est]);
+        self.estimates.clear();
+        self.estimates.extend_from_slice(&enc[..est]);
         self.a = enc;
         run_layers(&self.backbone, &self.input, &mut self.a, &mut self.b);
         let mut out = [0.0; NUM_JOINTS];
         out.copy_from_slice(&self.a[..NUM_JOINTS]);
         Ok(out)
+    }
+}
+
+impl SingleStepActor {
+    /// The base linear velocity the last `act` estimated, m/s in the base frame; `None` for a
+    /// variant without that estimate or before the first `act`.
+    pub fn base_lin_vel_estimate_m_s(&self) -> Option<[f32; 3]> {
+        let mut offset = 0;
+        for e in self.variant.estimates() {
+            if *e == crate::Estimate::BaseLinVel {
+                let v = self.estimates.get(offset..offset + 3)?;
+                let scale = e.field().scale;
+                return Some([v[0] / scale, v[1] / scale, v[2] / scale]);
+            }
+            offset += e.dim();
+        }
+        None
     }
 }
 

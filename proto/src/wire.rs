@@ -435,9 +435,9 @@ pub struct RobotState {
 }
 
 /// Plausibility bounds of a robot state: |ω| in rad/s and |q̇| in rad/s well past Wukong-IV's.
-const MAX_ANG_VEL_RAD_S: f32 = 50.0;
-const MAX_JOINT_POS_RAD: f32 = 2.0 * std::f32::consts::PI;
-const MAX_JOINT_VEL_RAD_S: f32 = 100.0;
+pub const MAX_ANG_VEL_RAD_S: f32 = 50.0;
+pub const MAX_JOINT_POS_RAD: f32 = 2.0 * std::f32::consts::PI;
+pub const MAX_JOINT_VEL_RAD_S: f32 = 100.0;
 
 fn put3(w: &mut Writer, v: &[f32]) {
     for &x in v {

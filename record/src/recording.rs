@@ -53,6 +53,14 @@ pub enum ChannelSpec<'a> {
     FrameTransforms { topic: &'a str },
     /// `foxglove.SceneUpdate`: shapes drawn in frames (the robot's body).
     SceneUpdate { topic: &'a str },
+    /// A ROS 2 message: CDR bytes with its `ros2msg` schema (the `.msg` text and those it
+    /// refers to), as rosbag2 writes MCAP: what ROS 2 tools and Foxglove decode.
+    Ros2 {
+        topic: &'a str,
+        /// `sensor_msgs/msg/JointState`.
+        type_name: &'a str,
+        schema: &'a str,
+    },
 }
 
 impl<'a> ChannelSpec<'a> {
@@ -67,6 +75,7 @@ impl<'a> ChannelSpec<'a> {
     fn topic(&self) -> &'a str {
         match *self {
             Self::Json { topic, .. }
+            | Self::Ros2 { topic, .. }
             | Self::FrameTransforms { topic }
             | Self::SceneUpdate { topic } => topic,
         }
@@ -78,6 +87,7 @@ pub struct Recording {
     mcap: Option<(PathBuf, McapWriterHandle<CountedFile>)>,
     write_errors: Arc<WriteErrors>,
     json: BTreeMap<String, Arc<RawChannel>>,
+    ros2: BTreeMap<String, Arc<RawChannel>>,
     transforms: BTreeMap<String, Channel<FrameTransforms>>,
     scenes: BTreeMap<String, Channel<SceneUpdate>>,
     /// Channels live as long as their context: a context of its own is kept here.
@@ -103,7 +113,12 @@ impl Recording {
                 })?;
                 let topics: BTreeSet<String> =
                     channels.iter().map(|c| c.topic().to_string()).collect();
-                let options = foxglove::McapWriteOptions::new().profile("");
+                // Only ROS 2 channels: rosbag2's profile, so ROS tools take it as theirs.
+                let ros2_only = channels
+                    .iter()
+                    .all(|c| matches!(c, ChannelSpec::Ros2 { .. }));
+                let profile = if ros2_only { "ros2" } else { "" };
+                let options = foxglove::McapWriteOptions::new().profile(profile);
                 let handle = context
                     .mcap_writer_with_options(options)
                     // On a shared live context other roles' channels exist: only ours go here.
@@ -120,6 +135,7 @@ impl Recording {
             mcap,
             write_errors,
             json: BTreeMap::new(),
+            ros2: BTreeMap::new(),
             transforms: BTreeMap::new(),
             scenes: BTreeMap::new(),
             _context: context.clone(),
@@ -142,6 +158,21 @@ impl Recording {
                         ))
                         .build_raw()?;
                     rec.json.insert(topic.to_string(), ch);
+                }
+                ChannelSpec::Ros2 {
+                    topic,
+                    type_name,
+                    schema,
+                } => {
+                    let ch = builder
+                        .message_encoding("cdr")
+                        .schema(foxglove::Schema::new(
+                            type_name,
+                            "ros2msg",
+                            schema.as_bytes().to_vec(),
+                        ))
+                        .build_raw()?;
+                    rec.ros2.insert(topic.to_string(), ch);
                 }
                 ChannelSpec::FrameTransforms { topic } => {
                     rec.transforms.insert(topic.to_string(), builder.build());
@@ -173,6 +204,21 @@ impl Recording {
     pub fn write_json_bytes(&self, topic: &str, t_ns: u64, json: &[u8]) -> Result<(), RecordError> {
         declared(&self.json, topic)?.log_with_meta(json, at(t_ns));
         Ok(())
+    }
+
+    /// Writes a CDR-encoded message (with its encapsulation header) on a declared ROS 2
+    /// channel at `t_ns`.
+    pub fn write_cdr(&self, topic: &str, t_ns: u64, cdr: &[u8]) -> Result<(), RecordError> {
+        declared(&self.ros2, topic)?.log_with_meta(cdr, at(t_ns));
+        Ok(())
+    }
+
+    /// Whether anything (a file, a live client) takes the channel's messages: a caller can
+    /// skip encoding one nobody reads.
+    pub fn has_sinks(&self, topic: &str) -> bool {
+        [&self.json, &self.ros2]
+            .iter()
+            .any(|m| m.get(topic).is_some_and(|c| c.has_sinks()))
     }
 
     /// Writes frame poses on a declared `FrameTransforms` channel at `t_ns`.
@@ -231,7 +277,7 @@ impl Recording {
     }
 
     fn close_channels(&mut self) {
-        for c in self.json.values() {
+        for c in self.json.values().chain(self.ros2.values()) {
             c.close();
         }
         for c in self.transforms.values() {

@@ -33,6 +33,16 @@ pub struct Decision {
     pub reason: String,
     /// Time in the policy's forward pass, µs (None when it did not run).
     pub inference_us: Option<f64>,
+    /// The policy's base velocity estimate, m/s in the base frame (None when it did not run
+    /// or its variant does not estimate it).
+    pub base_lin_vel_estimate_m_s: Option<[f32; 3]>,
+}
+
+/// What one forward pass gave.
+struct Inferred {
+    targets: [f32; NUM_JOINTS],
+    inference_us: f64,
+    base_lin_vel_estimate_m_s: Option<[f32; 3]>,
 }
 
 /// The policy with the state it carries between ticks, and the training run's constants.
@@ -146,11 +156,12 @@ impl Controller {
             (Ok(s), true) => self.infer(s, command),
         };
         let d = match outcome {
-            Ok((targets, us)) => Decision {
-                joint_pos_target_rad: targets,
+            Ok(i) => Decision {
+                joint_pos_target_rad: i.targets,
                 damping: false,
                 reason: String::new(),
-                inference_us: Some(us),
+                inference_us: Some(i.inference_us),
+                base_lin_vel_estimate_m_s: i.base_lin_vel_estimate_m_s,
             },
             Err(reason) => {
                 self.restart();
@@ -159,6 +170,7 @@ impl Controller {
                     damping: true,
                     reason,
                     inference_us: None,
+                    base_lin_vel_estimate_m_s: None,
                 }
             }
         };
@@ -169,11 +181,7 @@ impl Controller {
     }
 
     /// The actor frame into the history, the policy's action, targets `default + scale·a`.
-    fn infer(
-        &mut self,
-        s: &RobotState,
-        command: &CmdVel,
-    ) -> Result<([f32; NUM_JOINTS], f64), String> {
+    fn infer(&mut self, s: &RobotState, command: &CmdVel) -> Result<Inferred, String> {
         let prop = Proprioception {
             projected_gravity: s.projected_gravity,
             base_ang_vel_rad_s: s.base_ang_vel_rad_s,
@@ -218,7 +226,11 @@ impl Controller {
         let a: [f32; NUM_JOINTS] = std::array::from_fn(|j| action[j].clamp(-clip, clip));
         self.prev_action = a;
         let targets = std::array::from_fn(|j| self.default_rad[j] + self.action_scale[j] * a[j]);
-        Ok((targets, us))
+        Ok(Inferred {
+            targets,
+            inference_us: us,
+            base_lin_vel_estimate_m_s: policy.base_lin_vel_estimate_m_s(),
+        })
     }
 }
 

@@ -1,7 +1,7 @@
 //! What the control loop needs from a robot: its measured state, and a place to send joint
-//! targets. Two implementations: [`SimRobot`] (the simulator with its own randomization, on a
-//! thread of its own; the default) and [`ZenohRobot`] (a bridge to a real robot's driver
-//! process). Either way the robot moves on its own clock and the loop only samples it.
+//! targets. Three implementations: [`SimRobot`] (the simulator with its own randomization, on
+//! a thread of its own; the default), [`ZenohRobot`] (a bridge to a real robot's driver
+//! process) and `Ros2Robot` (`ros2_robot.rs`: a ROS 2 robot over rmw_zenoh). Either way the robot moves on its own clock and the loop only samples it.
 
 use keyest_net::zenoh::{self, Wait};
 use keyest_proto::keys;
@@ -33,6 +33,15 @@ pub trait RobotInterface: Send {
     /// Malformed states refused so far (a bridge's decoder).
     fn states_refused(&self) -> u64 {
         0
+    }
+    /// The same by reason, where the interface tells them apart (ROS 2).
+    fn states_refused_by_reason(&self) -> std::collections::BTreeMap<String, u64> {
+        Default::default()
+    }
+    /// The velocity command the robot's side supplies (ROS 2's `cmd_vel`); `None`: the
+    /// agent's own `keyest/robot/<id>/cmd_vel`.
+    fn command(&self) -> Option<keyest_proto::wire::CmdVel> {
+        None
     }
     /// Policy periods the robot itself fell behind the wall clock (the simulated robot on a
     /// busy machine; 0 for a real one, whose physics never waits).

@@ -16,17 +16,24 @@
 //! The simulated robot advances on its own thread in real time, as a body does beside its
 //! controller: the tick's work is the agent's alone.
 //!
-//! Owns: the loop, the robot interface trait with its simulated and Zenoh-bridge
-//! implementations, telemetry (its own thread: Zenoh, MCAP, live Foxglove), status and timing statistics. Does not own the policy
+//! Owns: the loop, the robot interface trait with its simulated, Zenoh-bridge and ROS 2
+//! implementations, telemetry (its own thread: Zenoh, MCAP, live Foxglove, ROS 2 messages),
+//! status and timing statistics. Does not own the policy
 //! (`keyest-policy`), the physics (`keyest-sim`) or the messages (`keyest-proto`).
 
 mod agent;
 pub mod config;
 pub mod controller;
+mod intake;
 pub mod interface;
+mod report;
+pub mod ros2_robot;
+pub mod ros2_telemetry;
 pub mod stats;
 pub mod telemetry;
 
-pub use agent::{run, run_with, AgentReport};
-pub use config::{AgentConfig, InterfaceKind};
+pub use agent::{run, run_with};
+pub use config::{AgentConfig, InterfaceKind, RecordFormat, Ros2Config};
 pub use interface::{RobotError, RobotInterface, SimRobot, ZenohRobot};
+pub use report::AgentReport;
+pub use ros2_robot::Ros2Robot;

@@ -2,9 +2,11 @@
 //! and goes on (a full queue drops the sample and counts it: the loop never waits for a disk,
 //! a network or a viewer); the telemetry thread encodes it as JSON, publishes it on Zenoh
 //! (`keyest/<run>/robot/<id>/telemetry`), and logs it to the MCAP file and live Foxglove
-//! clients (`/telemetry`) when asked for.
+//! clients (`/telemetry`) when asked for; on a ROS 2 robot it also publishes the tick as ROS 2
+//! messages, and `record_format = "ros2"` records those instead (`ros2_telemetry.rs`).
 
-use crate::config::AgentConfig;
+use crate::config::{AgentConfig, InterfaceKind, RecordFormat};
+use crate::ros2_telemetry::Ros2Telemetry;
 use anyhow::Result;
 use keyest_net::zenoh::{self, Wait};
 use keyest_proto::NUM_JOINTS;
@@ -26,6 +28,9 @@ pub struct Sample {
     pub policy_version: u64,
     pub joint_target_rad: [f32; NUM_JOINTS],
     pub joint_pos_rad: Option<[f32; NUM_JOINTS]>,
+    pub joint_vel_rad_s: Option<[f32; NUM_JOINTS]>,
+    /// The policy's base velocity estimate, m/s in the base frame.
+    pub base_lin_vel_estimate_m_s: Option<[f32; 3]>,
     pub cmd_vel: [f32; 3],
     pub inference_us: Option<f64>,
 }
@@ -76,21 +81,33 @@ impl Telemetry {
             None => None,
         };
         let schema = schema();
+        let ros = Ros2Telemetry::new(&cfg.ros2)?;
+        let ros_channels = ros.channels();
+        let specs = match cfg.record_format {
+            RecordFormat::Foxglove => vec![ChannelSpec::json(
+                "/telemetry",
+                "keyest.RobotTelemetry",
+                &schema,
+            )],
+            RecordFormat::Ros2 => Ros2Telemetry::specs(&ros_channels),
+        };
         let recording = if cfg.record.is_some() || live.is_some() {
             Some(Recording::create(
                 Sinks {
                     mcap: cfg.record.as_deref(),
                     live: live.as_ref(),
                 },
-                &[ChannelSpec::json(
-                    "/telemetry",
-                    "keyest.RobotTelemetry",
-                    &schema,
-                )],
+                &specs,
             )?)
         } else {
             None
         };
+        let mut ros_publishers = if cfg.interface == InterfaceKind::Ros2 {
+            ros.declare_publishers(session, &cfg.ros2)?
+        } else {
+            Vec::new()
+        };
+        let format = cfg.record_format;
         let counts = Arc::new(Counts::default());
         let (tx, rx) = sync_channel::<Sample>(QUEUE_TICKS);
         let thread_counts = counts.clone();
@@ -98,14 +115,32 @@ impl Telemetry {
             .name("telemetry".into())
             .spawn(move || {
                 let mut warn = keyest_net::RateLimitedLog::new(Duration::from_secs(5));
+                let ros_recorded = recording.is_some() && format == RecordFormat::Ros2;
                 for s in rx {
                     let tele = to_json(&s).to_string();
+                    if ros_recorded || !ros_publishers.is_empty() {
+                        for (k, topic, cdr) in ros.encode(&s) {
+                            if let (true, Some(r)) = (ros_recorded, &recording) {
+                                if let Err(e) = r.write_cdr(topic, s.unix_ns, &cdr) {
+                                    warn.warn(|| {
+                                        format!("robot agent: telemetry record failed: {e}")
+                                    });
+                                }
+                            }
+                            if let Some(Some(p)) = ros_publishers.get_mut(k) {
+                                let _ = p.put(cdr);
+                            }
+                        }
+                    }
                     let Some(r) = &recording else {
                         let _ = publisher.put(tele).wait();
                         continue;
                     };
-                    if let Err(e) = r.write_json_bytes("/telemetry", s.unix_ns, tele.as_bytes()) {
-                        warn.warn(|| format!("robot agent: telemetry record failed: {e}"));
+                    if format == RecordFormat::Foxglove {
+                        if let Err(e) = r.write_json_bytes("/telemetry", s.unix_ns, tele.as_bytes())
+                        {
+                            warn.warn(|| format!("robot agent: telemetry record failed: {e}"));
+                        }
                     }
                     let _ = publisher.put(tele).wait();
                     let lost = r.write_errors();

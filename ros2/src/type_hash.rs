@@ -43,6 +43,58 @@ impl TypeName {
         let hex: String = digest.iter().map(|b| format!("{b:02x}")).collect();
         Some(format!("RIHS01_{hex}"))
     }
+
+    /// Its definition as MCAP's `ros2msg` schema encoding wants it: the type's `.msg` fields,
+    /// then each type it refers to after a line of 80 `=` and `MSG: pkg/Name`; `None` for a
+    /// type this crate does not describe.
+    pub fn ros2msg_schema(&self) -> Option<String> {
+        let ros_name = self.ros_name();
+        let mut text = msg_text(describe(&ros_name)?);
+        for r in referenced(&ros_name).iter().filter(|r| **r != ros_name) {
+            text.push_str(&"=".repeat(80));
+            text.push_str(&format!("\nMSG: {}\n", r.replace("/msg/", "/")));
+            text.push_str(&msg_text(describe(r).unwrap_or(&[])));
+        }
+        Some(text)
+    }
+}
+
+/// A type's fields as `.msg` lines (`float64[9] orientation_covariance`).
+fn msg_text(fields: &[Field]) -> String {
+    fields
+        .iter()
+        .map(|&(name, element, container)| {
+            let element = match element {
+                Int32 => "int32".to_string(),
+                Uint32 => "uint32".to_string(),
+                Float64 => "float64".to_string(),
+                Str => "string".to_string(),
+                Nested(t) => t.replace("/msg/", "/"),
+            };
+            let container = match container {
+                One => String::new(),
+                Array(n) => format!("[{n}]"),
+                Sequence => "[]".to_string(),
+            };
+            format!("{element}{container} {name}\n")
+        })
+        .collect()
+}
+
+/// Every type `ros_name` refers to, itself included, sorted by name.
+fn referenced(ros_name: &str) -> std::collections::BTreeSet<String> {
+    let mut seen = std::collections::BTreeSet::from([ros_name.to_string()]);
+    let mut todo = vec![ros_name.to_string()];
+    while let Some(t) = todo.pop() {
+        for &(_, element, _) in describe(&t).unwrap_or(&[]) {
+            if let Nested(n) = element {
+                if seen.insert(n.to_string()) {
+                    todo.push(n.to_string());
+                }
+            }
+        }
+    }
+    seen
 }
 
 /// A field's element type.
@@ -176,18 +228,7 @@ fn type_json(ros_name: &str, fields: &[Field]) -> String {
 
 /// The hashed text of `ros_name` (a described type).
 fn canonical_json(ros_name: &str) -> String {
-    let mut referenced = std::collections::BTreeSet::new();
-    let mut todo = vec![ros_name.to_string()];
-    while let Some(t) = todo.pop() {
-        for &(_, element, _) in describe(&t).unwrap_or(&[]) {
-            if let Nested(n) = element {
-                if referenced.insert(n.to_string()) {
-                    todo.push(n.to_string());
-                }
-            }
-        }
-    }
-    let refs: Vec<String> = referenced
+    let refs: Vec<String> = referenced(ros_name)
         .iter()
         .filter(|n| n.as_str() != ros_name)
         .map(|n| type_json(n, describe(n).unwrap_or(&[])))

@@ -244,3 +244,23 @@ fn keys_and_tokens_have_rmw_zenohs_shape() {
     assert_eq!(Attachment::decode(&b), Some(a));
     assert_eq!(Attachment::decode(&b[..32]), None);
 }
+
+#[test]
+fn ros2msg_schemas_carry_every_referenced_type_once() {
+    let js = JointState::TYPE.ros2msg_schema().expect("described");
+    let sep = "=".repeat(80);
+    let want = format!(
+        "std_msgs/Header header\nstring[] name\nfloat64[] position\nfloat64[] velocity\n\
+         float64[] effort\n{sep}\nMSG: builtin_interfaces/Time\nint32 sec\nuint32 nanosec\n\
+         {sep}\nMSG: std_msgs/Header\nbuiltin_interfaces/Time stamp\nstring frame_id\n"
+    );
+    assert_eq!(js, want);
+    let imu = Imu::TYPE.ros2msg_schema().expect("described");
+    assert!(imu.contains("float64[9] orientation_covariance\n"), "{imu}");
+    assert_eq!(
+        imu.matches("MSG: geometry_msgs/Vector3\n").count(),
+        1,
+        "{imu}"
+    );
+    assert!(TypeName::new("std_msgs", "Bool").ros2msg_schema().is_none());
+}
