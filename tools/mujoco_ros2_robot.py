@@ -366,6 +366,9 @@ def bad(k, data):
         flood_s.append(time.monotonic() - t)
 
 
+# A fresh robot after a pause, as every trial: the agent damps, then takes over at phase 0 (a
+# robot teleported to rest under a policy in mid-stride is a fall the agent cannot prevent).
+time.sleep(0.5)
 data, t = run("stand", 8.0, extra=bad)
 t["kind"] = "stand under bad input"
 trials.append(t)
