@@ -21,8 +21,9 @@ pub struct WorkerConfig {
     /// Chunks collected per weights version before waiting for the next one (0: never wait).
     /// 1 keeps the workers in step with the learner: no chunk goes stale while it trains.
     pub chunks_per_version: usize,
-    /// Longest wait for the next version before collecting anyway (a learner short of
-    /// samples, e.g. after a worker died, gets them), s.
+    /// Longest wait for the next version, from the last chunk out, before collecting anyway
+    /// (a learner short of samples, e.g. after a worker died, gets them), s; twice the
+    /// learner's last seen turnaround when that is longer (a large batch's update).
     pub weights_wait_s: f64,
     /// Seed of the envs and the action noise.
     pub seed: u64,

@@ -36,6 +36,8 @@ use zenoh::Wait;
 #[derive(Default)]
 struct Inbox {
     newest: Option<(WeightsMessage, PolicyWeights)>,
+    /// When the newest arrived (the loop takes it only between chunks).
+    received_at: Option<Instant>,
 }
 
 /// Counters the worker reports in its status.
@@ -128,7 +130,7 @@ fn work(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> {
         }
         if cfg.chunks_per_version > 0
             && held.chunks >= cfg.chunks_per_version
-            && held.since.elapsed().as_secs_f64() < cfg.weights_wait_s
+            && held.waited() < held.wait_limit(cfg.weights_wait_s)
         {
             std::thread::sleep(Duration::from_millis(2));
             continue;
@@ -142,6 +144,9 @@ fn work(cfg: WorkerConfig, stop: &AtomicBool) -> Result<Arc<WorkerCounters>> {
             .wait()
             .map_err(zenoh_error)?;
         held.chunks += 1;
+        let now = Instant::now();
+        held.published_at = Some(now);
+        held.first_published_at.get_or_insert(now);
         counters.count_chunk(chunk.samples() as u64, &collector);
         let _ = links
             .status_pub
@@ -156,27 +161,39 @@ fn zenoh_error(e: zenoh::Error) -> anyhow::Error {
 }
 
 /// The weights version being collected with.
+#[derive(Default)]
 struct Held {
     message: Option<WeightsMessage>,
-    /// Chunks published with it, and since when it is held.
+    /// Chunks published with it.
     chunks: usize,
-    since: Instant,
+    /// When the last chunk went out: the wait for the next version counts from there (a
+    /// chunk that takes longer than the wait to collect must not start the next one at once).
+    published_at: Option<Instant>,
+    /// When this version's first chunk went out.
+    first_published_at: Option<Instant>,
+    /// From a version's first chunk out to the next version's arrival, as last seen: the
+    /// learner's ingestion and update at this batch size.
+    turnaround: Option<Duration>,
     /// The learner epoch whose cache was last answered.
     epoch_queried: u64,
 }
 
-impl Default for Held {
-    fn default() -> Self {
-        Self {
-            message: None,
-            chunks: 0,
-            since: Instant::now(),
-            epoch_queried: 0,
-        }
-    }
-}
-
 impl Held {
+    /// Seconds since the last chunk went out.
+    fn waited(&self) -> f64 {
+        self.published_at
+            .map_or(f64::INFINITY, |t| t.elapsed().as_secs_f64())
+    }
+
+    /// How long to wait for the next version before collecting with this one anyway: the
+    /// configured wait, or twice the learner's last turnaround when that is longer (an update
+    /// of a large batch outlasts a fixed wait, and a worker that gives up early collects
+    /// stale samples on cores the update needs).
+    fn wait_limit(&self, weights_wait_s: f64) -> f64 {
+        let turnaround = self.turnaround.map_or(0.0, |d| 2.0 * d.as_secs_f64());
+        weights_wait_s.max(turnaround)
+    }
+
     /// Swaps in weights the subscriber accepted, unless they are the version already held.
     fn take_new(
         &mut self,
@@ -184,12 +201,11 @@ impl Held {
         collector: &mut Collector,
         counters: &WorkerCounters,
     ) -> Result<()> {
-        let Some((msg, w)) = inbox
-            .lock()
-            .unwrap_or_else(|p| p.into_inner())
-            .newest
-            .take()
-        else {
+        let (newest, received_at) = {
+            let mut i = inbox.lock().unwrap_or_else(|p| p.into_inner());
+            (i.newest.take(), i.received_at)
+        };
+        let Some((msg, w)) = newest else {
             return Ok(());
         };
         let same = self
@@ -202,7 +218,10 @@ impl Held {
             counters.weights_swapped.fetch_add(1, Ordering::Relaxed);
             self.message = Some(msg);
             self.chunks = 0;
-            self.since = Instant::now();
+            // From this version's first chunk out to the next version's arrival.
+            if let (Some(out), Some(back)) = (self.first_published_at.take(), received_at) {
+                self.turnaround = Some(back.saturating_duration_since(out));
+            }
         }
         Ok(())
     }
@@ -370,7 +389,9 @@ fn weights_delivery(
     Arc::new(move |bytes: &[u8]| {
         match gate.lock().unwrap_or_else(|p| p.into_inner()).accept(bytes) {
             Ok(Some((msg, w))) => {
-                inbox.lock().unwrap_or_else(|p| p.into_inner()).newest = Some((msg, w));
+                let mut i = inbox.lock().unwrap_or_else(|p| p.into_inner());
+                i.newest = Some((msg, w));
+                i.received_at = Some(Instant::now());
             }
             Ok(None) => {}
             Err(e) => {
