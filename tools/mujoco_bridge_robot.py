@@ -35,9 +35,8 @@ import time
 
 import mujoco
 import numpy as np
-import zenoh
 
-from wukong_mujoco import JOINT_NAMES, Wukong, load_config, need
+from wukong_mujoco import JOINT_NAMES, Wukong, load_config, need, zenoh_peer
 
 MAGIC, WIRE_VERSION = b"KEYE", 4
 KIND_ROBOT_STATE, KIND_JOINT_TARGETS, KIND_CMD_VEL = 3, 4, 5
@@ -125,11 +124,7 @@ if a.keyest:
          "--allow-unsigned-weights", "--seconds", "3600"],
         stdout=subprocess.PIPE, stderr=open(a.agent_log, "w"), text=True)
 
-conf = zenoh.Config()
-conf.insert_json5("mode", '"peer"')
-conf.insert_json5("connect/endpoints", json.dumps([a.endpoint]))
-conf.insert_json5("scouting/multicast/enabled", "false")
-session = zenoh.open(conf)
+session = zenoh_peer(a.endpoint)
 key = f"keyest/robot/{a.robot_id}"
 state_pub = session.declare_publisher(f"{key}/state", express=True)
 cmd_pub = session.declare_publisher(f"{key}/cmd_vel")

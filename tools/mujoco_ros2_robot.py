@@ -46,7 +46,7 @@ from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.typesys import Stores, get_typestore
 
-from wukong_mujoco import JOINT_NAMES, Wukong, load_config, need
+from wukong_mujoco import JOINT_NAMES, Wukong, load_config, need, zenoh_peer
 
 ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
 ap.add_argument("--model", required=True, help="a model directory (keyest agent --model)")
@@ -103,11 +103,7 @@ agent = subprocess.Popen(
      "--ros-domain-id", str(a.domain), "--record", a.record, "--record-format", "ros2"],
     stdout=subprocess.PIPE, stderr=open(a.agent_log, "w"), text=True)
 
-conf = zenoh.Config()
-conf.insert_json5("mode", '"peer"')
-conf.insert_json5("connect/endpoints", json.dumps([a.endpoint]))
-conf.insert_json5("scouting/multicast/enabled", "false")
-session = zenoh.open(conf)
+session = zenoh_peer(a.endpoint)
 GID = bytes(rng.getrandbits(8) for _ in range(16))
 seq = {"n": 0}
 

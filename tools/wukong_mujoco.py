@@ -119,3 +119,18 @@ class Wukong:
 
     def peak_torque_of_limit(self, data):
         return float(np.max(np.abs(data.actuator_force) / self.efforts))
+
+
+def zenoh_peer(endpoint):
+    """A Zenoh peer session connected to `endpoint` only (no multicast scouting): how the
+    robot tools reach the agent they start. zenoh is imported here, so the tools that only
+    simulate need not install it."""
+    import json
+
+    import zenoh
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    return zenoh.open(conf)

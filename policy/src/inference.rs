@@ -137,7 +137,9 @@ pub struct SingleStepActor {
     backbone: Vec<HostLinear>,
     estimate_dim: usize,
     latent_dim: usize,
-    variant: crate::Variant,
+    /// Where the base velocity sits in the estimates, and its field's scale (variants that
+    /// estimate it).
+    base_lin_vel: Option<(usize, f32)>,
     /// The last `act`'s explicit estimates (the privileged layout's scaled units).
     estimates: Vec<f32>,
     input: Vec<f32>,
@@ -164,7 +166,7 @@ impl SingleStepActor {
             backbone: host_mlp(&model.backbone)?,
             estimate_dim,
             latent_dim,
-            variant: model.variant,
+            base_lin_vel: base_lin_vel_offset(model.variant),
             estimates: Vec::with_capacity(estimate_dim),
             input: Vec::with_capacity(HISTORY_DIM),
             a: Vec::new(),
@@ -210,17 +212,22 @@ impl SingleStepActor {
     /// The base linear velocity the last `act` estimated, m/s in the base frame; `None` for a
     /// variant without that estimate or before the first `act`.
     pub fn base_lin_vel_estimate_m_s(&self) -> Option<[f32; 3]> {
-        let mut offset = 0;
-        for e in self.variant.estimates() {
-            if *e == crate::Estimate::BaseLinVel {
-                let v = self.estimates.get(offset..offset + 3)?;
-                let scale = e.field().scale;
-                return Some([v[0] / scale, v[1] / scale, v[2] / scale]);
-            }
-            offset += e.dim();
-        }
-        None
+        let (offset, scale) = self.base_lin_vel?;
+        let v = self.estimates.get(offset..offset + 3)?;
+        Some([v[0] / scale, v[1] / scale, v[2] / scale])
     }
+}
+
+/// Offset of the base velocity among a variant's estimates, and its field's scale.
+fn base_lin_vel_offset(variant: crate::Variant) -> Option<(usize, f32)> {
+    let mut offset = 0;
+    for e in variant.estimates() {
+        if *e == crate::Estimate::BaseLinVel {
+            return Some((offset, e.field().scale));
+        }
+        offset += e.dim();
+    }
+    None
 }
 
 /// Runs `layers` on `x`; the result ends in `a` (`b` is scratch).

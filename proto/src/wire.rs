@@ -549,18 +549,39 @@ impl CmdVel {
     }
     pub fn decode(bytes: &[u8]) -> Result<Self, DecodeError> {
         let mut r = Reader::new(bytes, kind::CMD_VEL)?;
-        let s = MAX_CMD_SPEED_M_S;
-        let c = Self {
-            lin_vel_x_m_s: in_range("lin_vel_x_m_s", r.f32("lin_vel_x_m_s")?, -s, s)?,
-            lin_vel_y_m_s: in_range("lin_vel_y_m_s", r.f32("lin_vel_y_m_s")?, -s, s)?,
-            yaw_rate_rad_s: in_range(
-                "yaw_rate_rad_s",
-                r.f32("yaw_rate_rad_s")?,
-                -MAX_CMD_YAW_RATE_RAD_S,
-                MAX_CMD_YAW_RATE_RAD_S,
-            )?,
-        };
+        let c = Self::checked(
+            r.f32("lin_vel_x_m_s")?,
+            r.f32("lin_vel_y_m_s")?,
+            r.f32("yaw_rate_rad_s")?,
+        )?;
         r.finish()?;
         Ok(c)
+    }
+
+    /// A command within the limits every receiver holds it to, from whatever it came in as
+    /// (keyest's message, a ROS 2 Twist): finite, speeds within ±[`MAX_CMD_SPEED_M_S`], the
+    /// yaw rate within ±[`MAX_CMD_YAW_RATE_RAD_S`]; the error names the field.
+    pub fn checked(
+        lin_vel_x_m_s: f32,
+        lin_vel_y_m_s: f32,
+        yaw_rate_rad_s: f32,
+    ) -> Result<Self, DecodeError> {
+        let (s, r) = (MAX_CMD_SPEED_M_S, MAX_CMD_YAW_RATE_RAD_S);
+        let field = |name: &'static str, v: f32, limit: f32| {
+            if v.is_finite() {
+                in_range(name, v, -limit, limit)
+            } else {
+                Err(DecodeError::NonFinite {
+                    field: name,
+                    index: 0,
+                    value: v,
+                })
+            }
+        };
+        Ok(Self {
+            lin_vel_x_m_s: field("lin_vel_x_m_s", lin_vel_x_m_s, s)?,
+            lin_vel_y_m_s: field("lin_vel_y_m_s", lin_vel_y_m_s, s)?,
+            yaw_rate_rad_s: field("yaw_rate_rad_s", yaw_rate_rad_s, r)?,
+        })
     }
 }

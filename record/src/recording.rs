@@ -213,14 +213,6 @@ impl Recording {
         Ok(())
     }
 
-    /// Whether anything (a file, a live client) takes the channel's messages: a caller can
-    /// skip encoding one nobody reads.
-    pub fn has_sinks(&self, topic: &str) -> bool {
-        [&self.json, &self.ros2]
-            .iter()
-            .any(|m| m.get(topic).is_some_and(|c| c.has_sinks()))
-    }
-
     /// Writes frame poses on a declared `FrameTransforms` channel at `t_ns`.
     pub fn write_transforms(
         &self,

@@ -19,8 +19,7 @@ use crate::interface::{RobotError, RobotInterface};
 use keyest_net::zenoh::{self, Wait};
 use keyest_net::RateLimitedLog;
 use keyest_proto::wire::{
-    CmdVel, JointTargets, RobotState, MAX_ANG_VEL_RAD_S, MAX_CMD_SPEED_M_S, MAX_CMD_YAW_RATE_RAD_S,
-    MAX_JOINT_POS_RAD, MAX_JOINT_VEL_RAD_S,
+    CmdVel, JointTargets, RobotState, MAX_ANG_VEL_RAD_S, MAX_JOINT_POS_RAD, MAX_JOINT_VEL_RAD_S,
 };
 use keyest_proto::NUM_JOINTS;
 use keyest_ros2::graph::{self, Attachment, EndpointKind, Node, Qos};
@@ -206,26 +205,11 @@ pub fn read_imu(imu: &Imu) -> Result<[[f32; 3]; 2], Refusal> {
     Ok([g.map(|v| v as f32), w.map(|v| v as f32)])
 }
 
-/// A velocity command from a Twist, or why it is refused.
+/// A velocity command from a Twist (x, y, yaw rate), held to the limits of keyest's own
+/// command message, or why it is refused.
 pub fn read_twist(t: &Twist) -> Result<CmdVel, Refusal> {
-    let (vx, vy, yaw) = (t.linear.x, t.linear.y, t.angular.z);
-    let s = f64::from(MAX_CMD_SPEED_M_S);
-    let r = f64::from(MAX_CMD_YAW_RATE_RAD_S);
-    if !(vx.is_finite() && vy.is_finite() && yaw.is_finite())
-        || vx.abs() > s
-        || vy.abs() > s
-        || yaw.abs() > r
-    {
-        return Err(Refusal::new(
-            "cmd_vel",
-            format!("cmd_vel ({vx}, {vy}, yaw {yaw}) outside ±{s} m/s, ±{r} rad/s"),
-        ));
-    }
-    Ok(CmdVel {
-        lin_vel_x_m_s: vx as f32,
-        lin_vel_y_m_s: vy as f32,
-        yaw_rate_rad_s: yaw as f32,
-    })
+    CmdVel::checked(t.linear.x as f32, t.linear.y as f32, t.angular.z as f32)
+        .map_err(|e| Refusal::new("cmd_vel", e.to_string()))
 }
 
 /// The newest good readings and the books on refused ones, shared with the subscribers.

@@ -36,7 +36,8 @@ pub struct Ros2Telemetry {
     names: Vec<String>,
     /// Fully qualified topic of each kind.
     topics: [String; 4],
-    /// `ros2msg` schema of each kind.
+    /// ROS type name and `ros2msg` schema of each kind.
+    type_names: [String; 4],
     schemas: [String; 4],
 }
 
@@ -55,6 +56,7 @@ impl Ros2Telemetry {
                 fq(&cfg.base_lin_vel_estimate_topic),
                 fq(&cfg.cmd_vel_topic),
             ],
+            type_names: KINDS.map(|(_, t)| t.ros_name()),
             schemas: [
                 schema(KINDS[0].1)?,
                 schema(KINDS[1].1)?,
@@ -65,23 +67,12 @@ impl Ros2Telemetry {
     }
 
     /// The recording's channels, one per message kind.
-    pub fn channels(&self) -> Vec<(String, String, &str)> {
-        KINDS
-            .iter()
-            .zip(&self.topics)
-            .zip(&self.schemas)
-            .map(|(((_, t), topic), schema)| (topic.clone(), t.ros_name(), schema.as_str()))
-            .collect()
-    }
-
-    /// The recording's channel specs from [`Self::channels`]'s strings.
-    pub fn specs<'a>(channels: &'a [(String, String, &'a str)]) -> Vec<ChannelSpec<'a>> {
-        channels
-            .iter()
-            .map(|(topic, type_name, schema)| ChannelSpec::Ros2 {
-                topic,
-                type_name,
-                schema,
+    pub fn specs(&self) -> Vec<ChannelSpec<'_>> {
+        (0..KINDS.len())
+            .map(|k| ChannelSpec::Ros2 {
+                topic: &self.topics[k],
+                type_name: &self.type_names[k],
+                schema: &self.schemas[k],
             })
             .collect()
     }

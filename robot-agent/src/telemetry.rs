@@ -82,14 +82,13 @@ impl Telemetry {
         };
         let schema = schema();
         let ros = Ros2Telemetry::new(&cfg.ros2)?;
-        let ros_channels = ros.channels();
         let specs = match cfg.record_format {
             RecordFormat::Foxglove => vec![ChannelSpec::json(
                 "/telemetry",
                 "keyest.RobotTelemetry",
                 &schema,
             )],
-            RecordFormat::Ros2 => Ros2Telemetry::specs(&ros_channels),
+            RecordFormat::Ros2 => ros.specs(),
         };
         let recording = if cfg.record.is_some() || live.is_some() {
             Some(Recording::create(
