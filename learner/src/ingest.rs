@@ -6,7 +6,8 @@
 //! policy saw, so the recorded log-probs stay the behaviour's), evaluates its current critic
 //! on every state for GAE, and bootstraps time-outs rsl_rl's way (r + γ·V(s_t)).
 //! Chunks are independent: GAE runs within each chunk, and the value after its last step
-//! closes it.
+//! closes it. The learning rate's KL is read from the version the update starts from, not
+//! from an older behaviour ([`chunk_rollout`]).
 
 use crate::env::EpisodeEnd;
 use crate::storage::{gae, Rollout};
@@ -26,11 +27,27 @@ fn values(model: &ActorCritic, histories: &[f32], privileged_n: &[f32]) -> Resul
     model.value(&current, &p)?.to_vec1()
 }
 
+/// The actor's deterministic action means and log σ at `model` for normalized histories.
+fn current_action_means(model: &ActorCritic, histories: &[f32]) -> Result<(Vec<f32>, Vec<f32>)> {
+    let rows = histories.len() / HISTORY_DIM;
+    let h = Tensor::from_vec(histories.to_vec(), (rows, HISTORY_DIM), &model.device)?;
+    let means = model.act_mean(&h)?.flatten_all()?.to_vec1()?;
+    Ok((means, model.log_std.as_tensor().to_vec1()?))
+}
+
 /// The rows of one chunk, GAE done on its rewards × `ppo.reward_scale`. `frame_norm` /
-/// `privileged_norm` are the behaviour version's statistics.
+/// `privileged_norm` are the behaviour version's statistics; `model` is the learner's
+/// version `current_version`, which the update starts from.
+///
+/// The surrogate's ratio keeps the behaviour's log-probabilities (the off-policy correction),
+/// but the KL that sets the learning rate is measured from `model`'s own action means when the
+/// chunk came from an older version: from the behaviour's, it would count the previous
+/// update's step as this one's and hold the rate at its floor (chunks one version old, as a
+/// cluster's mostly are).
 pub fn chunk_rollout(
     chunk: &TrajectoryChunk,
     model: &ActorCritic,
+    current_version: u64,
     frame_norm: &RunningNorm,
     privileged_norm: &RunningNorm,
     ppo: &crate::config::PpoConfig,
@@ -75,6 +92,11 @@ pub fn chunk_rollout(
     let (advantages, returns) = gae(&rewards, vals, &dones, last_values, n, gamma, lambda);
     histories.truncate(steps * HISTORY_DIM);
     priv_n.truncate(steps * pd);
+    let (action_means, log_std) = if chunk.policy_version == current_version {
+        (chunk.action_means.clone(), chunk.log_std.clone())
+    } else {
+        current_action_means(model, &histories)?
+    };
     Ok(Rollout {
         histories,
         privileged: priv_n,
@@ -82,8 +104,8 @@ pub fn chunk_rollout(
         actions: chunk.actions.clone(),
         log_probs: chunk.log_probs.clone(),
         values: vals.to_vec(),
-        action_means: chunk.action_means.clone(),
-        log_std: chunk.log_std.clone(),
+        action_means,
+        log_std,
         rewards,
         dones,
         returns,
@@ -141,5 +163,72 @@ pub fn episode_end(s: &EpisodeSummary) -> EpisodeEnd {
 pub fn hide_robot_from_critic(privileged_n: &mut [f32]) {
     for row in privileged_n.chunks_exact_mut(privileged::DIM) {
         row[privileged::DIM_PAPER..].fill(0.0);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use candle_core::Device;
+    use keyest_policy::{NetworkConfig, Variant};
+    use keyest_proto::wire::HISTORY_BEFORE;
+    use keyest_proto::NUM_JOINTS;
+
+    fn chunk(version: u64) -> TrajectoryChunk {
+        let (n, t) = (2, 3);
+        let ramp = |len: usize| (0..len).map(|i| (i % 7) as f32 * 0.1 - 0.3).collect();
+        TrajectoryChunk {
+            worker_id: "w0".into(),
+            sequence: 1,
+            learner_session: 7,
+            policy_version: version,
+            num_envs: n,
+            num_steps: t,
+            // Recorded by the behaviour version: far from anything the current model outputs.
+            log_std: vec![-5.0; NUM_JOINTS],
+            history_before: ramp(n * HISTORY_BEFORE * frame::DIM),
+            frames: ramp((t + 1) * n * frame::DIM),
+            privileged: ramp((t + 1) * n * privileged::DIM),
+            actions: ramp(t * n * NUM_JOINTS),
+            action_means: vec![9.0; t * n * NUM_JOINTS],
+            log_probs: ramp(t * n),
+            rewards: ramp(t * n),
+            terminated: vec![false; t * n],
+            truncated: vec![false; t * n],
+            episodes: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn the_kl_reference_of_an_older_chunk_is_the_version_the_update_starts_from() {
+        let dev = Device::Cpu;
+        let model = ActorCritic::new(Variant::Key2, NetworkConfig::cpu(), 3, &dev).unwrap();
+        let (fnorm, pnorm) = (
+            RunningNorm::new(frame::DIM),
+            RunningNorm::new(privileged::DIM),
+        );
+        let ppo = crate::config::PpoConfig::default();
+        let current = chunk_rollout(&chunk(5), &model, 5, &fnorm, &pnorm, &ppo).unwrap();
+        // On-policy: the behaviour's own record.
+        assert!(current.action_means.iter().all(|&m| m == 9.0));
+        assert_eq!(current.log_std, vec![-5.0; NUM_JOINTS]);
+        // One version old: the current model's means on the same histories, and its σ.
+        let lagged = chunk_rollout(&chunk(4), &model, 5, &fnorm, &pnorm, &ppo).unwrap();
+        let h = Tensor::from_vec(lagged.histories.clone(), (6, HISTORY_DIM), &dev).unwrap();
+        let expect: Vec<f32> = model
+            .act_mean(&h)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        assert_eq!(lagged.action_means, expect);
+        assert_eq!(
+            lagged.log_std,
+            model.log_std.as_tensor().to_vec1::<f32>().unwrap()
+        );
+        // What the surrogate's ratio reads stays the behaviour's.
+        assert_eq!(lagged.log_probs, current.log_probs);
+        assert_eq!(lagged.actions, current.actions);
     }
 }

@@ -543,11 +543,13 @@ impl Learner {
         self.collect_started = Instant::now();
         let t_learn = Instant::now();
         let mut parts = Vec::with_capacity(self.pending.len());
+        let version = self.version();
         for c in &self.pending {
             let (fnorm, pnorm) = &self.behaviour[&c.policy_version];
             parts.push(ingest::chunk_rollout(
                 c,
                 &self.ppo.model,
+                version,
                 fnorm,
                 pnorm,
                 &self.cfg.train.ppo,

@@ -357,6 +357,18 @@ pub struct CauchyTerm {
     pub sigma: f32,
 }
 
+/// r_p = α·clamp(v·c / ‖c‖², 0, 1) over the planar command c and base velocity v, for
+/// ‖c‖ ≥ `min_command_m_s`; α when the command is smaller (standing: the tracking kernel judges
+/// it). Linear in the velocity made good, so a robot standing still under any command is paid
+/// α/‖c‖ per m/s it moves along it.
+#[derive(Debug, Clone, Copy, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ProgressTerm {
+    pub alpha: f32,
+    /// Planar commands slower than this count as standing, m/s.
+    pub min_command_m_s: f32,
+}
+
 /// Reward terms of the paper's section II-C, with its printed coefficients as defaults.
 #[derive(Debug, Clone, Serialize, Deserialize, PartialEq)]
 #[serde(deny_unknown_fields, default)]
@@ -384,6 +396,10 @@ pub struct RewardConfig {
     pub joint_vel_smoothness: CauchyTerm,
     /// r_CoT = C(0.1, 3, 1.6)(Σ|τ·q̇| / (mg‖v‖)), cost of transport.
     pub cost_of_transport: CauchyTerm,
+    /// Progress along the planar command, not in the paper (off by default): pays for the
+    /// share of the command's speed made good along its direction, so its gradient does not
+    /// vanish where the tracking kernel's does (a robot standing still under a −1 m/s command).
+    pub lin_vel_progress: ProgressTerm,
     /// ‖v‖ in the q̇-smoothness and CoT denominators is floored here, m/s (standing still
     /// would divide by zero).
     pub speed_floor_m_s: f32,
@@ -535,6 +551,10 @@ impl Default for RewardConfig {
             torque_smoothness: c(0.1, 2, 160.0),
             joint_vel_smoothness: c(0.1, 1, 8.0),
             cost_of_transport: c(0.1, 3, 1.6),
+            lin_vel_progress: ProgressTerm {
+                alpha: 0.0,
+                min_command_m_s: 0.1,
+            },
             speed_floor_m_s: 0.1,
             contact_force_clip_n: 1500.0,
         }
@@ -827,6 +847,11 @@ impl SimConfig {
         ck.cauchy(w.torque_smoothness, "rewards.torque_smoothness");
         ck.cauchy(w.joint_vel_smoothness, "rewards.joint_vel_smoothness");
         ck.cauchy(w.cost_of_transport, "rewards.cost_of_transport");
+        ck.non_negative(w.lin_vel_progress.alpha, "rewards.lin_vel_progress.alpha");
+        ck.positive(
+            w.lin_vel_progress.min_command_m_s,
+            "rewards.lin_vel_progress.min_command_m_s",
+        );
         ck.positive(w.speed_floor_m_s, "rewards.speed_floor_m_s");
         ck.positive(w.contact_force_clip_n, "rewards.contact_force_clip_n");
         match errors.into_iter().next() {

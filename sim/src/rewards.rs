@@ -3,7 +3,7 @@
 //!
 //! The printed Gaussian drops its minus sign; docs/robot.md's G(α, σ)(x) = α·exp(−(x/σ)²) is used.
 
-use crate::config::{CauchyTerm, GaussianTerm, RewardConfig};
+use crate::config::{CauchyTerm, GaussianTerm, ProgressTerm, RewardConfig};
 
 /// Gaussian kernel G(α, σ)(x) = α·exp(−(x/σ)²).
 pub fn gaussian(alpha: f32, sigma: f32, x: f32) -> f32 {
@@ -27,6 +27,17 @@ impl CauchyTerm {
     }
 }
 
+impl ProgressTerm {
+    /// The term for planar command `cmd` and base velocity `v` (base frame, m/s).
+    pub fn eval(&self, cmd: [f32; 2], v: [f32; 2]) -> f32 {
+        let c2 = cmd[0] * cmd[0] + cmd[1] * cmd[1];
+        if c2 < self.min_command_m_s * self.min_command_m_s {
+            return self.alpha;
+        }
+        self.alpha * ((v[0] * cmd[0] + v[1] * cmd[1]) / c2).clamp(0.0, 1.0)
+    }
+}
+
 /// Names of the reward terms, in [`RewardTerms`] order.
 pub const TERM_NAMES: [&str; NUM_TERMS] = [
     "lin_vel",
@@ -39,10 +50,11 @@ pub const TERM_NAMES: [&str; NUM_TERMS] = [
     "torque_smoothness",
     "joint_vel_smoothness",
     "cost_of_transport",
+    "lin_vel_progress",
 ];
 
 /// Number of reward terms.
-pub const NUM_TERMS: usize = 10;
+pub const NUM_TERMS: usize = 11;
 
 /// Per-term values of one step (or sums over an episode), [`TERM_NAMES`] order.
 pub type RewardTerms = [f32; NUM_TERMS];
@@ -129,6 +141,10 @@ pub fn compute(cfg: &RewardConfig, r: &RewardInputs) -> (RewardTerms, f32) {
             .eval(diff_norm(&r.joint_vel_rad_s, &r.prev_joint_vel_rad_s) / speed),
         cfg.cost_of_transport
             .eval(r.abs_power_w / (r.weight_n * speed)),
+        cfg.lin_vel_progress.eval(
+            [r.cmd_lin_vel[0], r.cmd_lin_vel[1]],
+            [r.base_lin_vel[0], r.base_lin_vel[1]],
+        ),
     ];
     let total = terms.iter().sum::<f32>().max(0.0);
     (terms, total)
@@ -198,6 +214,7 @@ mod tests {
             cfg.torque_smoothness.alpha,
             cfg.joint_vel_smoothness.alpha,
             cfg.cost_of_transport.alpha,
+            cfg.lin_vel_progress.alpha,
         ]
         .iter()
         .sum();
@@ -209,5 +226,26 @@ mod tests {
         };
         let (t2, _) = compute(&cfg, &slow);
         assert!((t2[0] - 0.1 * (-1.0f32).exp()).abs() < 1e-6);
+    }
+
+    #[test]
+    fn progress_pays_the_share_of_the_command_made_good() {
+        let p = ProgressTerm {
+            alpha: 0.3,
+            min_command_m_s: 0.1,
+        };
+        // Standing under −1 m/s earns nothing, half the speed backward half the term: the
+        // gradient is there where the tracking kernel is flat.
+        assert_eq!(p.eval([-1.0, 0.0], [0.0, 0.0]), 0.0);
+        assert!((p.eval([-1.0, 0.0], [-0.5, 0.0]) - 0.15).abs() < 1e-6);
+        // Sideways: only the part along the command counts, overshoot and wrong way clip.
+        assert!((p.eval([0.0, 0.2], [0.3, 0.1]) - 0.15).abs() < 1e-6);
+        assert_eq!(p.eval([0.0, 0.2], [0.0, 0.5]), 0.3);
+        assert_eq!(p.eval([0.0, 0.2], [0.0, -0.2]), 0.0);
+        // A standing command pays the whole term whatever the robot does.
+        assert_eq!(p.eval([0.05, 0.0], [0.4, 0.0]), 0.3);
+        // Off by default: the paper's reward is unchanged.
+        let off = RewardConfig::default().lin_vel_progress;
+        assert_eq!(off.eval([-1.0, 0.0], [-1.0, 0.0]), 0.0);
     }
 }
