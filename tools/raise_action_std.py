@@ -6,7 +6,10 @@ log σ by at most about the learning rate a step: at 10⁻⁴ and 16 steps an it
 takes hundreds of iterations, so an entropy bonus cannot reopen it within an A/B's budget.
 Every other tensor (and the file's metadata) is kept as it is; the file is replaced atomically.
 
-Usage: python tools/raise_action_std.py POLICY.safetensors MIN_STD
+Usage: python tools/raise_action_std.py POLICY.safetensors MIN_STD [JOINTS]
+JOINTS: comma-separated action indices (default all 12; the action order is right leg then
+left, each Hip_Z, Hip_X, Hip_Y, Knee, Ankle_Y, Ankle_X: 0,1,5,6,7,11 are the joints that step
+sideways). Raising the sagittal joints' σ to 0.3 made every robot fall within ~1.5 s.
 Prints σ per joint before and after. Needs `pip install safetensors numpy`.
 """
 import json
@@ -18,7 +21,7 @@ import numpy as np
 from safetensors.numpy import load_file, save_file
 
 
-def main(path, min_std):
+def main(path, min_std, joints):
     if not (math.isfinite(min_std) and min_std > 0):
         sys.exit(f"MIN_STD = {min_std} must be finite and > 0")
     with open(path, "rb") as f:
@@ -27,8 +30,13 @@ def main(path, min_std):
     tensors = load_file(path)
     if "log_std" not in tensors:
         sys.exit(f"{path} holds no log_std tensor: not a keyest policy file")
-    before = np.exp(tensors["log_std"])
-    tensors["log_std"] = np.maximum(tensors["log_std"], np.float32(math.log(min_std)))
+    log_std = tensors["log_std"].copy()
+    before = np.exp(log_std)
+    if any(not 0 <= j < log_std.size for j in joints):
+        sys.exit(f"JOINTS {joints} must be action indices in 0..{log_std.size - 1}")
+    for j in joints:
+        log_std[j] = max(log_std[j], np.float32(math.log(min_std)))
+    tensors["log_std"] = log_std
     tmp = path + ".tmp"
     save_file(tensors, tmp, metadata=meta)
     os.replace(tmp, path)
@@ -37,6 +45,7 @@ def main(path, min_std):
 
 
 if __name__ == "__main__":
-    if len(sys.argv) != 3:
+    if len(sys.argv) not in (3, 4):
         sys.exit(__doc__)
-    main(sys.argv[1], float(sys.argv[2]))
+    picked = [int(j) for j in sys.argv[3].split(",")] if len(sys.argv) == 4 else list(range(12))
+    main(sys.argv[1], float(sys.argv[2]), picked)

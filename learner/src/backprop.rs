@@ -39,6 +39,9 @@ pub struct HostBatch {
     pub old_log_std: Vec<f32>,
     /// `B × latent` standard normal draws for the decoder's sample (variants with a latent).
     pub latent_noise: Option<Vec<f32>>,
+    /// The decoder's target when it is not the current frame's proprioception: `B × 42`
+    /// normalized, and `B` weights (1 in the loss, 0 left out).
+    pub reconstruction_target: Option<(Vec<f32>, Vec<f32>)>,
 }
 
 /// The loss terms of one mini-batch, as numbers.
@@ -638,17 +641,34 @@ fn latent_step(x: &StepInputs, grad: &mut [f32], d_enc: &mut [f32]) -> (Option<f
     let dec_in = concat_rows(&[(&z, lat, lat), (enc.out, enc.width, est_dim)], b);
     let dec_acts = dec.forward(p, &dec_in, b);
     let rec = dec_acts.last().expect("the decoder has layers");
-    let n = (b * obs::DIM) as f32;
     let c = cfg.reconstruction_coef as f32;
     let mut rec_sum = 0.0f64;
     let mut d_rec = vec![0.0f32; b * obs::DIM];
-    for r in 0..b {
-        for k in 0..obs::DIM {
-            let diff = rec[r * obs::DIM + k] - current[r * frame::DIM + k];
-            rec_sum += (diff * diff) as f64;
-            d_rec[r * obs::DIM + k] = c * 2.0 * diff / n;
+    let n = match &mb.reconstruction_target {
+        None => {
+            let n = (b * obs::DIM) as f32;
+            for r in 0..b {
+                for k in 0..obs::DIM {
+                    let diff = rec[r * obs::DIM + k] - current[r * frame::DIM + k];
+                    rec_sum += (diff * diff) as f64;
+                    d_rec[r * obs::DIM + k] = c * 2.0 * diff / n;
+                }
+            }
+            n
         }
-    }
+        Some((target, weight)) => {
+            let n = (weight.iter().sum::<f32>() * obs::DIM as f32).max(1.0);
+            for r in 0..b {
+                for k in 0..obs::DIM {
+                    let i = r * obs::DIM + k;
+                    let diff = (rec[i] - target[i]) * weight[r];
+                    rec_sum += (diff * diff) as f64;
+                    d_rec[i] = c * 2.0 * diff / n;
+                }
+            }
+            n
+        }
+    };
     let d_dec_in = dec
         .backward(p, grad, (&dec_in, &dec_acts), d_rec, true)
         .expect("asked for");

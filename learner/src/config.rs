@@ -89,6 +89,23 @@ pub struct PpoConfig {
     pub vae_beta: f64,
     /// What β multiplies (docs/learning/recipe-faults.md, "The VAE's reductions").
     pub vae_kl_weighting: VaeKlWeighting,
+    /// What the decoder reconstructs from (z, ê) (paper: "the current proprioception").
+    pub reconstruction_target: ReconstructionTarget,
+}
+
+/// The decoder's target.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReconstructionTarget {
+    /// o_t, the proprioception of the newest frame (the paper's caption). The backbone sees o_t
+    /// itself, so a latent that carries the robot is not needed for this loss.
+    #[default]
+    Current,
+    /// o_{t+1}, the next policy step's proprioception (the paper's text: the auto-encoder
+    /// "predictively reconstructs"; DreamWaQ's target), which depends on the payload, motor
+    /// strength and CoM that the history alone reveals. Rows whose episode ends at t, and each
+    /// rollout's last step, have no next frame and are left out of the loss.
+    Next,
 }
 
 /// How the VAE's KL is reduced before β weighs it against the reconstruction (a mean over
@@ -150,6 +167,7 @@ impl Default for PpoConfig {
             reconstruction_coef: 2.0,
             vae_beta: 50.0,
             vae_kl_weighting: VaeKlWeighting::Paper,
+            reconstruction_target: ReconstructionTarget::Current,
         }
     }
 }

@@ -10,7 +10,7 @@
 //! from an older behaviour ([`chunk_rollout`]).
 
 use crate::env::EpisodeEnd;
-use crate::storage::{gae, Rollout};
+use crate::storage::{gae, next_rows_of_block, Rollout, NO_NEXT};
 use candle_core::{Result, Tensor};
 use keyest_policy::networks::HISTORY_DIM;
 use keyest_policy::{ActorCritic, Histories, RunningNorm};
@@ -107,6 +107,7 @@ pub fn chunk_rollout(
         action_means,
         log_std,
         rewards,
+        next_rows: next_rows_of_block(&dones, n, 0),
         dones,
         returns,
         advantages,
@@ -120,6 +121,14 @@ pub fn concat(parts: Vec<Rollout>) -> Rollout {
         if out.log_std.is_empty() {
             out.log_std = p.log_std.clone();
         }
+        let offset = out.len() as u32;
+        out.next_rows.extend(p.next_rows.iter().map(|&j| {
+            if j == NO_NEXT {
+                NO_NEXT
+            } else {
+                j + offset
+            }
+        }));
         out.histories.extend(p.histories);
         out.privileged.extend(p.privileged);
         out.privileged_raw.extend(p.privileged_raw);

@@ -2,20 +2,22 @@
 //!
 //! loss = clipped surrogate + c_v · clipped value loss − c_e · entropy
 //!      + Σ c_k · MSE(ê_k, truth_k)            (explicit estimates, privileged truths)
-//!      + c_rec · MSE(η(z, ê), o_t)             (decoder reconstruction of the proprioception)
+//!      + c_rec · MSE(η(z, ê), o_t)             (decoder reconstruction of the proprioception;
+//!                                             o_{t+1} with `reconstruction_target = "next"`)
 //!      + β · KL(N(μ_z, σ_z) ‖ N(0, I))         (VAE latent)
 //!
 //! The policy acts on the latent mean (so the behaviour and the updated policy share one
 //! action distribution); the decoder sees a reparameterized sample. The learning rate adapts
-//! on the KL between the behaviour and the current policy (×/÷ 1.5 outside [½, 2]× the target),
+//! on the KL between the rows' reference (the behaviour, or for rows of an older version the
+//! version the update started from: `ingest`) and the current policy (×/÷ 1.5 outside [½, 2]× the target),
 //! and gradients are clipped by their global norm. Three switches, all off by default (the
 //! paper), depart from that for the CPU budget (docs/learning.md): a fixed critic rate, an
 //! encoder rate scaled from the actor's, and a fixed actor rate.
 
 use crate::backprop::{self, FlatNetworks, HostBatch, LossValues};
-use crate::config::PpoConfig;
+use crate::config::{PpoConfig, ReconstructionTarget};
 use crate::optimizer::{self, Adam};
-use crate::storage::Rollout;
+use crate::storage::{Rollout, NO_NEXT};
 use candle_core::Var;
 use candle_core::{Device, Result, Tensor, D};
 use keyest_policy::networks::{CRITIC_PREFIX, DECODER_PREFIX, ENCODER_PREFIX, HISTORY_DIM};
@@ -42,6 +44,8 @@ pub struct MiniBatch {
     pub old_log_std: Tensor,
     /// Standard normal draws for the decoder's latent sample, `[B, latent]`.
     pub latent_noise: Option<Tensor>,
+    /// The decoder's target `[B, 42]` and row weights `[B, 1]`, when not the current frame.
+    pub reconstruction_target: Option<(Tensor, Tensor)>,
 }
 
 impl MiniBatch {
@@ -64,6 +68,10 @@ impl MiniBatch {
             old_means: t2(h.old_means, NUM_JOINTS)?,
             old_log_std: Tensor::from_vec(h.old_log_std, NUM_JOINTS, dev)?,
             latent_noise: h.latent_noise.map(|n| t2(n, latent)).transpose()?,
+            reconstruction_target: h
+                .reconstruction_target
+                .map(|(t, w)| Ok::<_, candle_core::Error>((t2(t, obs::DIM)?, t2(w, 1)?)))
+                .transpose()?,
         })
     }
 }
@@ -192,8 +200,13 @@ pub fn losses(model: &ActorCritic, cfg: &PpoConfig, mb: &MiniBatch) -> Result<Lo
             None => z,
         };
         if let Some(rec) = model.reconstruct(Some(&tail))? {
-            let target = current.narrow(1, 0, obs::DIM)?;
-            let r = (rec - target)?.sqr()?.mean_all()?;
+            let r = match &mb.reconstruction_target {
+                None => (rec - current.narrow(1, 0, obs::DIM)?)?.sqr()?.mean_all()?,
+                Some((target, weight)) => {
+                    let n = (weight.sum_all()?.to_scalar::<f32>()? * obs::DIM as f32).max(1.0);
+                    ((rec - target)?.broadcast_mul(weight)?.sqr()?.sum_all()? / n as f64)?
+                }
+            };
             total = (total + (&r * cfg.reconstruction_coef)?)?;
             reconstruction = Some(r);
         }
@@ -268,6 +281,33 @@ fn gather_into(out: &mut Vec<f32>, src: &[f32], width: usize, idx: &[usize]) {
     out.reserve(idx.len() * width);
     for &i in idx {
         out.extend_from_slice(&src[i * width..(i + 1) * width]);
+    }
+}
+
+/// The next step's proprioception (normalized, from the newest frame of the next row's
+/// history) of each row `idx`, into `target` (`B × 42`), and 1 in `weight` where there is one
+/// (0 and zeros where the episode or the rollout ended).
+fn next_observations_into(
+    target: &mut Vec<f32>,
+    weight: &mut Vec<f32>,
+    r: &Rollout,
+    idx: &[usize],
+) {
+    let newest = HISTORY_DIM - frame::DIM;
+    target.clear();
+    weight.clear();
+    for &i in idx {
+        match r.next_rows.get(i).copied().filter(|&j| j != NO_NEXT) {
+            Some(j) => {
+                let at = j as usize * HISTORY_DIM + newest;
+                target.extend_from_slice(&r.histories[at..at + obs::DIM]);
+                weight.push(1.0);
+            }
+            None => {
+                target.extend(std::iter::repeat_n(0.0, obs::DIM));
+                weight.push(0.0);
+            }
+        }
     }
 }
 
@@ -353,6 +393,13 @@ impl Ppo {
         gather_into(&mut out.advantages, adv, 1, idx);
         gather_into(&mut out.old_means, &r.action_means, NUM_JOINTS, idx);
         out.old_log_std.clone_from(&r.log_std);
+        out.reconstruction_target = (latent > 0
+            && self.cfg.reconstruction_target == ReconstructionTarget::Next)
+            .then(|| {
+                let (mut target, mut weight) = out.reconstruction_target.take().unwrap_or_default();
+                next_observations_into(&mut target, &mut weight, r, idx);
+                (target, weight)
+            });
         out.latent_noise = (latent > 0).then(|| {
             let mut z = out.latent_noise.take().unwrap_or_default();
             z.clear();

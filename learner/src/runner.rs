@@ -16,7 +16,7 @@ use crate::curriculum::{Curricula, EndedEpisode};
 use crate::env::{EpisodeEnd, TrainEnv};
 use crate::metrics::{IterationInputs, IterationMetrics, EPISODE_WINDOW};
 use crate::ppo::{self, Ppo};
-use crate::storage::{gae, Rollout};
+use crate::storage::{gae, next_rows_of_block, Rollout};
 use candle_core::{Device, Tensor};
 use keyest_policy::history::gaussian_log_prob;
 use keyest_policy::networks::HISTORY_DIM;
@@ -278,6 +278,7 @@ impl<E: TrainEnv> Runner<E> {
         );
         r.advantages = adv;
         r.returns = ret;
+        r.next_rows = next_rows_of_block(&r.dones, n, 0);
         Ok(())
     }
 

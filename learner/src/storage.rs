@@ -27,6 +27,26 @@ pub struct Rollout {
     pub dones: Vec<bool>,
     pub returns: Vec<f32>,
     pub advantages: Vec<f32>,
+    /// The row holding each row's next step in the same episode ([`NO_NEXT`]: the episode
+    /// ended, or the rollout did): the decoder's next-observation target.
+    pub next_rows: Vec<u32>,
+}
+
+/// [`Rollout::next_rows`]' mark for a row with no next step.
+pub const NO_NEXT: u32 = u32::MAX;
+
+/// The next rows of a `steps × num_envs` block (rows step-major) starting at row `offset`.
+pub fn next_rows_of_block(dones: &[bool], num_envs: usize, offset: usize) -> Vec<u32> {
+    let rows = dones.len();
+    (0..rows)
+        .map(|i| {
+            if dones[i] || i + num_envs >= rows {
+                NO_NEXT
+            } else {
+                (offset + i + num_envs) as u32
+            }
+        })
+        .collect()
 }
 
 impl Rollout {
@@ -46,6 +66,7 @@ impl Rollout {
             dones,
             returns,
             advantages,
+            next_rows,
         } = self;
         for v in [
             histories,
@@ -63,6 +84,7 @@ impl Rollout {
             v.clear();
         }
         dones.clear();
+        next_rows.clear();
     }
 
     pub fn len(&self) -> usize {

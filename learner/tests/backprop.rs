@@ -2,13 +2,14 @@
 //! over the same losses, for every variant, and one whole update both ways.
 use candle_core::{Device, Tensor};
 use keyest_learner::backprop::{self, FlatNetworks, HostBatch};
+use keyest_learner::config::ReconstructionTarget;
 use keyest_learner::optimizer::{flatten, segments};
 use keyest_learner::ppo::{self, gaussian_log_prob, Gradients, MiniBatch, Ppo};
-use keyest_learner::storage::Rollout;
+use keyest_learner::storage::{next_rows_of_block, Rollout, NO_NEXT};
 use keyest_learner::PpoConfig;
 use keyest_policy::networks::HISTORY_DIM;
 use keyest_policy::{ActorCritic, NetworkConfig, Variant};
-use keyest_proto::{frame, privileged, NUM_JOINTS};
+use keyest_proto::{frame, obs, privileged, NUM_JOINTS};
 use rand::{Rng, SeedableRng};
 use rand_pcg::Pcg64;
 
@@ -62,6 +63,7 @@ fn batch(model: &ActorCritic, b: usize, rng: &mut Pcg64) -> HostBatch {
         old_means: mean.flatten_all().unwrap().to_vec1().unwrap(),
         old_log_std: vec![-0.2; NUM_JOINTS],
         latent_noise: (latent > 0).then(|| u(b * latent, 1.0)),
+        reconstruction_target: None,
     }
 }
 
@@ -110,12 +112,25 @@ fn hand_derived_gradients_match_autograd() {
                 ..PpoConfig::default()
             },
         ),
+        (
+            "next-observation target",
+            PpoConfig {
+                reconstruction_target: ReconstructionTarget::Next,
+                ..PpoConfig::default()
+            },
+        ),
     ];
     for v in Variant::ALL {
         for (what, cfg) in &configs {
             let model = ActorCritic::new(v, small_config(), 11, &Device::Cpu).unwrap();
             let mut rng = Pcg64::seed_from_u64(3);
-            let hb = batch(&model, 24, &mut rng);
+            let mut hb = batch(&model, 24, &mut rng);
+            if cfg.reconstruction_target == ReconstructionTarget::Next && v.has_latent() {
+                // A target unlike the current frame, and a third of the rows left out.
+                let target = (0..24 * obs::DIM).map(|i| (i % 5) as f32 * 0.3 - 0.6);
+                let weight = (0..24).map(|r| if r % 3 == 0 { 0.0 } else { 1.0 });
+                hb.reconstruction_target = Some((target.collect(), weight.collect()));
+            }
             let (g_auto, l_auto) = autograd(&model, cfg, &hb);
             let params = model.named_parameters();
             let segs = segments(&params);
@@ -191,7 +206,49 @@ fn rollout(model: &ActorCritic, n: usize, rng: &mut Pcg64) -> Rollout {
         dones: vec![false; n],
         returns: hb.returns,
         advantages: hb.advantages,
+        next_rows: vec![NO_NEXT; n],
     }
+}
+
+#[test]
+fn the_next_observation_target_is_the_next_steps_newest_frame_within_an_episode() {
+    let model = ActorCritic::new(Variant::Key2, small_config(), 5, &Device::Cpu).unwrap();
+    let mut rng = Pcg64::seed_from_u64(9);
+    // 3 steps × 4 envs, step-major; env 1's episode ends at step 0.
+    let (steps, envs) = (3, 4);
+    let mut r = rollout(&model, steps * envs, &mut rng);
+    r.dones[1] = true;
+    r.next_rows = next_rows_of_block(&r.dones, envs, 0);
+    assert_eq!(r.next_rows[0], 4);
+    assert_eq!(r.next_rows[1], NO_NEXT, "the episode ended");
+    assert_eq!(r.next_rows[5], 9);
+    assert!(
+        r.next_rows[8..].iter().all(|&j| j == NO_NEXT),
+        "the rollout ended"
+    );
+    let cfg = PpoConfig {
+        reconstruction_target: ReconstructionTarget::Next,
+        ..PpoConfig::default()
+    };
+    let ppo = Ppo::new(model, cfg).unwrap();
+    let idx = [5, 1, 0, 10];
+    let adv = vec![0.0; steps * envs];
+    let hb = ppo.host_batch(&r, &idx, &adv, &mut rng);
+    let (target, weight) = hb.reconstruction_target.expect("asked for");
+    assert_eq!(weight, vec![1.0, 0.0, 1.0, 0.0]);
+    let newest = |row: usize| {
+        let at = row * HISTORY_DIM + HISTORY_DIM - frame::DIM;
+        r.histories[at..at + obs::DIM].to_vec()
+    };
+    assert_eq!(target[..obs::DIM], newest(9)[..]);
+    assert_eq!(target[2 * obs::DIM..3 * obs::DIM], newest(4)[..]);
+    assert!(target[obs::DIM..2 * obs::DIM].iter().all(|&x| x == 0.0));
+    // The paper's target asks for nothing extra.
+    let current = Ppo::new(copy_of(&ppo.model), PpoConfig::default()).unwrap();
+    assert!(current
+        .host_batch(&r, &idx, &adv, &mut rng)
+        .reconstruction_target
+        .is_none());
 }
 
 /// A model with its own copy of `m`'s parameters (a clone shares them).
