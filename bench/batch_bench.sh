@@ -32,6 +32,7 @@ run() { # BUILD_NAME KEYEST CONFIG
   local name=$1 bin=$2 cfg=$3 dir="$tmp/$1-$(basename "$3" .toml)"
   mkdir -p "$dir/runs/b"
   cp -r models/key2-recipe/checkpoint "$dir/runs/b/checkpoints"
+  tools/restore_optimizer.sh models/key2-recipe "$dir/runs/b/checkpoints"
   /usr/bin/time -f '%e %U %S %P %R %M' -o "$dir/time" "$bin" train --train-config "$cfg" \
     --sim-config models/key2-recipe/sim.toml --runs-dir "$dir/runs" --run b --resume \
     --iterations "$end" > "$dir/log" 2>&1

@@ -5,18 +5,19 @@
 # `keyest eval` of the last checkpoint at the paper's randomization on 256 commands, from phase
 # 0 and from random phases, and the summaries. Re-running it continues the line.
 #
-#   [FROM=models/NAME] [ENVS=1024] [NICE=19] tools/cluster_line.sh NAME TRAIN_CONFIG SIM_CONFIG MINUTES
+#   [FROM=models/NAME (default key2-any-start)] [ENVS=1024] [NICE=19] tools/cluster_line.sh NAME TRAIN_CONFIG SIM_CONFIG MINUTES
 #
 # Writes runs/NAME/{checkpoints,metrics.jsonl,eval.json,eval-random-start-phase.json,*-summary.txt}.
 set -euo pipefail
 name=$1 train=$2 sim=$3 minutes=$4
 keyest=${KEYEST:-target/release/keyest}
-from=${FROM:-models/key2-batch98k}
+from=${FROM:-models/key2-any-start}
 nice=${NICE:-19}
 run=runs/$name
 if [ ! -d "$run/checkpoints" ]; then
   mkdir -p "$run"
   cp -r "$from/checkpoint" "$run/checkpoints"
+  tools/restore_optimizer.sh "$from" "$run/checkpoints"
 fi
 nice -n "$nice" "$keyest" up --train-config "$train" --sim-config "$sim" --workers 2 \
   --envs-per-worker "${ENVS:-1024}" --no-robot --run "$name" --resume --iterations 999999 \

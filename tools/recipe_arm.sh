@@ -19,6 +19,7 @@ run=runs/$name
 if [ ! -d "$run/checkpoints" ]; then
   mkdir -p "$run"
   cp -r models/key2-flat-2ms/checkpoint "$run/checkpoints"
+  tools/restore_optimizer.sh models/key2-flat-2ms "$run/checkpoints"
 fi
 RAYON_NUM_THREADS=1 "$keyest" train --train-config "$train" --sim-config "$sim" \
   --run "$name" --resume --iterations "$end" ${SEED:+--seed "$SEED"}
