@@ -26,6 +26,7 @@ echo "$name: $per_iteration samples an iteration, iterations $start -> $end"
 if [ ! -d "$run/checkpoints" ]; then
   mkdir -p "$run"
   cp -r "$from/checkpoint" "$run/checkpoints"
+  tools/restore_optimizer.sh "$from" "$run/checkpoints"
 fi
 RAYON_NUM_THREADS=1 nice -n "$nice" "$keyest" train --train-config "$train" \
   --sim-config "$sim" --run "$name" --resume --iterations "$end" ${SEED:+--seed "$SEED"}

@@ -34,6 +34,8 @@ def expected(row):
         "curriculum/randomization_scale": row["randomization_scale"],
         "curriculum/command_scale": row["command_scale"],
     }
+    if "behaviour_kl" in row:
+        out["update/behaviour_kl"] = row["behaviour_kl"]
     for name, value in row["reward_terms"]:
         out[f"reward/{name}"] = value
     return out

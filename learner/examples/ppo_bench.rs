@@ -70,6 +70,7 @@ fn main() -> Result<()> {
             returns: v(n, 1.0),
             advantages: v(n, 1.0),
             next_rows: Vec::new(),
+            importance_weights: Vec::new(),
         };
         let model = ActorCritic::new(Variant::Key2, cfg.network.clone(), 0, &device)?;
         let params = model.num_parameters();

@@ -12,6 +12,7 @@
 use crate::env::EpisodeEnd;
 use crate::storage::{gae, next_rows_of_block, Rollout, NO_NEXT};
 use candle_core::{Result, Tensor};
+use keyest_policy::history::gaussian_log_prob;
 use keyest_policy::networks::HISTORY_DIM;
 use keyest_policy::{ActorCritic, Histories, RunningNorm};
 use keyest_proto::wire::{EpisodeSummary, TrajectoryChunk};
@@ -35,23 +36,42 @@ fn current_action_means(model: &ActorCritic, histories: &[f32]) -> Result<(Vec<f
     Ok((means, model.log_std.as_tensor().to_vec1()?))
 }
 
-/// The rows of one chunk, GAE done on its rewards × `ppo.reward_scale`. `frame_norm` /
-/// `privileged_norm` are the behaviour version's statistics; `model` is the learner's
-/// version `current_version`, which the update starts from.
+/// KL(recorded ‖ reference) of diagonal Gaussians, summed over the rows.
+fn kl_sum(means: &[f32], log_std: &[f32], ref_means: &[f32], ref_log_std: &[f32]) -> f64 {
+    let j = log_std.len().max(1);
+    means
+        .chunks(j)
+        .zip(ref_means.chunks(j))
+        .map(|(m0, m1)| {
+            let mut s = 0.0f64;
+            for k in 0..j {
+                let (ls0, ls1) = (f64::from(log_std[k]), f64::from(ref_log_std[k]));
+                let d = f64::from(m0[k] - m1[k]);
+                s += (d * d + (2.0 * ls0).exp()) / (2.0 * (2.0 * ls1).exp()) + ls1 - ls0 - 0.5;
+            }
+            s
+        })
+        .sum()
+}
+
+/// The rows of one chunk, GAE done on its rewards × `ppo.reward_scale`, and the chunk's
+/// KL(behaviour ‖ `model`) summed over its rows. `frame_norm` / `privileged_norm` are the
+/// behaviour version's statistics; `model` is the version the update starts from.
 ///
-/// The surrogate's ratio keeps the behaviour's log-probabilities (the off-policy correction),
-/// but the KL that sets the learning rate is measured from `model`'s own action means when the
-/// chunk came from an older version: from the behaviour's, it would count the previous
-/// update's step as this one's and hold the rate at its floor (chunks one version old, as a
-/// cluster's mostly are).
+/// The update is decoupled PPO (Hilton et al. 2021, "Batch size-invariance for policy
+/// optimization"): its ratio is clipped about `model`, the proximal policy (the rows'
+/// `log_probs` and `action_means` are `model`'s for the recorded actions), and the behaviour's
+/// distance from it enters as an importance weight π_prox/π_behaviour on the advantage,
+/// truncated at 1 as IMPALA's V-trace does. Clipped about the behaviour instead, a chunk one
+/// version old (as a cluster's are) pulls the update back toward the version that acted: the
+/// versions' KL then grew 0.03 → 0.13 in eight iterations with the rate held at its floor.
 pub fn chunk_rollout(
     chunk: &TrajectoryChunk,
     model: &ActorCritic,
-    current_version: u64,
     frame_norm: &RunningNorm,
     privileged_norm: &RunningNorm,
     ppo: &crate::config::PpoConfig,
-) -> Result<Rollout> {
+) -> Result<(Rollout, f64)> {
     let (gamma, lambda) = (ppo.gamma as f32, ppo.lambda as f32);
     let n = chunk.num_envs;
     let t_len = chunk.num_steps;
@@ -92,17 +112,33 @@ pub fn chunk_rollout(
     let (advantages, returns) = gae(&rewards, vals, &dones, last_values, n, gamma, lambda);
     histories.truncate(steps * HISTORY_DIM);
     priv_n.truncate(steps * pd);
-    let (action_means, log_std) = if chunk.policy_version == current_version {
-        (chunk.action_means.clone(), chunk.log_std.clone())
-    } else {
-        current_action_means(model, &histories)?
-    };
-    Ok(Rollout {
+    let (action_means, log_std) = current_action_means(model, &histories)?;
+    let behaviour_kl = kl_sum(&chunk.action_means, &chunk.log_std, &action_means, &log_std);
+    let joints = log_std.len().max(1);
+    let mut z = vec![0.0f32; joints];
+    let log_probs: Vec<f32> = chunk
+        .actions
+        .chunks(joints)
+        .zip(action_means.chunks(joints))
+        .map(|(a, m)| {
+            for k in 0..joints {
+                z[k] = (a[k] - m[k]) / log_std[k].exp();
+            }
+            gaussian_log_prob(&z, &log_std)
+        })
+        .collect();
+    let importance_weights = log_probs
+        .iter()
+        .zip(&chunk.log_probs)
+        .map(|(prox, behaviour)| (prox - behaviour).exp().min(1.0))
+        .collect();
+    let rollout = Rollout {
         histories,
         privileged: priv_n,
         privileged_raw: chunk.privileged[..steps * pd].to_vec(),
         actions: chunk.actions.clone(),
-        log_probs: chunk.log_probs.clone(),
+        log_probs,
+        importance_weights,
         values: vals.to_vec(),
         action_means,
         log_std,
@@ -111,7 +147,8 @@ pub fn chunk_rollout(
         dones,
         returns,
         advantages,
-    })
+    };
+    Ok((rollout, behaviour_kl))
 }
 
 /// Concatenates chunk rollouts into one batch (rows are independent after GAE).
@@ -134,6 +171,7 @@ pub fn concat(parts: Vec<Rollout>) -> Rollout {
         out.privileged_raw.extend(p.privileged_raw);
         out.actions.extend(p.actions);
         out.log_probs.extend(p.log_probs);
+        out.importance_weights.extend(p.importance_weights);
         out.values.extend(p.values);
         out.action_means.extend(p.action_means);
         out.rewards.extend(p.rewards);
@@ -209,21 +247,16 @@ mod tests {
     }
 
     #[test]
-    fn the_kl_reference_of_an_older_chunk_is_the_version_the_update_starts_from() {
+    fn a_chunk_is_trained_about_the_version_the_update_starts_from() {
         let dev = Device::Cpu;
         let model = ActorCritic::new(Variant::Key2, NetworkConfig::cpu(), 3, &dev).unwrap();
-        let (fnorm, pnorm) = (
-            RunningNorm::new(frame::DIM),
-            RunningNorm::new(privileged::DIM),
-        );
+        let fnorm = RunningNorm::new(frame::DIM);
+        let pnorm = RunningNorm::new(privileged::DIM);
         let ppo = crate::config::PpoConfig::default();
-        let current = chunk_rollout(&chunk(5), &model, 5, &fnorm, &pnorm, &ppo).unwrap();
-        // On-policy: the behaviour's own record.
-        assert!(current.action_means.iter().all(|&m| m == 9.0));
-        assert_eq!(current.log_std, vec![-5.0; NUM_JOINTS]);
-        // One version old: the current model's means on the same histories, and its σ.
-        let lagged = chunk_rollout(&chunk(4), &model, 5, &fnorm, &pnorm, &ppo).unwrap();
-        let h = Tensor::from_vec(lagged.histories.clone(), (6, HISTORY_DIM), &dev).unwrap();
+        let c = chunk(4);
+        let (r, behaviour_kl) = chunk_rollout(&c, &model, &fnorm, &pnorm, &ppo).unwrap();
+        // The model's means on the same histories, and its σ, not the recorded ones.
+        let h = Tensor::from_vec(r.histories.clone(), (6, HISTORY_DIM), &dev).unwrap();
         let expect: Vec<f32> = model
             .act_mean(&h)
             .unwrap()
@@ -231,13 +264,35 @@ mod tests {
             .unwrap()
             .to_vec1()
             .unwrap();
-        assert_eq!(lagged.action_means, expect);
-        assert_eq!(
-            lagged.log_std,
-            model.log_std.as_tensor().to_vec1::<f32>().unwrap()
+        assert_eq!(r.action_means, expect);
+        let log_std = model.log_std.as_tensor().to_vec1::<f32>().unwrap();
+        assert_eq!(r.log_std, log_std);
+        // The ratio is the proximal policy's: the model's log-density of the recorded actions;
+        // the behaviour's record enters as the importance weight, truncated at 1.
+        assert_eq!(r.actions, c.actions);
+        for (i, a) in c.actions.chunks(NUM_JOINTS).enumerate() {
+            let m = &expect[i * NUM_JOINTS..(i + 1) * NUM_JOINTS];
+            let z: Vec<f32> = (0..NUM_JOINTS)
+                .map(|k| (a[k] - m[k]) / log_std[k].exp())
+                .collect();
+            let prox = gaussian_log_prob(&z, &log_std);
+            assert!(
+                (r.log_probs[i] - prox).abs() < 1e-4,
+                "{} {prox}",
+                r.log_probs[i]
+            );
+            let w = (prox - c.log_probs[i]).exp().min(1.0);
+            assert!((r.importance_weights[i] - w).abs() < 1e-6);
+        }
+        assert!(r.importance_weights.iter().all(|w| (0.0..=1.0).contains(w)));
+        // The behaviour's distance from it: far (means 9, σ e⁻⁵), and 0 from itself.
+        let own = kl_sum(&expect, &log_std, &expect, &log_std);
+        assert!(own.abs() < 1e-9, "{own}");
+        let far = kl_sum(&c.action_means, &c.log_std, &expect, &log_std);
+        assert!(far > 6.0 * 12.0, "{far}");
+        assert!(
+            (behaviour_kl - far).abs() < 1e-9 * far,
+            "{behaviour_kl} {far}"
         );
-        // What the surrogate's ratio reads stays the behaviour's.
-        assert_eq!(lagged.log_probs, current.log_probs);
-        assert_eq!(lagged.actions, current.actions);
     }
 }

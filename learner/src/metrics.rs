@@ -39,6 +39,11 @@ pub struct IterationMetrics {
     pub collection_samples_per_s: f64,
     pub learning_samples_per_s: f64,
     pub wall_time_s: f64,
+    /// KL(behaviour ‖ the version the update started from), mean over the batch's rows: how far
+    /// the policy that acted was from the one being trained (the cluster's lag; none in
+    /// `keyest train`, where they are one).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub behaviour_kl: Option<f64>,
 }
 
 fn full_scale() -> f64 {
@@ -83,6 +88,10 @@ impl IterationMetrics {
         .into_iter()
         .map(|(k, v)| (k.to_string(), v))
         .collect();
+        s.extend(
+            self.behaviour_kl
+                .map(|v| ("update/behaviour_kl".to_string(), v)),
+        );
         s.extend(
             self.reward_terms
                 .iter()
@@ -288,6 +297,7 @@ impl IterationMetrics {
             collection_samples_per_s: samples / x.collect_s.max(1e-9),
             learning_samples_per_s: samples * x.learning_epochs as f64 / x.learn_s.max(1e-9),
             wall_time_s: x.collect_s + x.learn_s,
+            behaviour_kl: None,
         }
     }
 }

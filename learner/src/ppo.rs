@@ -425,7 +425,13 @@ impl Ppo {
     /// rate, the gradient clipped by norm, and one Adam step over the flat parameters.
     pub fn update(&mut self, r: &Rollout, rng: &mut Pcg64) -> Result<UpdateStats> {
         let n = r.len();
-        let adv = normalized_advantages(&r.advantages);
+        let mut adv = normalized_advantages(&r.advantages);
+        if !r.importance_weights.is_empty() {
+            // Decoupled PPO: each advantage weighted by π_prox / π_behaviour (ingest).
+            adv.iter_mut()
+                .zip(&r.importance_weights)
+                .for_each(|(a, w)| *a *= w);
+        }
         let mb_size = n / self.cfg.mini_batches;
         let mut sums = StatSums::new(self.model.variant);
         let params = self.model.named_parameters();

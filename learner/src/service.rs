@@ -543,18 +543,26 @@ impl Learner {
         self.collect_started = Instant::now();
         let t_learn = Instant::now();
         let mut parts = Vec::with_capacity(self.pending.len());
+        let mut behaviour_kl_sum = 0.0;
+        // (KL sum, rows) of chunks acted by this version and by older ones.
+        let mut by_lag = [(0.0, 0usize); 2];
         let version = self.version();
         for c in &self.pending {
             let (fnorm, pnorm) = &self.behaviour[&c.policy_version];
-            parts.push(ingest::chunk_rollout(
-                c,
-                &self.ppo.model,
-                version,
-                fnorm,
-                pnorm,
-                &self.cfg.train.ppo,
-            )?);
+            let (part, kl) =
+                ingest::chunk_rollout(c, &self.ppo.model, fnorm, pnorm, &self.cfg.train.ppo)?;
+            behaviour_kl_sum += kl;
+            let slot = &mut by_lag[usize::from(c.policy_version != version)];
+            slot.0 += kl;
+            slot.1 += part.len();
+            parts.push(part);
         }
+        let mean = |(kl, rows): (f64, usize)| (rows > 0).then(|| kl / rows as f64);
+        tracing::debug!(
+            current_version = ?mean(by_lag[0]),
+            older_versions = ?mean(by_lag[1]),
+            "KL(behaviour ‖ the version the update starts from)"
+        );
         for c in self.pending.drain(..) {
             let n = c.num_envs;
             self.frame_norm.update(&c.frames[n * frame::DIM..]);
@@ -595,6 +603,7 @@ impl Learner {
         });
         m.randomization_scale = f64::from(scales.randomization);
         m.command_scale = f64::from(scales.commands);
+        m.behaviour_kl = Some(behaviour_kl_sum / rollout.len().max(1) as f64);
         self.ended.clear();
         self.pending_samples = 0;
         Ok(m)

@@ -27,6 +27,10 @@ pub struct Rollout {
     pub dones: Vec<bool>,
     pub returns: Vec<f32>,
     pub advantages: Vec<f32>,
+    /// π_prox / π_behaviour of each row's action, truncated at 1 (rows acted by an older
+    /// version than the update starts from: the cluster's; empty when the two are one, as in
+    /// `keyest train`): the advantage's weight in decoupled PPO (`ingest::chunk_rollout`).
+    pub importance_weights: Vec<f32>,
     /// The row holding each row's next step in the same episode ([`NO_NEXT`]: the episode
     /// ended, or the rollout did): the decoder's next-observation target.
     pub next_rows: Vec<u32>,
@@ -67,6 +71,7 @@ impl Rollout {
             returns,
             advantages,
             next_rows,
+            importance_weights,
         } = self;
         for v in [
             histories,
@@ -80,6 +85,7 @@ impl Rollout {
             rewards,
             returns,
             advantages,
+            importance_weights,
         ] {
             v.clear();
         }

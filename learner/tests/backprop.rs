@@ -207,6 +207,7 @@ fn rollout(model: &ActorCritic, n: usize, rng: &mut Pcg64) -> Rollout {
         returns: hb.returns,
         advantages: hb.advantages,
         next_rows: vec![NO_NEXT; n],
+        importance_weights: Vec::new(),
     }
 }
 
