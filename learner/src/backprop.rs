@@ -658,10 +658,10 @@ fn latent_step(x: &StepInputs, grad: &mut [f32], d_enc: &mut [f32]) -> (Option<f
         }
         Some((target, weight)) => {
             let n = (weight.iter().sum::<f32>() * obs::DIM as f32).max(1.0);
-            for r in 0..b {
+            for (r, w) in weight.iter().enumerate().take(b) {
                 for k in 0..obs::DIM {
                     let i = r * obs::DIM + k;
-                    let diff = (rec[i] - target[i]) * weight[r];
+                    let diff = (rec[i] - target[i]) * w;
                     rec_sum += (diff * diff) as f64;
                     d_rec[i] = c * 2.0 * diff / n;
                 }

@@ -117,6 +117,7 @@ fn tiny_batch(model: &ActorCritic, adv: [f32; 2], ratio_shift: f32) -> ppo::Mini
         old_means: mean.detach(),
         old_log_std: log_std.detach(),
         latent_noise: None,
+        reconstruction_target: None,
     }
 }
 
