@@ -6,8 +6,9 @@
 //! policy saw, so the recorded log-probs stay the behaviour's), evaluates its current critic
 //! on every state for GAE, and bootstraps time-outs rsl_rl's way (r + γ·V(s_t)).
 //! Chunks are independent: GAE runs within each chunk, and the value after its last step
-//! closes it. The learning rate's KL is read from the version the update starts from, not
-//! from an older behaviour ([`chunk_rollout`]).
+//! closes it. The update is decoupled PPO: its ratio and the learning rate's KL are taken
+//! about the version the update starts from, the behaviour an importance weight
+//! ([`chunk_rollout`]).
 
 use crate::env::EpisodeEnd;
 use crate::storage::{gae, next_rows_of_block, Rollout, NO_NEXT};
