@@ -106,11 +106,14 @@ agent = subprocess.Popen(
 session = zenoh_peer(a.endpoint)
 GID = bytes(rng.getrandbits(8) for _ in range(16))
 seq = {"n": 0}
+seq_lock = threading.Lock()
 
 
 def put(pub, payload):
-    seq["n"] += 1
-    pub.put(bytes(payload), attachment=struct.pack("<qqB16s", seq["n"], time.time_ns(), 16, GID))
+    with seq_lock:  # the flood puts from a thread of its own
+        seq["n"] += 1
+        n = seq["n"]
+    pub.put(bytes(payload), attachment=struct.pack("<qqB16s", n, time.time_ns(), 16, GID))
 
 
 # The robot's publishers wait for room rather than drop when the link is full, so no bad sample
@@ -316,6 +319,7 @@ sent = {"malformed": 0, "wrong_length": 0, "non_finite": 0, "missing_joints": 0,
 
 
 flood_s = []
+flood_threads = []
 
 
 def bad(k, data):
@@ -353,19 +357,30 @@ def bad(k, data):
         put(cmd_pub, ts.serialize_cdr(twist_msg(float("nan")), TWIST))
         sent["cmd_vel"] += 1
     else:
-        # A flood: 500 copies of the current state at once (the agent keeps the newest).
+        # A flood: 500 copies of the current state at once (the agent keeps the newest), from a
+        # thread of its own, as another peer would send it: the robot's own state stream keeps
+        # its period (put inline, the 6-20 ms of puts delayed the next state past the agent's
+        # staleness limit, and the agent rightly damped the robot to a fall).
         q, qd = robot.joint_state(data)
         raw = ts.serialize_cdr(joint_state_msg(q, qd), JS)
-        t = time.monotonic()
-        for _ in range(500):
-            put(flood_pub, raw)
-        flood_s.append(time.monotonic() - t)
+
+        def flood():
+            t = time.monotonic()
+            for _ in range(500):
+                put(flood_pub, raw)
+            flood_s.append(time.monotonic() - t)
+
+        th = threading.Thread(target=flood, daemon=True)
+        th.start()
+        flood_threads.append(th)
 
 
 # A fresh robot after a pause, as every trial: the agent damps, then takes over at phase 0 (a
 # robot teleported to rest under a policy in mid-stride is a fall the agent cannot prevent).
 time.sleep(0.5)
 data, t = run("stand", 8.0, extra=bad)
+for th in flood_threads:
+    th.join()
 t["kind"] = "stand under bad input"
 trials.append(t)
 print(f"stand under bad input: {'FELL' if t['fell'] else 'up'}", flush=True)
