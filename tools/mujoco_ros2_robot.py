@@ -106,14 +106,11 @@ agent = subprocess.Popen(
 session = zenoh_peer(a.endpoint)
 GID = bytes(rng.getrandbits(8) for _ in range(16))
 seq = {"n": 0}
-seq_lock = threading.Lock()
 
 
 def put(pub, payload):
-    with seq_lock:  # the flood puts from a thread of its own
-        seq["n"] += 1
-        n = seq["n"]
-    pub.put(bytes(payload), attachment=struct.pack("<qqB16s", n, time.time_ns(), 16, GID))
+    seq["n"] += 1
+    pub.put(bytes(payload), attachment=struct.pack("<qqB16s", seq["n"], time.time_ns(), 16, GID))
 
 
 # The robot's publishers wait for room rather than drop when the link is full, so no bad sample
@@ -319,13 +316,24 @@ sent = {"malformed": 0, "wrong_length": 0, "non_finite": 0, "missing_joints": 0,
 
 
 flood_s = []
-flood_threads = []
 
 
 def bad(k, data):
+    which = (k // 10) % 8
+    if which == 7 and k % 10 >= 5:
+        # A flood: 500 copies of the current state, 100 in each of five periods (100 times the
+        # state rate; the agent keeps the newest). All 500 at once took the robot's own loop
+        # 6-30 ms, past the agent's 30 ms staleness limit with its next state, and the agent
+        # rightly damped the standing robot to a fall.
+        q, qd = robot.joint_state(data)
+        raw = ts.serialize_cdr(joint_state_msg(q, qd), JS)
+        t = time.monotonic()
+        for _ in range(100):
+            put(flood_pub, raw)
+        flood_s.append(time.monotonic() - t)
+        return
     if k % 10 != 5:
         return
-    which = (k // 10) % 8
     if which == 0:
         put(js_pub, b"\x00\x01\x00\x00garbage")
         sent["malformed"] += 1
@@ -353,34 +361,15 @@ def bad(k, data):
     elif which == 5:
         put(wrong_pub, ts.serialize_cdr(T[STRING](data="not a joint state"), STRING))
         sent["wrong_type"] += 1
-    elif which == 6:
+    else:
         put(cmd_pub, ts.serialize_cdr(twist_msg(float("nan")), TWIST))
         sent["cmd_vel"] += 1
-    else:
-        # A flood: 500 copies of the current state at once (the agent keeps the newest), from a
-        # thread of its own, as another peer would send it: the robot's own state stream keeps
-        # its period (put inline, the 6-20 ms of puts delayed the next state past the agent's
-        # staleness limit, and the agent rightly damped the robot to a fall).
-        q, qd = robot.joint_state(data)
-        raw = ts.serialize_cdr(joint_state_msg(q, qd), JS)
-
-        def flood():
-            t = time.monotonic()
-            for _ in range(500):
-                put(flood_pub, raw)
-            flood_s.append(time.monotonic() - t)
-
-        th = threading.Thread(target=flood, daemon=True)
-        th.start()
-        flood_threads.append(th)
 
 
 # A fresh robot after a pause, as every trial: the agent damps, then takes over at phase 0 (a
 # robot teleported to rest under a policy in mid-stride is a fall the agent cannot prevent).
 time.sleep(0.5)
 data, t = run("stand", 8.0, extra=bad)
-for th in flood_threads:
-    th.join()
 t["kind"] = "stand under bad input"
 trials.append(t)
 print(f"stand under bad input: {'FELL' if t['fell'] else 'up'}", flush=True)
@@ -446,7 +435,7 @@ result = {"trials": trials, "refused_sent": sent, "agent_refused_by_reason": by_
                                   "p99": float(np.percentile(lat, 99))} if lat.size else None,
           "telemetry_live": {"joint_targets": telemetry["joint_targets"],
                              "estimates": len(telemetry["estimates"]), "refused": telemetry["refused"]},
-          "flood_500_put_s": flood_s, "recording": recorded, "agent_report": report, "failures": failures}
+          "flood_100_put_s": flood_s, "recording": recorded, "agent_report": report, "failures": failures}
 if latest["refused"]:
     failures.append(f"{latest['refused']} commands rosbags could not decode as {F64A} of {N}")
 if latest["attachments_ok"] != latest["count"]:
