@@ -644,31 +644,24 @@ fn latent_step(x: &StepInputs, grad: &mut [f32], d_enc: &mut [f32]) -> (Option<f
     let c = cfg.reconstruction_coef as f32;
     let mut rec_sum = 0.0f64;
     let mut d_rec = vec![0.0f32; b * obs::DIM];
-    let n = match &mb.reconstruction_target {
-        None => {
-            let n = (b * obs::DIM) as f32;
-            for r in 0..b {
-                for k in 0..obs::DIM {
-                    let diff = rec[r * obs::DIM + k] - current[r * frame::DIM + k];
-                    rec_sum += (diff * diff) as f64;
-                    d_rec[r * obs::DIM + k] = c * 2.0 * diff / n;
-                }
-            }
-            n
-        }
-        Some((target, weight)) => {
-            let n = (weight.iter().sum::<f32>() * obs::DIM as f32).max(1.0);
-            for (r, w) in weight.iter().enumerate().take(b) {
-                for k in 0..obs::DIM {
-                    let i = r * obs::DIM + k;
-                    let diff = (rec[i] - target[i]) * w;
-                    rec_sum += (diff * diff) as f64;
-                    d_rec[i] = c * 2.0 * diff / n;
-                }
-            }
-            n
-        }
+    // The target row and its weight: the current frame's proprioception, or the one asked for.
+    let target = |r: usize| match &mb.reconstruction_target {
+        None => (&current[r * frame::DIM..r * frame::DIM + obs::DIM], 1.0),
+        Some((t, w)) => (&t[r * obs::DIM..(r + 1) * obs::DIM], w[r]),
     };
+    let n = match &mb.reconstruction_target {
+        None => (b * obs::DIM) as f32,
+        Some((_, w)) => (w.iter().sum::<f32>() * obs::DIM as f32).max(1.0),
+    };
+    for r in 0..b {
+        let (t, w) = target(r);
+        let row = r * obs::DIM..(r + 1) * obs::DIM;
+        for ((d, &y), &x) in d_rec[row.clone()].iter_mut().zip(&rec[row]).zip(t) {
+            let diff = (y - x) * w;
+            rec_sum += (diff * diff) as f64;
+            *d = c * 2.0 * diff / n;
+        }
+    }
     let d_dec_in = dec
         .backward(p, grad, (&dec_in, &dec_acts), d_rec, true)
         .expect("asked for");

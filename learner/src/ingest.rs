@@ -19,21 +19,17 @@ use keyest_policy::{ActorCritic, Histories, RunningNorm};
 use keyest_proto::wire::{EpisodeSummary, TrajectoryChunk};
 use keyest_proto::{frame, privileged};
 
-/// Values of `rows` states: `histories` normalized (`rows × 2450`), `privileged` normalized.
-fn values(model: &ActorCritic, histories: &[f32], privileged_n: &[f32]) -> Result<Vec<f32>> {
-    let dev = &model.device;
+/// Values of the states of `h` (normalized histories, `rows × 2450`), `privileged_n` normalized.
+fn values(model: &ActorCritic, h: &Tensor, privileged_n: &[f32]) -> Result<Vec<f32>> {
     let rows = privileged_n.len() / privileged::DIM;
-    let h = Tensor::from_vec(histories.to_vec(), (rows, HISTORY_DIM), dev)?;
-    let p = Tensor::from_vec(privileged_n.to_vec(), (rows, privileged::DIM), dev)?;
+    let p = Tensor::from_slice(privileged_n, (rows, privileged::DIM), &model.device)?;
     let current = h.narrow(1, HISTORY_DIM - frame::DIM, frame::DIM)?;
     model.value(&current, &p)?.to_vec1()
 }
 
-/// The actor's deterministic action means and log σ at `model` for normalized histories.
-fn current_action_means(model: &ActorCritic, histories: &[f32]) -> Result<(Vec<f32>, Vec<f32>)> {
-    let rows = histories.len() / HISTORY_DIM;
-    let h = Tensor::from_vec(histories.to_vec(), (rows, HISTORY_DIM), &model.device)?;
-    let means = model.act_mean(&h)?.flatten_all()?.to_vec1()?;
+/// The actor's deterministic action means and log σ at `model` for `h`'s histories.
+fn current_action_means(model: &ActorCritic, h: &Tensor) -> Result<(Vec<f32>, Vec<f32>)> {
+    let means = model.act_mean(h)?.flatten_all()?.to_vec1()?;
     Ok((means, model.log_std.as_tensor().to_vec1()?))
 }
 
@@ -96,7 +92,10 @@ pub fn chunk_rollout(
     if !ppo.critic_sees_robot {
         hide_robot_from_critic(&mut priv_n);
     }
-    let all_values = values(model, &histories, &priv_n)?;
+    // One tensor of the histories (rows 0..=T) for the critic and the actor.
+    let rows = histories.len() / HISTORY_DIM;
+    let h = Tensor::from_slice(&histories, (rows, HISTORY_DIM), &model.device)?;
+    let all_values = values(model, &h, &priv_n)?;
     let steps = t_len * n;
     let vals = &all_values[..steps];
     let last_values = &all_values[steps..];
@@ -113,7 +112,7 @@ pub fn chunk_rollout(
     let (advantages, returns) = gae(&rewards, vals, &dones, last_values, n, gamma, lambda);
     histories.truncate(steps * HISTORY_DIM);
     priv_n.truncate(steps * pd);
-    let (action_means, log_std) = current_action_means(model, &histories)?;
+    let (action_means, log_std) = current_action_means(model, &h.narrow(0, 0, steps)?)?;
     let behaviour_kl = kl_sum(&chunk.action_means, &chunk.log_std, &action_means, &log_std);
     let joints = log_std.len().max(1);
     let mut z = vec![0.0f32; joints];
@@ -144,7 +143,7 @@ pub fn chunk_rollout(
         action_means,
         log_std,
         rewards,
-        next_rows: next_rows_of_block(&dones, n, 0),
+        next_rows: next_rows_of_block(&dones, n),
         dones,
         returns,
         advantages,
@@ -222,14 +221,14 @@ mod tests {
     use keyest_proto::wire::HISTORY_BEFORE;
     use keyest_proto::NUM_JOINTS;
 
-    fn chunk(version: u64) -> TrajectoryChunk {
+    fn chunk() -> TrajectoryChunk {
         let (n, t) = (2, 3);
         let ramp = |len: usize| (0..len).map(|i| (i % 7) as f32 * 0.1 - 0.3).collect();
         TrajectoryChunk {
             worker_id: "w0".into(),
             sequence: 1,
             learner_session: 7,
-            policy_version: version,
+            policy_version: 4,
             num_envs: n,
             num_steps: t,
             // Recorded by the behaviour version: far from anything the current model outputs.
@@ -254,7 +253,7 @@ mod tests {
         let fnorm = RunningNorm::new(frame::DIM);
         let pnorm = RunningNorm::new(privileged::DIM);
         let ppo = crate::config::PpoConfig::default();
-        let c = chunk(4);
+        let c = chunk();
         let (r, behaviour_kl) = chunk_rollout(&c, &model, &fnorm, &pnorm, &ppo).unwrap();
         // The model's means on the same histories, and its σ, not the recorded ones.
         let h = Tensor::from_vec(r.histories.clone(), (6, HISTORY_DIM), &dev).unwrap();

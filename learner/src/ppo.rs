@@ -8,8 +8,9 @@
 //!
 //! The policy acts on the latent mean (so the behaviour and the updated policy share one
 //! action distribution); the decoder sees a reparameterized sample. The learning rate adapts
-//! on the KL between the rows' reference (the behaviour, or for rows of an older version the
-//! version the update started from: `ingest`) and the current policy (×/÷ 1.5 outside [½, 2]× the target),
+//! on the KL between the rows' reference policy and the current one (×/÷ 1.5 outside [½, 2]×
+//! the target): the behaviour in `keyest train`, the version the update starts from for the
+//! cluster's chunks, whose advantages carry the behaviour as an importance weight (`ingest`),
 //! and gradients are clipped by their global norm. Three switches, all off by default (the
 //! paper), depart from that for the CPU budget (docs/learning.md): a fixed critic rate, an
 //! encoder rate scaled from the actor's, and a fixed actor rate.

@@ -278,7 +278,7 @@ impl<E: TrainEnv> Runner<E> {
         );
         r.advantages = adv;
         r.returns = ret;
-        r.next_rows = next_rows_of_block(&r.dones, n, 0);
+        r.next_rows = next_rows_of_block(&r.dones, n);
         Ok(())
     }
 

@@ -543,15 +543,14 @@ impl Learner {
         self.collect_started = Instant::now();
         let t_learn = Instant::now();
         let mut parts = Vec::with_capacity(self.pending.len());
-        let mut behaviour_kl_sum = 0.0;
-        // (KL sum, rows) of chunks acted by this version and by older ones.
+        // (KL(behaviour ‖ the update's start) summed, rows) of chunks acted by this version and
+        // by older ones.
         let mut by_lag = [(0.0, 0usize); 2];
         let version = self.version();
         for c in &self.pending {
             let (fnorm, pnorm) = &self.behaviour[&c.policy_version];
             let (part, kl) =
                 ingest::chunk_rollout(c, &self.ppo.model, fnorm, pnorm, &self.cfg.train.ppo)?;
-            behaviour_kl_sum += kl;
             let slot = &mut by_lag[usize::from(c.policy_version != version)];
             slot.0 += kl;
             slot.1 += part.len();
@@ -603,7 +602,7 @@ impl Learner {
         });
         m.randomization_scale = f64::from(scales.randomization);
         m.command_scale = f64::from(scales.commands);
-        m.behaviour_kl = Some(behaviour_kl_sum / rollout.len().max(1) as f64);
+        m.behaviour_kl = Some((by_lag[0].0 + by_lag[1].0) / rollout.len().max(1) as f64);
         self.ended.clear();
         self.pending_samples = 0;
         Ok(m)

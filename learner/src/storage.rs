@@ -27,9 +27,9 @@ pub struct Rollout {
     pub dones: Vec<bool>,
     pub returns: Vec<f32>,
     pub advantages: Vec<f32>,
-    /// π_prox / π_behaviour of each row's action, truncated at 1 (rows acted by an older
-    /// version than the update starts from: the cluster's; empty when the two are one, as in
-    /// `keyest train`): the advantage's weight in decoupled PPO (`ingest::chunk_rollout`).
+    /// π_prox / π_behaviour of each row's action, truncated at 1: the advantage's weight in
+    /// decoupled PPO, filled by the cluster's ingestion (`ingest::chunk_rollout`); empty in
+    /// `keyest train`, where the version that acts is the one updated.
     pub importance_weights: Vec<f32>,
     /// The row holding each row's next step in the same episode ([`NO_NEXT`]: the episode
     /// ended, or the rollout did): the decoder's next-observation target.
@@ -39,15 +39,15 @@ pub struct Rollout {
 /// [`Rollout::next_rows`]' mark for a row with no next step.
 pub const NO_NEXT: u32 = u32::MAX;
 
-/// The next rows of a `steps × num_envs` block (rows step-major) starting at row `offset`.
-pub fn next_rows_of_block(dones: &[bool], num_envs: usize, offset: usize) -> Vec<u32> {
+/// The next rows of a `steps × num_envs` block (rows step-major, from row 0).
+pub fn next_rows_of_block(dones: &[bool], num_envs: usize) -> Vec<u32> {
     let rows = dones.len();
     (0..rows)
         .map(|i| {
             if dones[i] || i + num_envs >= rows {
                 NO_NEXT
             } else {
-                (offset + i + num_envs) as u32
+                (i + num_envs) as u32
             }
         })
         .collect()

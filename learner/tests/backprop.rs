@@ -219,7 +219,7 @@ fn the_next_observation_target_is_the_next_steps_newest_frame_within_an_episode(
     let (steps, envs) = (3, 4);
     let mut r = rollout(&model, steps * envs, &mut rng);
     r.dones[1] = true;
-    r.next_rows = next_rows_of_block(&r.dones, envs, 0);
+    r.next_rows = next_rows_of_block(&r.dones, envs);
     assert_eq!(r.next_rows[0], 4);
     assert_eq!(r.next_rows[1], NO_NEXT, "the episode ended");
     assert_eq!(r.next_rows[5], 9);
