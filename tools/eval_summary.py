@@ -11,14 +11,55 @@ records each trial's sampled robot) falls binned by each factor's low and high t
 the file records each trial's settled velocity (its mean after the first 2 s), each direction
 also gets its tracking gain: the least-squares slope of the velocity walked along the
 commanded axis against the command (1: tracked, 0: stands still), over the trials upright
-past 2 s. The protocol's commands have no yaw rate, so there is no yaw column. Standard
-library only.
+past 2 s. The protocol's commands have no yaw rate, so there is no yaw column. Last, the
+falls by how far the robot's own CoM sits to the side: the base's lateral offset moves the
+merged base (every link welded to it: 26 of the robot's 46 kg, read from the model's URDF)
+with its payload, so the whole robot's CoM moves by (m_base + payload) / (m + payload) × |y|.
+Standard library only.
 """
 
 import json
 import math
+import os
 import random
 import sys
+import xml.etree.ElementTree as ET
+
+URDF = os.path.join(os.path.dirname(__file__), "..", "sim", "assets", "wukong4.urdf")
+
+
+def base_and_total_mass_kg(urdf=URDF):
+    """The merged base's mass (the root link and every link fixed to it) and the robot's."""
+    root = ET.parse(urdf).getroot()
+    mass = {}
+    for link in root.findall("link"):
+        m = link.find("inertial/mass")
+        mass[link.get("name")] = float(m.get("value")) if m is not None else 0.0
+    joints = [(j.find("parent").get("link"), j.find("child").get("link"), j.get("type"))
+              for j in root.findall("joint")]
+    children = {c for _, c, _ in joints}
+    base = {n for n in mass if n not in children}
+    grown = True
+    while grown:
+        grown = False
+        for parent, child, kind in joints:
+            if kind == "fixed" and parent in base and child not in base:
+                base.add(child)
+                grown = True
+    return sum(mass[n] for n in base), sum(mass.values())
+
+
+BASE_KG, ROBOT_KG = base_and_total_mass_kg()
+
+
+def robot_com_y_shift_m(p):
+    """How far sideways the whole robot's CoM sits from its nominal place, m."""
+    payload = p["payload_kg"]
+    return (BASE_KG + payload) / (ROBOT_KG + payload) * abs(p["base_com_offset_m"][1])
+
+
+# Bins of the robot's lateral CoM shift, m.
+SHIFT_BINS = [0.0, 0.02, 0.04, 0.06, 0.07, 0.08, 0.09, 0.11]
 
 DIRECTIONS = {
     "forward": lambda vx, vy: vx >= 0.2,
@@ -32,6 +73,7 @@ FACTORS = {
     "friction": lambda p: p["friction"],
     "motor_strength": lambda p: p["motor_strength"],
     "com_x_m": lambda p: p["base_com_offset_m"][0],
+    "abs_com_y_m": lambda p: abs(p["base_com_offset_m"][1]),
     "com_z_m": lambda p: p["base_com_offset_m"][2],
     "kp_factor": lambda p: p["kp_factor"],
     "latency_steps": lambda p: p["latency_steps"],
@@ -101,6 +143,13 @@ def summarize(path):
             high = [t for t in with_params if read(t["params"]) >= hi]
             by[name] = {"low_third_falls": falls(low), "high_third_falls": falls(high)}
         out["falls_by_factor"] = by
+        shifts = []
+        for lo, hi in zip(SHIFT_BINS, SHIFT_BINS[1:]):
+            sel = [t for t in with_params if lo <= robot_com_y_shift_m(t["params"]) < hi]
+            early = [t for t in sel if t["fell"] and t["upright_s"] <= 2.0]
+            shifts.append({"from_m": lo, "to_m": hi, "trials": len(sel), "falls": falls(sel),
+                           "falls_in_first_2s": len(early) / len(sel) if sel else float("nan")})
+        out["falls_by_robot_com_y_shift"] = shifts
     return out
 
 
@@ -132,6 +181,14 @@ def main(argv):
             print(f"\n{r['file']}: falls in the low / high third of each factor")
             for name, v in r["falls_by_factor"].items():
                 print(f"  {name:15s} {v['low_third_falls']:.0%} / {v['high_third_falls']:.0%}")
+        if "falls_by_robot_com_y_shift" in r:
+            print(f"\n{r['file']}: falls by the robot's lateral CoM shift "
+                  f"(base {BASE_KG:.2f} of {ROBOT_KG:.2f} kg)")
+            print("| shift m | trials | falls | falls in the first 2 s |")
+            print("|---|---|---|---|")
+            for b in r["falls_by_robot_com_y_shift"]:
+                print(f"| {b['from_m']:.2f}–{b['to_m']:.2f} | {b['trials']} | {b['falls']:.0%} | "
+                      f"{b['falls_in_first_2s']:.0%} |")
     if json_out:
         with open(json_out, "w") as f:
             json.dump(rows, f, indent=1)

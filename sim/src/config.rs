@@ -221,6 +221,11 @@ pub struct RandomizationConfig {
     pub enabled: bool,
     /// Base centre-of-mass offset per axis, ±m.
     pub base_com_offset_m: f32,
+    /// Share of episodes whose lateral (y) CoM offset is drawn from the outer half of its
+    /// range, |y| in [c/2, c] either side, instead of uniformly: the robots whose CoM sits over
+    /// one sole, which make most falls (`keyest_sim::randomization`). 0, the default, is
+    /// the paper's uniform draw; an evaluation keeps it.
+    pub lateral_com_outer_fraction: f32,
     /// Payload added to the base, kg.
     pub payload_kg: [f32; 2],
     /// The robot's friction coefficient, combined with the ground's 1.0 by `friction_combine`
@@ -506,6 +511,7 @@ impl Default for RandomizationConfig {
         Self {
             enabled: true,
             base_com_offset_m: 0.15,
+            lateral_com_outer_fraction: 0.0,
             payload_kg: [-2.0, 12.5],
             friction: [0.25, 1.25],
             friction_combine: FrictionCombine::Multiply,
@@ -785,6 +791,12 @@ impl SimConfig {
         );
         let r = &self.randomization;
         ck.non_negative(r.base_com_offset_m, "randomization.base_com_offset_m");
+        ck.that(
+            (0.0..=1.0).contains(&r.lateral_com_outer_fraction),
+            "randomization.lateral_com_outer_fraction",
+            r.lateral_com_outer_fraction,
+            "must be in [0, 1]",
+        );
         ck.range(r.payload_kg, "randomization.payload_kg");
         ck.range(r.friction, "randomization.friction");
         ck.that(

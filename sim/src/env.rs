@@ -13,6 +13,8 @@ use crate::config::{SimConfig, TerrainKind};
 use crate::model::RobotModel;
 use crate::physics::{JointState, Physics, RobotError, RobotParams};
 use crate::physics::{Pose, Rotation, Vector};
+use crate::randomization;
+pub use crate::randomization::EpisodeParams;
 use crate::rewards::{self, RewardInputs, RewardTerms, NUM_TERMS};
 use crate::terrain::{self, Terrain};
 use keyest_proto::{frame, obs, privileged, NUM_JOINTS};
@@ -159,16 +161,6 @@ pub struct Command {
     pub yaw_rate_rad_s: f32,
     pub gait_frequency_hz: f32,
     pub swing_ratio: f32,
-}
-
-/// Sampled per-episode randomization, for inspection and tests.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct EpisodeParams {
-    pub robot: RobotParams,
-    pub latency_steps: usize,
-    /// The randomization scale the episode was drawn at (a curriculum judges a scale by the
-    /// episodes that ran under it, not by those that merely ended after it was raised).
-    pub randomization_scale: f32,
 }
 
 /// Offset of the sole below the foot collider's centre (half the TIPTOE box), m.
@@ -348,11 +340,7 @@ impl Env {
     }
 
     fn sample(&mut self, r: [f32; 2]) -> f32 {
-        if r[1] > r[0] {
-            self.rng.gen_range(r[0]..=r[1])
-        } else {
-            r[0]
-        }
+        randomization::uniform(&mut self.rng, r)
     }
 
     /// Fraction of the randomization ranges sampled at the next reset.
@@ -379,53 +367,11 @@ impl Env {
     }
 
     fn sample_params(&mut self) -> EpisodeParams {
-        let r = self.shared.cfg.randomization.clone();
-        if !r.enabled {
-            return EpisodeParams {
-                robot: RobotParams::default(),
-                latency_steps: 0,
-                randomization_scale: self.randomization_scale,
-            };
-        }
-        let nominal = RobotParams::default();
-        let s = self.randomization_scale;
-        // Each range shrinks toward the nominal value, so scale 0 is the unrandomized robot.
-        let about = |range: [f32; 2], nominal: f32| {
-            [
-                nominal + s * (range[0] - nominal),
-                nominal + s * (range[1] - nominal),
-            ]
-        };
-        let c = s * r.base_com_offset_m;
-        let com = Vector::new(
-            self.sample([-c, c]),
-            self.sample([-c, c]),
-            self.sample([-c, c]),
-        );
-        // Latency is a whole number of policy steps, so shrinking its range would round it away
-        // below scale 0.25: instead an episode draws from the full range with probability
-        // `s` (else the shortest latency), and any scale above 0 meets every latency.
-        let [lat_lo, lat_hi] = r.latency_steps;
-        let full_range_latency = self.rng.gen::<f32>() < s;
-        EpisodeParams {
-            robot: RobotParams {
-                base_com_offset_m: com,
-                payload_kg: self.sample(about(r.payload_kg, nominal.payload_kg)),
-                friction: {
-                    let drawn = self.sample(about(r.friction, nominal.friction));
-                    r.friction_combine.effective(drawn)
-                },
-                motor_strength: self.sample(about(r.motor_strength, nominal.motor_strength)),
-                kp_factor: self.sample(about(r.kp_factor, nominal.kp_factor)),
-                kd_factor: self.sample(about(r.kd_factor, nominal.kd_factor)),
-            },
-            latency_steps: if full_range_latency {
-                self.rng.gen_range(lat_lo..=lat_hi)
-            } else {
-                lat_lo
-            },
-            randomization_scale: s,
-        }
+        randomization::draw(
+            &self.shared.cfg.randomization,
+            self.randomization_scale,
+            &mut self.rng,
+        )
     }
 
     fn resample_command(&mut self) {

@@ -14,6 +14,7 @@ pub mod config;
 pub mod env;
 pub mod model;
 pub mod physics;
+pub mod randomization;
 pub mod record;
 pub mod rewards;
 pub mod stand_in;
