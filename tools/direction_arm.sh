@@ -30,7 +30,7 @@ PY
   python3 tools/raise_action_std.py "$last/policy.safetensors" 0.4 0,1,5,6,7,11
 fi
 FROM=$from SIM=configs/experiments/direction-low-randomization-sim.toml \
-  tools/batch_arm.sh "$name" configs/experiments/direction-low-randomization.toml "$samples"
+  tools/batch_arm.sh "$name" configs/experiments/key2-98k-held-randomization.toml "$samples"
 last=$run/checkpoints/$(cat "$run/checkpoints/latest")
 for s in 0 "$scale"; do
   python3 tools/direction_probe.py --weights "$last/policy.safetensors" --randomization-scale "$s" \
