@@ -25,7 +25,8 @@ import sys
 
 import mujoco
 import numpy as np
-import onnxruntime as ort
+
+from wukong_mujoco import OnnxActor, load_config, need as need_in
 
 ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
 ap.add_argument("onnx")
@@ -38,14 +39,7 @@ ap.add_argument("--seed", type=int, default=0)
 ap.add_argument("--out")
 a = ap.parse_args()
 
-sess = ort.InferenceSession(a.onnx, providers=["CPUExecutionProvider"])
-meta = sess.get_modelmeta().custom_metadata_map
-if "keyest.frame_layout" not in meta or "keyest.control" not in meta:
-    sys.exit(f"{a.onnx}: no keyest.frame_layout / keyest.control metadata (export it with this keyest)")
-layout = json.loads(meta["keyest.frame_layout"])
-control = json.loads(meta["keyest.control"])
-from wukong_mujoco import Wukong, load_config, need as need_in
-
+actor = OnnxActor(a.onnx)
 sim = load_config(a.sim_config)
 
 
@@ -56,65 +50,28 @@ def need(section, key):
 if sim.get("terrain", {}).get("kind", "flat") != "flat":
     print("note: the policy trained on terrain; sim2sim runs flat ground", file=sys.stderr)
 
-JOINTS = layout["joint_names"]
-OBS = {f["name"]: f for f in layout["obs"]}
-CMD = {f["name"]: f for f in layout["command"]}
-FRAME = layout["frame_dim"]
-HISTORY = layout["history_frames"]
-PD_DT = 1.0 / control["pd_hz"]
-SUBSTEPS = int(round(control["pd_hz"] / control["policy_hz"]))
-POLICY_DT = PD_DT * SUBSTEPS
-DEFAULT = np.array(control["default_angle_rad"])
-SCALE = np.array(control["action_scale"])
-CLIP = control["action_clip"]
+POLICY_DT = actor.policy_dt_s
 GAIT_HZ = need("gait", "frequency_hz")[0]
 SWING = need("gait", "swing_ratio")[0]
 
-robot = Wukong(sim, a.sim_config, control["kp_nm_rad"], control["kd_nms_rad"], joints=JOINTS,
-               pd_dt_s=PD_DT, urdf=a.urdf)
+robot = actor.robot(sim, a.sim_config, urdf=a.urdf)
 model = robot.model
 
 
-def put(frame, fields, name, values, offset=0):
-    f = fields[name]
-    frame[offset + f["offset"]: offset + f["offset"] + f["len"]] = np.asarray(values) * f["scale"]
-
-
-def observe(data, prev_action, phase, cmd):
-    gravity, ang_vel = robot.imu(data)
-    q, qd = robot.joint_state(data)
-    frame = np.zeros(FRAME, dtype=np.float32)
-    put(frame, OBS, "projected_gravity", gravity)
-    put(frame, OBS, "base_ang_vel", ang_vel)
-    put(frame, OBS, "joint_pos", q - DEFAULT)
-    put(frame, OBS, "joint_vel", qd)
-    put(frame, OBS, "prev_action", prev_action)
-    c = layout["command_offset"]
-    put(frame, CMD, "gait_phase", [math.sin(2 * math.pi * phase), math.cos(2 * math.pi * phase)], c)
-    put(frame, CMD, "gait_frequency_hz", [GAIT_HZ], c)
-    put(frame, CMD, "swing_ratio", [SWING], c)
-    put(frame, CMD, "lin_vel_xy", cmd, c)
-    put(frame, CMD, "yaw_rate", [0.0], c)
-    return frame
-
-
 def trial(cmd, yaw):
-    data = robot.reset(DEFAULT, yaw)
-    prev = np.zeros(len(JOINTS), dtype=np.float32)
+    data = robot.reset(actor.default_rad, yaw)
+    prev = np.zeros(len(actor.joints), dtype=np.float32)
     phase = 0.0
-    frame = observe(data, prev, phase, cmd)
-    history = np.tile(frame, HISTORY)
+    frame = actor.frame(robot, data, prev, phase, GAIT_HZ, SWING, cmd)
+    history = np.tile(frame, actor.history_frames)
     err2, upright, fell, peak_torque = [], 0, False, 0.0
     for _ in range(int(round(a.seconds / POLICY_DT))):
-        action = sess.run(["action_mean"], {"history": history[None, :]})[0][0]
-        act = np.clip(np.nan_to_num(action), -CLIP, CLIP)
-        data.ctrl[:] = DEFAULT + SCALE * act
-        mujoco.mj_step(model, data, nstep=SUBSTEPS)
+        data.ctrl[:], prev = actor.targets_rad(actor.action_means(history[None, :])[0])
+        mujoco.mj_step(model, data, nstep=actor.substeps)
         peak_torque = max(peak_torque, robot.peak_torque_of_limit(data))
         phase = (phase + GAIT_HZ * POLICY_DT) % 1.0
-        prev = act.astype(np.float32)
-        frame = observe(data, prev, phase, cmd)
-        history = np.concatenate([history[FRAME:], frame])
+        frame = actor.frame(robot, data, prev, phase, GAIT_HZ, SWING, cmd)
+        history = np.concatenate([history[actor.frame_dim:], frame])
         if robot.fallen(data):
             fell = True
             break
@@ -183,8 +140,8 @@ result = {
     "engine": "mujoco " + mujoco.__version__,
     "onnx": a.onnx,
     "sim_config": a.sim_config,
-    "physics_dt_s": PD_DT,
-    "substeps": SUBSTEPS,
+    "physics_dt_s": actor.pd_dt_s,
+    "substeps": actor.substeps,
     "seconds": a.seconds,
     "all": mujoco_summary(trials),
     "forward": mujoco_summary([t for t in trials if t["command_m_s"][0] >= 0]),

@@ -134,3 +134,82 @@ def zenoh_peer(endpoint):
     conf.insert_json5("connect/endpoints", json.dumps([endpoint]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     return zenoh.open(conf)
+
+
+class OnnxActor:
+    """A keyest actor exported with `keyest export --onnx`, and the frame it reads.
+
+    Its metadata carries the frame layout and the control constants the weights trained with:
+    PD targets are default + scale * clipped action, `substeps` physics steps a policy step,
+    and the frame is the measured state, the previous clipped action, the gait phase as
+    sin/cos and the command (scaled as the layout says). onnxruntime is imported here, so the
+    tools that only simulate need not install it."""
+
+    def __init__(self, path):
+        import onnxruntime as ort
+
+        self.session = ort.InferenceSession(path, providers=["CPUExecutionProvider"])
+        meta = self.session.get_modelmeta().custom_metadata_map
+        if "keyest.frame_layout" not in meta or "keyest.control" not in meta:
+            sys.exit(f"{path}: no keyest.frame_layout / keyest.control metadata (export it with this keyest)")
+        import json
+
+        self.layout = json.loads(meta["keyest.frame_layout"])
+        self.control = json.loads(meta["keyest.control"])
+        c = self.control
+        self.joints = self.layout["joint_names"]
+        self.obs_fields = {f["name"]: f for f in self.layout["obs"]}
+        self.cmd_fields = {f["name"]: f for f in self.layout["command"]}
+        self.frame_dim = self.layout["frame_dim"]
+        self.history_frames = self.layout["history_frames"]
+        self.command_offset = self.layout["command_offset"]
+        self.pd_dt_s = 1.0 / c["pd_hz"]
+        self.substeps = int(round(c["pd_hz"] / c["policy_hz"]))
+        self.policy_dt_s = self.pd_dt_s * self.substeps
+        self.default_rad = np.array(c["default_angle_rad"])
+        self.action_scale = np.array(c["action_scale"])
+        self.action_clip = c["action_clip"]
+
+    def robot(self, sim, sim_path, urdf="sim/assets/wukong4.urdf"):
+        """The MuJoCo robot at this actor's PD gains and physics step."""
+        return Wukong(sim, sim_path, self.control["kp_nm_rad"], self.control["kd_nms_rad"],
+                      joints=self.joints, pd_dt_s=self.pd_dt_s, urdf=urdf)
+
+    def _put(self, frame, fields, name, values, offset=0):
+        f = fields[name]
+        frame[offset + f["offset"]: offset + f["offset"] + f["len"]] = np.asarray(values) * f["scale"]
+
+    def frame(self, robot, data, prev_action, phase, gait_hz, swing_ratio, cmd_xy, yaw_rate=0.0):
+        """One actor frame of the robot's state now, under the gait signal and command."""
+        gravity, ang_vel = robot.imu(data)
+        q, qd = robot.joint_state(data)
+        out = np.zeros(self.frame_dim, dtype=np.float32)
+        o, c, k = self.obs_fields, self.cmd_fields, self.command_offset
+        self._put(out, o, "projected_gravity", gravity)
+        self._put(out, o, "base_ang_vel", ang_vel)
+        self._put(out, o, "joint_pos", q - self.default_rad)
+        self._put(out, o, "joint_vel", qd)
+        self._put(out, o, "prev_action", prev_action)
+        self._put(out, c, "gait_phase", [math.sin(2 * math.pi * phase), math.cos(2 * math.pi * phase)], k)
+        self._put(out, c, "gait_frequency_hz", [gait_hz], k)
+        self._put(out, c, "swing_ratio", [swing_ratio], k)
+        self._put(out, c, "lin_vel_xy", cmd_xy, k)
+        self._put(out, c, "yaw_rate", [yaw_rate], k)
+        return out
+
+    def with_command(self, history, cmd_xy):
+        """The same history with every frame's planar velocity command replaced."""
+        f = self.cmd_fields["lin_vel_xy"]
+        h = np.array(history, dtype=np.float32).reshape(self.history_frames, self.frame_dim)
+        start = self.command_offset + f["offset"]
+        h[:, start: start + f["len"]] = np.asarray(cmd_xy) * f["scale"]
+        return h.reshape(-1)
+
+    def action_means(self, histories):
+        """Action means (before clipping) of a batch of histories, [N, joints]."""
+        return self.session.run(["action_mean"], {"history": np.asarray(histories, dtype=np.float32)})[0]
+
+    def targets_rad(self, action):
+        """PD targets of an action: default + scale * clipped action (NaN taken as 0)."""
+        act = np.clip(np.nan_to_num(action), -self.action_clip, self.action_clip)
+        return self.default_rad + self.action_scale * act, act.astype(np.float32)

@@ -74,6 +74,15 @@ impl Driver {
         Ok(())
     }
 
+    /// Starts a new episode in env `e` from a generator seeded with `seed` (what it draws
+    /// depends on the seed only, not on the env's past).
+    pub fn reseed_env(&mut self, e: usize, seed: u64) -> Result<(), AnalysisError> {
+        self.env.envs_mut()[e].reseed_and_reset(seed)?;
+        let f = *self.env.envs()[e].frame();
+        self.histories.restart(e, &f);
+        Ok(())
+    }
+
     /// Gives env `e` a new command, visible to the policy at its next step.
     pub fn set_command(&mut self, e: usize, c: Command) {
         let env = &mut self.env.envs_mut()[e];

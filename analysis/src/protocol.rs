@@ -64,6 +64,12 @@ pub struct EvalConfig {
     /// Start every trial at a uniform gait phase instead of 0 (still at the default pose, at
     /// rest): a policy a robot agent may hand a stride at any moment is judged from all of them.
     pub random_start_phase: bool,
+    /// Draw each tracking trial's robot, start and noise from its own seed (the evaluation
+    /// seed and the trial's index) instead of from the env that runs it: two policies then
+    /// meet the same robot in every trial, whichever env a trial lands in and whenever the
+    /// trials before it fell, and an A/B's difference carries no robot-draw noise. Off by
+    /// default: the draws figures were measured with.
+    pub paired_trials: bool,
 }
 
 impl Default for EvalConfig {
@@ -82,6 +88,7 @@ impl Default for EvalConfig {
             traversal_time_limit_s: 30.0,
             randomization_scale: 1.0,
             random_start_phase: false,
+            paired_trials: false,
         }
     }
 }
@@ -444,6 +451,11 @@ fn base_velocity(env: &keyest_sim::Env) -> [f32; 2] {
     [p[f.offset] / f.scale, p[f.offset + 1] / f.scale]
 }
 
+/// The seed of tracking trial `i`'s robot, start and noise under `paired_trials`.
+fn trial_seed(cfg: &EvalConfig, i: usize) -> u64 {
+    keyest_sim::vec_env::seed_for(cfg.seed ^ 0x9A12_ED00, i)
+}
+
 /// The tracking protocol's constant commands (sagittal, coronal), m/s: uniform in the
 /// configured ranges, from the evaluation's seed.
 fn tracking_commands(cfg: &EvalConfig) -> Vec<[f32; 2]> {
@@ -528,7 +540,11 @@ pub fn tracking(
     let mut next = 0;
     let mut trials: Vec<Option<TrackingTrial>> = vec![None; commands.len()];
     let start = |d: &mut Driver, e: usize, i: usize| -> Result<TrialUnderWay, AnalysisError> {
-        d.reset_env(e)?;
+        if cfg.paired_trials {
+            d.reseed_env(e, trial_seed(cfg, i))?;
+        } else {
+            d.reset_env(e)?;
+        }
         let c = command(&d.env.envs()[e], commands[i]);
         d.set_command(e, c);
         Ok(TrialUnderWay::new(

@@ -4,7 +4,7 @@
 use candle_core::Device;
 use keyest_analysis::protocol::{
     self, final_reward, orientation_deviation, template_command, EvalConfig, Rms, TraversalJudge,
-    TraversalOutcome,
+    TraversalOutcome, TrialParams,
 };
 use keyest_learner::metrics::IterationMetrics;
 use keyest_policy::{ActorCritic, NetworkConfig, PolicyWeights, RunningNorm, Variant};
@@ -269,4 +269,32 @@ fn the_randomization_scale_changes_the_evaluated_robots() {
     assert_eq!(a.trials[0].command_m_s, b.trials[0].command_m_s);
     assert_ne!(a.rms_planar_m_s, b.rms_planar_m_s);
     assert_eq!(b.rms_planar_m_s, again.rms_planar_m_s);
+}
+
+#[test]
+fn paired_trials_meet_the_same_robot_whichever_env_runs_them() {
+    let w = untrained(Variant::Key2);
+    let mut sim = SimConfig::default();
+    sim.terrain.kind = TerrainKind::Flat;
+    let robots = |num_envs: usize, paired_trials: bool| -> Vec<TrialParams> {
+        let cfg = EvalConfig {
+            num_envs,
+            tracking_commands: 3,
+            tracking_duration_s: 0.2,
+            paired_trials,
+            ..Default::default()
+        };
+        protocol::tracking(&w, &sim, &cfg)
+            .unwrap()
+            .trials
+            .iter()
+            .map(|t| t.params.expect("every trial records its robot"))
+            .collect()
+    };
+    // One env runs the three trials one after another, three envs run one each: unpaired,
+    // trial 1's robot is env 0's second draw in one and env 1's first in the other.
+    assert_ne!(robots(1, false), robots(3, false));
+    let paired = robots(1, true);
+    assert_eq!(paired, robots(3, true));
+    assert_ne!(paired[0], paired[1], "each trial draws its own robot");
 }

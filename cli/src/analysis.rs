@@ -34,6 +34,10 @@ pub struct EvalArgs {
     /// pose), as a robot agent may hand the policy a stride at any moment.
     #[arg(long)]
     random_start_phase: bool,
+    /// Overrides: draw each tracking trial's robot from the trial's own seed, so two policies
+    /// meet the same robots trial by trial (a paired A/B; off: the draws of earlier figures).
+    #[arg(long)]
+    paired_trials: bool,
 }
 
 impl EvalArgs {
@@ -60,6 +64,9 @@ impl EvalArgs {
         }
         if self.random_start_phase {
             c.random_start_phase = true;
+        }
+        if self.paired_trials {
+            c.paired_trials = true;
         }
         c.validate()?;
         Ok(c)
