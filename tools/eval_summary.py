@@ -15,7 +15,11 @@ past 2 s. The protocol's commands have no yaw rate, so there is no yaw column. L
 falls by how far the robot's own CoM sits to the side: the base's lateral offset moves the
 merged base (every link welded to it: 26 of the robot's 46 kg, read from the model's URDF)
 with its payload, so the whole robot's CoM moves by (m_base + payload) / (m + payload) × |y|.
-Standard library only.
+When several files were run with `keyest eval --paired-trials` on the same commands (every
+trial's robot drawn from its own seed), each after the first is also compared with the first
+trial by trial: the falls only one of the two had, and the difference of the fall fractions
+with its paired standard error (which carries no robot-draw noise, so it is about half the
+unpaired one). Standard library only.
 """
 
 import json
@@ -153,6 +157,30 @@ def summarize(path):
     return out
 
 
+def paired_difference(base_path, other_path):
+    """Trial-by-trial comparison of two paired evaluations, or None where they are not paired
+    on the same commands and robots."""
+    runs = []
+    for path in (base_path, other_path):
+        with open(path) as f:
+            d = json.load(f)
+        if not d.get("config", {}).get("paired_trials"):
+            return None
+        runs.append(d["tracking"]["trials"])
+    a, b = runs
+    if len(a) != len(b) or any(x["command_m_s"] != y["command_m_s"] or x.get("params") != y.get("params")
+                               for x, y in zip(a, b)):
+        return None
+    n = len(a)
+    only_base = sum(1 for x, y in zip(a, b) if x["fell"] and not y["fell"])
+    only_other = sum(1 for x, y in zip(a, b) if y["fell"] and not x["fell"])
+    diff = (only_other - only_base) / n
+    # Standard error of a difference of paired proportions (discordant pairs).
+    se = math.sqrt(max(0.0, (only_base + only_other) / n - diff ** 2) / n)
+    return {"base": base_path, "other": other_path, "trials": n, "falls_only_base": only_base,
+            "falls_only_other": only_other, "falls_difference": diff, "falls_difference_standard_error": se}
+
+
 def main(argv):
     json_out = None
     if "--json" in argv:
@@ -189,9 +217,17 @@ def main(argv):
             for b in r["falls_by_robot_com_y_shift"]:
                 print(f"| {b['from_m']:.2f}–{b['to_m']:.2f} | {b['trials']} | {b['falls']:.0%} | "
                       f"{b['falls_in_first_2s']:.0%} |")
+    pairs = [p for p in (paired_difference(argv[0], o) for o in argv[1:]) if p]
+    if pairs:
+        print(f"\npaired with {argv[0]} (the same robot in every trial):")
+        print("| file | falls only there | falls only in the first | difference ± paired s.e. |")
+        print("|---|---|---|---|")
+        for p in pairs:
+            print(f"| {p['other']} | {p['falls_only_other']} | {p['falls_only_base']} | "
+                  f"{p['falls_difference']:+.1%} ± {p['falls_difference_standard_error']:.1%} |")
     if json_out:
         with open(json_out, "w") as f:
-            json.dump(rows, f, indent=1)
+            json.dump({"evaluations": rows, "paired": pairs} if pairs else rows, f, indent=1)
 
 
 if __name__ == "__main__":
