@@ -117,8 +117,12 @@ def tracking_gain(trials, axis):
     return sum(c * v for c, v in pairs) / den if den > 0 else float("nan")
 
 
-def summarize(path):
-    d = json.load(open(path))
+def load(path):
+    with open(path) as f:
+        return json.load(f)
+
+
+def summarize(path, d):
     trials = d["tracking"]["trials"]
     out = {
         "file": path,
@@ -157,17 +161,12 @@ def summarize(path):
     return out
 
 
-def paired_difference(base_path, other_path):
-    """Trial-by-trial comparison of two paired evaluations, or None where they are not paired
-    on the same commands and robots."""
-    runs = []
-    for path in (base_path, other_path):
-        with open(path) as f:
-            d = json.load(f)
-        if not d.get("config", {}).get("paired_trials"):
-            return None
-        runs.append(d["tracking"]["trials"])
-    a, b = runs
+def paired_difference(base, other):
+    """Trial-by-trial comparison of two paired evaluations (path and loaded file each), or None
+    where they are not paired on the same commands and robots."""
+    if not all(d.get("config", {}).get("paired_trials") for _, d in (base, other)):
+        return None
+    (base_path, a), (other_path, b) = [(p, d["tracking"]["trials"]) for p, d in (base, other)]
     if len(a) != len(b) or any(x["command_m_s"] != y["command_m_s"] or x.get("params") != y.get("params")
                                for x, y in zip(a, b)):
         return None
@@ -189,7 +188,8 @@ def main(argv):
         argv = argv[:i] + argv[i + 2 :]
     if not argv:
         sys.exit(__doc__)
-    rows = [summarize(p) for p in argv]
+    files = [(p, load(p)) for p in argv]
+    rows = [summarize(p, d) for p, d in files]
     print("| file | falls ± s.e. | RMS ± s.e. | fwd falls / RMS | back falls / RMS | lateral falls / RMS | falls in first 2 s |")
     print("|---|---|---|---|---|---|---|")
     for r in rows:
@@ -217,7 +217,7 @@ def main(argv):
             for b in r["falls_by_robot_com_y_shift"]:
                 print(f"| {b['from_m']:.2f}–{b['to_m']:.2f} | {b['trials']} | {b['falls']:.0%} | "
                       f"{b['falls_in_first_2s']:.0%} |")
-    pairs = [p for p in (paired_difference(argv[0], o) for o in argv[1:]) if p]
+    pairs = [p for p in (paired_difference(files[0], o) for o in files[1:]) if p]
     if pairs:
         print(f"\npaired with {argv[0]} (the same robot in every trial):")
         print("| file | falls only there | falls only in the first | difference ± paired s.e. |")

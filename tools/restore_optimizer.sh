@@ -24,10 +24,11 @@ fi
 removed=$(git log -1 --format=%H -- "$path" 2>/dev/null || true)
 if [ -z "$removed" ] && [ -f "$model/checkpoint/moments-from" ]; then
   parent=$(cat "$model/checkpoint/moments-from")
+  parent_latest=$(cat "$parent/checkpoint/latest")
   tmp=$(mktemp -d)
-  mkdir -p "$tmp/$(cat "$parent/checkpoint/latest")"
+  mkdir -p "$tmp/$parent_latest"
   "$0" "$parent" "$tmp"
-  mv "$tmp/$(cat "$parent/checkpoint/latest")/optimizer.safetensors" "$target.tmp"
+  mv "$tmp/$parent_latest/optimizer.safetensors" "$target.tmp"
   rm -r "$tmp"
   mv "$target.tmp" "$target"
   echo "restored $target with the moments of $parent (checkpoint/moments-from)"

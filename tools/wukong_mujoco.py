@@ -11,6 +11,7 @@ joint positions and velocities), the fall rule (base height under `fall_height_m
 planar velocity of the base's centre of mass). What differs is the engine: MuJoCo's soft
 contacts and joint limits against keyest's.
 """
+import json
 import math
 import sys
 
@@ -125,8 +126,6 @@ def zenoh_peer(endpoint):
     """A Zenoh peer session connected to `endpoint` only (no multicast scouting): how the
     robot tools reach the agent they start. zenoh is imported here, so the tools that only
     simulate need not install it."""
-    import json
-
     import zenoh
 
     conf = zenoh.Config()
@@ -152,8 +151,6 @@ class OnnxActor:
         meta = self.session.get_modelmeta().custom_metadata_map
         if "keyest.frame_layout" not in meta or "keyest.control" not in meta:
             sys.exit(f"{path}: no keyest.frame_layout / keyest.control metadata (export it with this keyest)")
-        import json
-
         self.layout = json.loads(meta["keyest.frame_layout"])
         self.control = json.loads(meta["keyest.control"])
         c = self.control

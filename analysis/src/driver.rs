@@ -66,19 +66,16 @@ impl Driver {
             + v.estimate_dim()
     }
 
-    /// Resets env `e` (a new trial) and restarts its history.
-    pub fn reset_env(&mut self, e: usize) -> Result<(), AnalysisError> {
-        self.env.envs_mut()[e].reset()?;
-        let f = *self.env.envs()[e].frame();
-        self.histories.restart(e, &f);
-        Ok(())
-    }
-
-    /// Starts a new episode in env `e` from a generator seeded with `seed` (what it draws
-    /// depends on the seed only, not on the env's past).
-    pub fn reseed_env(&mut self, e: usize, seed: u64) -> Result<(), AnalysisError> {
-        self.env.envs_mut()[e].reseed_and_reset(seed)?;
-        let f = *self.env.envs()[e].frame();
+    /// Resets env `e` (a new trial) and restarts its history. With a `seed`, the env's
+    /// generator is seeded with it first, so what the trial draws depends on the seed only,
+    /// not on the env's past.
+    pub fn reset_env(&mut self, e: usize, seed: Option<u64>) -> Result<(), AnalysisError> {
+        let env = &mut self.env.envs_mut()[e];
+        match seed {
+            Some(seed) => env.reseed_and_reset(seed)?,
+            None => env.reset()?,
+        }
+        let f = *env.frame();
         self.histories.restart(e, &f);
         Ok(())
     }

@@ -165,11 +165,7 @@ pub fn tracking(
     let mut next = 0;
     let mut trials: Vec<Option<TrackingTrial>> = vec![None; commands.len()];
     let start = |d: &mut Driver, e: usize, i: usize| -> Result<TrialUnderWay, AnalysisError> {
-        if cfg.paired_trials {
-            d.reseed_env(e, trial_seed(cfg, i))?;
-        } else {
-            d.reset_env(e)?;
-        }
+        d.reset_env(e, cfg.paired_trials.then(|| trial_seed(cfg, i)))?;
         let c = command(&d.env.envs()[e], commands[i]);
         d.set_command(e, c);
         Ok(TrialUnderWay::new(
