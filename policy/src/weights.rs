@@ -5,7 +5,9 @@
 //! the privileged base-height field is centred on; files from before it was centred lack the
 //! key and act the same, but cannot resume training: `tools/center_base_height.py`). Tensors: every parameter by its
 //! [`ActorCritic::named_parameters`] name (f32) and the normalizers' statistics
-//! (`normalizer.frame.{mean,var,count}`, `normalizer.privileged.*`, f64). Python's
+//! (`normalizer.frame.{mean,var,count}`, `normalizer.privileged.*`, f64); a kept copy may hold
+//! the parameters in f16 or bf16 (`tools/half_policy.py`, half the bytes in git), widened to
+//! f32 on load. Python's
 //! `safetensors` reads it as plain tensors. Loading checks all of it and names what does not
 //! match; files are written to a temporary name and renamed, so a reader never sees half a file.
 
@@ -166,6 +168,10 @@ impl PolicyWeights {
         let mut seen = std::collections::BTreeSet::new();
         for (name, var) in model.named_parameters() {
             let mut t = load_tensor(&st, &name, device)?;
+            if matches!(t.dtype(), DType::F16 | DType::BF16) {
+                // A compact copy (`tools/half_policy.py`): trained in f32, kept in 16 bits.
+                t = t.to_dtype(DType::F32)?;
+            }
             if name == CRITIC_INPUT_LAYER {
                 if let Some(w) = widen_critic_input(&t)? {
                     t = w;
@@ -341,7 +347,7 @@ impl Header {
             )));
         }
         // Layer sizes come from the file: bound them before anything is allocated, and a file
-        // must hold four bytes for every parameter its metadata announces.
+        // must hold two bytes (a 16-bit copy) for every parameter its metadata announces.
         network
             .validate()
             .map_err(|e| WeightsError::Metadata(format!("network: {e}")))?;
@@ -349,7 +355,7 @@ impl Header {
         let narrower = network.critic_hidden.first().copied().unwrap_or(1)
             * (privileged::DIM - privileged::DIM_PAPER);
         let announced = network.num_parameters(variant).saturating_sub(narrower);
-        if announced.saturating_mul(4) > file_len {
+        if announced.saturating_mul(2) > file_len {
             return Err(WeightsError::Metadata(format!(
                 "network metadata announces {announced} parameters but the file has only {file_len} bytes"
             )));
@@ -389,17 +395,27 @@ fn load_tensor(
         name: name.to_string(),
         what: "missing".into(),
     })?;
-    if view.dtype() == safetensors::Dtype::F32 {
-        if let Some(i) = view
+    // An all-ones exponent is NaN or infinity in each format.
+    let non_finite = match view.dtype() {
+        safetensors::Dtype::F32 => view
             .data()
             .chunks_exact(4)
-            .position(|b| !f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite())
-        {
-            return Err(WeightsError::Tensor {
-                name: name.to_string(),
-                what: format!("contains NaN or infinity (element {i})"),
-            });
-        }
+            .position(|b| !f32::from_le_bytes([b[0], b[1], b[2], b[3]]).is_finite()),
+        safetensors::Dtype::F16 => view
+            .data()
+            .chunks_exact(2)
+            .position(|b| u16::from_le_bytes([b[0], b[1]]) & 0x7C00 == 0x7C00),
+        safetensors::Dtype::BF16 => view
+            .data()
+            .chunks_exact(2)
+            .position(|b| u16::from_le_bytes([b[0], b[1]]) & 0x7F80 == 0x7F80),
+        _ => None,
+    };
+    if let Some(i) = non_finite {
+        return Err(WeightsError::Tensor {
+            name: name.to_string(),
+            what: format!("contains NaN or infinity (element {i})"),
+        });
     }
     Ok(candle_core::safetensors::Load::load(&view, device)?)
 }

@@ -261,3 +261,73 @@ fn tensor(p: &[f32]) -> candle_core::Tensor {
     )
     .unwrap()
 }
+
+/// `bytes` with every f32 tensor rounded to f16, as `tools/half_policy.py` writes a kept copy.
+fn halved(bytes: &[u8]) -> Vec<u8> {
+    let st = safetensors::SafeTensors::deserialize(bytes).unwrap();
+    let (_, header) = safetensors::SafeTensors::read_metadata(bytes).unwrap();
+    let tensors: Vec<(String, candle_core::Tensor)> = st
+        .tensors()
+        .into_iter()
+        .map(|(n, v)| {
+            let t = candle_core::safetensors::Load::load(&v, &Device::Cpu).unwrap();
+            let t = if t.dtype() == candle_core::DType::F32 {
+                t.to_dtype(candle_core::DType::F16).unwrap()
+            } else {
+                t
+            };
+            (n, t)
+        })
+        .collect();
+    safetensors::serialize(
+        tensors.iter().map(|(n, t)| (n.as_str(), t)),
+        header.metadata().clone(),
+    )
+    .unwrap()
+}
+
+#[test]
+fn a_16_bit_copy_loads_within_its_rounding_and_a_16_bit_nan_is_refused() {
+    let w = weights(Variant::Key2);
+    let bytes = w.to_bytes().unwrap();
+    let half = halved(&bytes);
+    assert!(
+        half.len() < bytes.len() * 6 / 10,
+        "{} of {}",
+        half.len(),
+        bytes.len()
+    );
+    let back = PolicyWeights::from_bytes(
+        &half,
+        &Device::Cpu,
+        Some((Variant::Key2, &NetworkConfig::cpu())),
+    )
+    .unwrap();
+    let mut changed = 0usize;
+    for ((name, a), (_, b)) in params(&w).iter().zip(params(&back)) {
+        for (x, y) in a.iter().zip(&b) {
+            // f16 keeps 11 significant bits; below 6.1e-5 it is subnormal, spaced 6e-8.
+            assert!(
+                (x - y).abs() <= x.abs() / 2048.0 + 6e-8,
+                "{name}: {x} -> {y}"
+            );
+            changed += usize::from(x != y);
+        }
+    }
+    assert!(changed > 0, "the copy is rounded, not the f32 file again");
+    assert_eq!(
+        back.frame_norm, w.frame_norm,
+        "the f64 statistics are kept exactly"
+    );
+    // The same file with one element of log_std made a 16-bit NaN.
+    let st = safetensors::SafeTensors::deserialize(&half).unwrap();
+    let view = st.tensor("log_std").unwrap();
+    let at = view.data().as_ptr() as usize - half.as_ptr() as usize;
+    let mut bad = half.clone();
+    bad[at..at + 2].copy_from_slice(&0x7E00u16.to_le_bytes());
+    let e = PolicyWeights::from_bytes(&bad, &Device::Cpu, None).unwrap_err();
+    assert!(
+        e.to_string().contains("log_std") && e.to_string().contains("NaN"),
+        "{e}"
+    );
+}
