@@ -26,11 +26,15 @@ for step in $steps; do
   gains=${step%%:*} iterations=${step#*:}
   end=$((end + iterations))
   sim=configs/experiments/gains-$gains-sim.toml
-  RAYON_NUM_THREADS=${THREADS:-1} "$keyest" train --train-config "$train" --sim-config "$sim" \
-    --run "$name" --resume --iterations "$end"
-  last=$(cat "$run/checkpoints/latest")
-  [ "$last" = "$(printf 'iter-%06d' "$end")" ] || { echo "$name stopped at $last, before $end"; exit 0; }
+  at=$(sed 's/^iter-0*//' "$run/checkpoints/latest")
+  # A step the run is already past is skipped, so a re-run goes on from the step it stopped in.
+  if [ "$at" -lt "$end" ]; then
+    RAYON_NUM_THREADS=${THREADS:-1} "$keyest" train --train-config "$train" --sim-config "$sim" \
+      --run "$name" --resume --iterations "$end"
+    at=$(sed 's/^iter-0*//' "$run/checkpoints/latest")
+    [ "$at" -ge "$end" ] || { echo "$name stopped at $at, before $end"; exit 0; }
+  fi
   [ -f "$run/probe-$gains.json" ] || python3 tools/direction_probe.py --keyest "$keyest" \
-    --weights "$run/checkpoints/$last/policy.safetensors" --sim-config "$sim" --trials 8 \
+    --weights "$run/checkpoints/$(printf 'iter-%06d' "$end")/policy.safetensors" --sim-config "$sim" --trials 8 \
     --json "$run/probe-$gains.json"
 done
