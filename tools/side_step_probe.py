@@ -7,8 +7,8 @@ The policy walks under a forward command `--command` m/s (it lifts its feet ther
 nominal robot, from rest at phase 0; on top of its PD targets each foot is moved sideways by
 a scripted stride: toward +y (left) through its swing (the gait clock's: the right foot
 swings over phase [0, r), the left over [0.5, 0.5 + r); `--shifts` moves the stride against
-that clock, since the policy's feet need not lift exactly when it says), back through its stance, a sawtooth
-of `D` metres peak to peak at the foot, as hip roll (D / leg length, each leg's own axis sign)
+that clock, since the policy's feet need not lift exactly when it says), back through its
+stance, a sawtooth of `D` metres peak to peak at the foot, as hip roll (D / leg length, each leg's own axis sign)
 with the ankle roll opposite so the sole stays level. A stride of D per cycle at f Hz asks for
 D·f m/s sideways (0.2 m/s at 1.5 Hz: D = 0.133 m). For each D it prints the base's mean
 velocity after the first 2 s and whether the robot fell: if the lateral velocity follows D,
@@ -48,7 +48,6 @@ gait_hz = need(sim, a.sim_config, "gait", "frequency_hz")[0]
 swing = need(sim, a.sim_config, "gait", "swing_ratio")[0]
 robot = actor.robot(sim, a.sim_config)
 idx = {j: k for k, j in enumerate(actor.joints)}
-feet = [robot.model.body(f"FOOT_{side}").id for side in "RL"]
 # Hip_X_R and Ankle_X_R turn about -x, the left leg's about +x: a +y foot move is -q on the right.
 SIDES = [("R", 0.0, -1.0), ("L", 0.5, +1.0)]
 
@@ -85,13 +84,15 @@ def run(stride_m, shift):
             break
         if step * actor.policy_dt_s >= SETTLE_S:
             vel.append(robot.base_velocity(data))
-            rot, base = data.xmat[robot.base].reshape(3, 3), data.xpos[robot.base]
-            side_y.append([(rot.T @ (data.xpos[f] - base))[1] for f in feet])
+            side_y.append([p[1] for p in robot.feet_in_base(data)])
             hip.append(robot.joint_state(data)[0][[idx["Hip_X_R"], idx["Hip_X_L"]]])
-    v = np.mean(vel, axis=0).round(3).tolist() if vel else None
-    ptp = (lambda x: np.ptp(np.array(x), axis=0).round(3).tolist()) if vel else (lambda x: None)
-    return {"stride_m": stride_m, "phase_shift": shift, "asked_vy_m_s": round(stride_m * gait_hz, 3), "velocity_m_s": v,
-            "foot_side_swing_m": ptp(side_y), "hip_roll_range_rad": ptp(hip), "fell_at_s": fell}
+    out = {"stride_m": stride_m, "phase_shift": shift, "asked_vy_m_s": round(stride_m * gait_hz, 3),
+           "velocity_m_s": None, "foot_side_swing_m": None, "hip_roll_range_rad": None, "fell_at_s": fell}
+    if vel:
+        out["velocity_m_s"] = np.mean(vel, axis=0).round(3).tolist()
+        out["foot_side_swing_m"] = np.ptp(side_y, axis=0).round(3).tolist()
+        out["hip_roll_range_rad"] = np.ptp(hip, axis=0).round(3).tolist()
+    return out
 
 
 rows = []

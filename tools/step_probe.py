@@ -8,8 +8,9 @@ ACTOR.onnx is `keyest export --onnx`'s; SIM.toml the simulator config the policy
 0.5 and 1.0, backward -0.2 and -0.5, left and right 0.2 m/s) the robot starts at rest at phase
 0 and runs `--seconds`; after the first 2 s it records, for each foot, how high it lifts (the
 foot link's height range, m), its stride (the range of its position along the base's x axis,
-m), its side swing (the same along the base's y axis, m) and the base's mean planar velocity. The gait clock asks every foot to swing 40 % of each
-cycle whatever the command, so a lift under 1 cm is a foot that does not step.
+m), its side swing (the same along the base's y axis, m) and the base's mean planar velocity.
+The gait clock asks every foot to swing 40 % of each cycle whatever the command, so a lift
+under 1 cm is a foot that does not step.
 
 Then, with the robot stepping under the standing command, each other command is swapped into
 the same histories (every frame's command, as if it had been held): the RMS change of the PD
@@ -54,7 +55,6 @@ sim = load_config(a.sim_config)
 gait_hz = need(sim, a.sim_config, "gait", "frequency_hz")[0]
 swing = need(sim, a.sim_config, "gait", "swing_ratio")[0]
 robot = actor.robot(sim, a.sim_config)
-feet = [robot.model.body(f"FOOT_{side}").id for side in "RL"]
 
 
 def run(cmd, swaps=None):
@@ -81,10 +81,8 @@ def run(cmd, swaps=None):
             fell_s = (step + 1) * actor.policy_dt_s
             break
         if step >= settle:
-            rot = data.xmat[robot.base].reshape(3, 3)
-            base = data.xpos[robot.base]
-            rel = [rot.T @ (data.xpos[f] - base) for f in feet]
-            rows.append([p[0] for p in rel] + [data.xpos[f][2] for f in feet] + [p[1] for p in rel])
+            rel = robot.feet_in_base(data)
+            rows.append([p[0] for p in rel] + [data.xpos[f][2] for f in robot.feet] + [p[1] for p in rel])
             vel.append(robot.base_velocity(data))
     out = {"command_m_s": list(cmd), "fell_at_s": fell_s}
     if rows:

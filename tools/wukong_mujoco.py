@@ -76,6 +76,7 @@ class Wukong:
         self.kp, self.kd = np.array(kp, dtype=float), np.array(kd, dtype=float)
         self.efforts = np.array([float(m.actuator_forcerange[k][1]) for k in range(len(self.joints))])
         self.base = m.body("SACRUM").id
+        self.feet = [m.body(f"FOOT_{side}").id for side in "RL"]
         self.qadr = np.array([m.jnt_qposadr[m.joint(n).id] for n in self.joints])
         self.vadr = np.array([m.jnt_dofadr[m.joint(n).id] for n in self.joints])
         self.ground = m.geom("ground").id
@@ -107,6 +108,11 @@ class Wukong:
         w_world = rot @ data.qvel[3:6]
         v = data.qvel[0:3] + np.cross(w_world, data.xipos[self.base] - data.xpos[self.base])
         return (rot.T @ v)[:2]
+
+    def feet_in_base(self, data):
+        """Each foot link's position relative to the base, in the base frame (right, left), m."""
+        rot = data.xmat[self.base].reshape(3, 3)
+        return [rot.T @ (data.xpos[f] - data.xpos[self.base]) for f in self.feet]
 
     def fallen(self, data):
         up_z = data.xmat[self.base].reshape(3, 3)[2, 2]
