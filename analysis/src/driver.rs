@@ -30,6 +30,10 @@ pub struct Driver {
     pub weights: PolicyWeights,
     pub env: VecEnv,
     histories: Histories,
+    /// Act with `(1 − w)·μ(h) + w·M μ(M h)`: the policy's action blended with the mirror image
+    /// of its action on the mirrored history (`keyest_proto::mirror`). 0: the policy; 1: its
+    /// mirror image; ½: a left–right symmetric policy made from it.
+    pub mirror_weight: f32,
     /// Wall time spent stepping the envs (the rest of a step is the policy), s.
     pub env_seconds: f64,
 }
@@ -41,6 +45,7 @@ impl Driver {
             weights,
             env,
             histories,
+            mirror_weight: 0.0,
             env_seconds: 0.0,
         }
     }
@@ -102,7 +107,14 @@ impl Driver {
             Some(t) => Tensor::cat(&[&current, t], 1)?,
             None => current,
         };
-        let actions = m.backbone.forward(&x)?.flatten_all()?.to_vec1()?;
+        let mut actions = m.backbone.forward(&x)?.flatten_all()?.to_vec1()?;
+        if self.mirror_weight > 0.0 {
+            let w = self.mirror_weight;
+            let mirrored = self.mirrored_actions()?;
+            for (a, b) in actions.iter_mut().zip(&mirrored) {
+                *a = (1.0 - w) * *a + w * b;
+            }
+        }
         let estimates = match &enc.estimates {
             Some(e) => e.flatten_all()?.to_vec1()?,
             None => Vec::new(),
@@ -117,6 +129,20 @@ impl Driver {
             estimates,
             backbone_inputs,
         })
+    }
+
+    /// The mirror image of the policy's actions on the mirrored histories, `n × 12`.
+    fn mirrored_actions(&self) -> Result<Vec<f32>, AnalysisError> {
+        let m = &self.weights.model;
+        let mut h = self.histories.as_slice().to_vec();
+        keyest_proto::mirror::mirror_frames_in_place(&mut h);
+        self.weights.frame_norm.normalize_in_place(&mut h);
+        let ht = Tensor::from_vec(h, (self.num_envs(), HISTORY_DIM), &m.device)?;
+        let mut actions = m.act_mean(&ht)?.flatten_all()?.to_vec1()?;
+        for a in actions.chunks_exact_mut(keyest_proto::NUM_JOINTS) {
+            keyest_proto::mirror::mirror_joints_in_place(a);
+        }
+        Ok(actions)
     }
 
     /// One policy step of every env: evaluate, act, advance histories (an env whose episode

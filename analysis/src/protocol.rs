@@ -71,6 +71,10 @@ pub struct EvalConfig {
     /// trials before it fell, and an A/B's difference carries no robot-draw noise. Off by
     /// default: the draws figures were measured with.
     pub paired_trials: bool,
+    /// Blend the policy's action with the mirror image of its action on the mirrored history
+    /// (`Driver::mirror_weight`): 0 (the default) the policy as a robot runs it, 1 its mirror
+    /// image, ½ the symmetric average. Measures what the policy's left–right asymmetry does.
+    pub mirror_weight: f32,
 }
 
 impl Default for EvalConfig {
@@ -90,6 +94,7 @@ impl Default for EvalConfig {
             randomization_scale: 1.0,
             random_start_phase: false,
             paired_trials: false,
+            mirror_weight: 0.0,
         }
     }
 }
@@ -119,6 +124,12 @@ impl EvalConfig {
             return bad(&format!(
                 "randomization_scale must be in [0, 1], got {}",
                 self.randomization_scale
+            ));
+        }
+        if !(0.0..=1.0).contains(&self.mirror_weight) {
+            return bad(&format!(
+                "mirror_weight must be in [0, 1], got {}",
+                self.mirror_weight
             ));
         }
         for (r, name) in [
@@ -369,7 +380,9 @@ fn driver(
             e.reset()?;
         }
     }
-    Ok(Driver::new(weights.clone(), env))
+    let mut d = Driver::new(weights.clone(), env);
+    d.mirror_weight = cfg.mirror_weight;
+    Ok(d)
 }
 
 fn command(env: &keyest_sim::Env, v: [f32; 2]) -> Command {

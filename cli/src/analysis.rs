@@ -38,6 +38,11 @@ pub struct EvalArgs {
     /// meet the same robots trial by trial (a paired A/B; off: the draws of earlier figures).
     #[arg(long)]
     paired_trials: bool,
+    /// Overrides: blend the policy's action with the mirror image of its action on the
+    /// mirrored history, by this weight in [0, 1] (1: the mirror image; 0.5: the symmetric
+    /// average), to measure what the policy's left-right asymmetry does.
+    #[arg(long)]
+    mirror_weight: Option<f32>,
 }
 
 impl EvalArgs {
@@ -67,6 +72,9 @@ impl EvalArgs {
         }
         if self.paired_trials {
             c.paired_trials = true;
+        }
+        if let Some(w) = self.mirror_weight {
+            c.mirror_weight = w;
         }
         c.validate()?;
         Ok(c)

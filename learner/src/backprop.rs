@@ -42,6 +42,8 @@ pub struct HostBatch {
     /// The decoder's target when it is not the current frame's proprioception: `B × 42`
     /// normalized, and `B` weights (1 in the loss, 0 left out).
     pub reconstruction_target: Option<(Vec<f32>, Vec<f32>)>,
+    /// `B × 2450`, normalized: the mirror images of `histories`, for the mirror loss.
+    pub mirrored_histories: Option<Vec<f32>>,
 }
 
 /// The loss terms of one mini-batch, as numbers.
@@ -55,6 +57,8 @@ pub struct LossValues {
     pub reconstruction: Option<f64>,
     pub vae_kl: Option<f64>,
     pub approx_kl: f64,
+    /// The mirror loss, where the batch has mirrored histories and `symmetry_coef` > 0.
+    pub symmetry: Option<f64>,
 }
 
 /// One dense layer's place in the flat parameter buffer.
@@ -422,6 +426,10 @@ pub fn loss_and_gradient(
     // The loss's gradient at the encoder's output, gathered from every head.
     let mut d_enc = vec![0.0f32; b * enc.width];
 
+    let mirror_target = match &mb.mirrored_histories {
+        Some(h) if cfg.symmetry_coef > 0.0 => Some(mirrored_action_means(net, p, h, b)),
+        _ => None,
+    };
     let x = StepInputs {
         net,
         p,
@@ -429,8 +437,9 @@ pub fn loss_and_gradient(
         mb,
         current: &current,
         enc,
+        mirror_target: mirror_target.as_deref(),
     };
-    let (surrogate, entropy, mean) = policy_step(&x, grad, &mut d_enc);
+    let (surrogate, entropy, mean, symmetry) = policy_step(&x, grad, &mut d_enc);
     let value = value_step(&x, grad);
     let estimation = estimation_step(&x, &mut d_enc);
     let (reconstruction, vae_kl) = latent_step(&x, grad, &mut d_enc);
@@ -443,6 +452,7 @@ pub fn loss_and_gradient(
     }
     total += cfg.reconstruction_coef * reconstruction.unwrap_or(0.0);
     total += cfg.kl_weight(net.latent_dim) * vae_kl.unwrap_or(0.0);
+    total += cfg.symmetry_coef * symmetry.unwrap_or(0.0);
     LossValues {
         total,
         surrogate,
@@ -452,7 +462,35 @@ pub fn loss_and_gradient(
         reconstruction,
         vae_kl,
         approx_kl: behaviour_kl(mb, &mean, &p[net.log_std..net.log_std + NUM_JOINTS]),
+        symmetry,
     }
+}
+
+/// The mirror image of the policy's action means on the mirrored histories (`B × 12`), the
+/// mirror loss's target: encoder and backbone forward only, since its gradient is stopped.
+fn mirrored_action_means(net: &FlatNetworks, p: &[f32], histories: &[f32], b: usize) -> Vec<f32> {
+    let enc_acts = net.encoder.forward(p, histories, b);
+    let enc = enc_acts.last().expect("the encoder has layers");
+    let width = net.encoder.out_dim();
+    let (est_dim, lat) = (net.estimate_dim, net.latent_dim);
+    let cur_off = HISTORY_DIM - frame::DIM;
+    let bb_in = concat_rows(
+        &[
+            (&histories[cur_off..], HISTORY_DIM, frame::DIM),
+            (&enc[est_dim..], width, lat),
+            (enc, width, est_dim),
+        ],
+        b,
+    );
+    let mut mean = net
+        .backbone
+        .forward(p, &bb_in, b)
+        .pop()
+        .expect("the backbone has layers");
+    for a in mean.chunks_exact_mut(NUM_JOINTS) {
+        keyest_proto::mirror::mirror_joints_in_place(a);
+    }
+    mean
 }
 
 /// What every step of one mini-batch reads: the networks over the flat parameters, the
@@ -464,6 +502,8 @@ struct StepInputs<'a> {
     mb: &'a HostBatch,
     current: &'a [f32],
     enc: Encoded<'a>,
+    /// The mirror loss's target (`B × 12`), when it is on.
+    mirror_target: Option<&'a [f32]>,
 }
 
 fn estimate_coef(cfg: &PpoConfig, e: Estimate) -> f64 {
@@ -475,9 +515,14 @@ fn estimate_coef(cfg: &PpoConfig, e: Estimate) -> f64 {
 }
 
 /// Backbone on (o_t, command, μ_z, ê), the clipped surrogate over the Gaussian
-/// log-probability, and the entropy; back through the backbone into `d_enc` unless the
-/// policy's gradient stops at the estimates. Returns (surrogate, entropy, action means).
-fn policy_step(x: &StepInputs, grad: &mut [f32], d_enc: &mut [f32]) -> (f64, f64, Vec<f32>) {
+/// log-probability, the entropy and the mirror loss; back through the backbone into `d_enc`
+/// unless the policy's gradient stops at the estimates. Returns (surrogate, entropy, action
+/// means, mirror loss).
+fn policy_step(
+    x: &StepInputs,
+    grad: &mut [f32],
+    d_enc: &mut [f32],
+) -> (f64, f64, Vec<f32>, Option<f64>) {
     let (net, p, cfg, mb, current, enc) = (x.net, x.p, x.cfg, x.mb, x.current, &x.enc);
     let b = mb.len;
     let (bf, eps) = (b as f32, cfg.clip_param as f32);
@@ -524,6 +569,18 @@ fn policy_step(x: &StepInputs, grad: &mut [f32], d_enc: &mut [f32]) -> (f64, f64
         }
     }
     surrogate /= b as f64;
+    // The mirror loss: mean over rows of ‖μ − target‖², its gradient on μ only.
+    let symmetry = x.mirror_target.map(|target| {
+        let mean = bb_acts.last().expect("the backbone has layers");
+        let c = cfg.symmetry_coef as f32;
+        let mut sum = 0.0f64;
+        for ((d, &m), &t) in d_mean.iter_mut().zip(mean).zip(target) {
+            let diff = m - t;
+            sum += f64::from(diff * diff);
+            *d += 2.0 * c * diff / bf;
+        }
+        sum / b as f64
+    });
     let entropy = log_std.iter().map(|&l| l as f64).sum::<f64>()
         + 0.5 * (1.0 + LN_2PI as f64) * NUM_JOINTS as f64;
     let ent_coef = cfg.entropy_coef as f32;
@@ -549,7 +606,7 @@ fn policy_step(x: &StepInputs, grad: &mut [f32], d_enc: &mut [f32]) -> (f64, f64
         }
     }
     let mean = bb_acts.pop().expect("the backbone has layers");
-    (surrogate, entropy, mean)
+    (surrogate, entropy, mean, symmetry)
 }
 
 /// Critic on (o_t, command, privileged) and the (clipped) value loss, back through the critic.

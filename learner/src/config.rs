@@ -91,6 +91,12 @@ pub struct PpoConfig {
     pub vae_kl_weighting: VaeKlWeighting,
     /// What the decoder reconstructs from (z, ê) (paper: "the current proprioception").
     pub reconstruction_target: ReconstructionTarget,
+    /// Weight of the mirror loss: the mean over a mini-batch of ‖μ(h) − M μ(M h)‖², the
+    /// policy's action mean against the mirror image of its mean on the mirrored history
+    /// (`keyest_proto::mirror`; the mirrored side's gradient stopped). Symmetry losses of this
+    /// kind are Mittal et al. 2024's and Yu et al. 2018's; the paper has none: 0 (off) by
+    /// default. Needs the gradients by hand (the CPU).
+    pub symmetry_coef: f64,
 }
 
 /// The decoder's target.
@@ -168,6 +174,7 @@ impl Default for PpoConfig {
             vae_beta: 50.0,
             vae_kl_weighting: VaeKlWeighting::Paper,
             reconstruction_target: ReconstructionTarget::Current,
+            symmetry_coef: 0.0,
         }
     }
 }
@@ -377,6 +384,7 @@ impl TrainConfig {
             (p.base_height_coef, "ppo.base_height_coef"),
             (p.reconstruction_coef, "ppo.reconstruction_coef"),
             (p.vae_beta, "ppo.vae_beta"),
+            (p.symmetry_coef, "ppo.symmetry_coef"),
         ] {
             if !(v.is_finite() && v >= 0.0) {
                 return bad(name, v.to_string(), "must be a finite number ≥ 0");

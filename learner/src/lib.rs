@@ -1,7 +1,7 @@
 //! keyest-learner: PPO with the key-estimation losses, and the one-process trainer.
 //!
 //! rsl_rl's split: [`ppo`] (the algorithm, one file; [`backprop`] its losses differentiated by
-//! hand for the CPU), [`storage`] (rollouts and GAE),
+//! hand for the CPU; [`symmetry`] the mirror loss's mirrored histories), [`storage`] (rollouts and GAE),
 //! [`runner`] (the collect–update loop, metrics, checkpoint boundaries), [`env`] (the
 //! environment interface the runner drives), plus [`optimizer`] (Adam over one flat buffer,
 //! checkpointable), [`checkpoint`] (and `--resume auto`), [`metrics`], [`curriculum`] (the randomization
@@ -26,6 +26,7 @@ pub mod run_dir;
 pub mod runner;
 pub mod service;
 pub mod storage;
+pub mod symmetry;
 pub mod train;
 
 pub use config::{PpoConfig, Preset, TrainConfig};

@@ -19,10 +19,11 @@ use crate::backprop::{self, FlatNetworks, HostBatch, LossValues};
 use crate::config::{PpoConfig, ReconstructionTarget};
 use crate::optimizer::{self, Adam};
 use crate::storage::{Rollout, NO_NEXT};
+use crate::symmetry::NormalizedMirror;
 use candle_core::Var;
 use candle_core::{Device, Result, Tensor, D};
 use keyest_policy::networks::{CRITIC_PREFIX, DECODER_PREFIX, ENCODER_PREFIX, HISTORY_DIM};
-use keyest_policy::{ActorCritic, Estimate, Variant};
+use keyest_policy::{ActorCritic, Estimate, RunningNorm, Variant};
 use keyest_proto::{frame, obs, privileged, NUM_JOINTS};
 use rand::seq::SliceRandom;
 use rand::Rng;
@@ -250,6 +251,7 @@ impl Losses {
             reconstruction: self.reconstruction.as_ref().map(f).transpose()?,
             vae_kl: self.vae_kl.as_ref().map(f).transpose()?,
             approx_kl: f(&self.approx_kl)?,
+            symmetry: None,
         })
     }
 }
@@ -273,6 +275,9 @@ pub struct UpdateStats {
     pub mean_learning_rate: f64,
     pub grad_norm: f64,
     pub action_std: f64,
+    /// The mirror loss ‖μ(h) − M μ(M h)‖² (0 when `symmetry_coef` is 0).
+    #[serde(default)]
+    pub symmetry: f64,
 }
 
 /// The rows `idx` (each `width` wide) of `src` into `out`, replacing what it held and keeping
@@ -322,6 +327,9 @@ pub struct Ppo {
     pub gradients: Gradients,
     /// The mini-batch buffers, kept from one update to the next.
     host_scratch: HostBatch,
+    /// The mirror map in the frame normalizer's units, for the mirror loss
+    /// (`symmetry_coef`); set from the normalizer before each update.
+    frame_mirror: Option<NormalizedMirror>,
 }
 
 /// How an update gets its gradients: the same losses, two ways.
@@ -344,6 +352,7 @@ impl Ppo {
             cfg,
             gradients: Gradients::ByHand,
             host_scratch: HostBatch::default(),
+            frame_mirror: None,
         })
     }
 
@@ -364,6 +373,12 @@ impl Ppo {
     /// [`Ppo::host_batch`] into `out`, reusing its buffers: at the paper's batch sizes a
     /// mini-batch's histories alone are 240 MB, and allocating them afresh for every
     /// mini-batch spent a quarter of the update's CPU time in the kernel's page faults.
+    /// Gives the mirror loss the frame normalizer the rollout's histories were normalized by
+    /// (a no-op while `symmetry_coef` is 0).
+    pub fn set_frame_norm(&mut self, norm: &RunningNorm) {
+        self.frame_mirror = (self.cfg.symmetry_coef > 0.0).then(|| NormalizedMirror::new(norm));
+    }
+
     pub fn fill_host_batch(
         &self,
         out: &mut HostBatch,
@@ -401,6 +416,11 @@ impl Ppo {
                 next_observations_into(&mut target, &mut weight, r, idx);
                 (target, weight)
             });
+        out.mirrored_histories = self.frame_mirror.as_ref().map(|m| {
+            let mut h = out.mirrored_histories.take().unwrap_or_default();
+            m.mirror_into(&mut h, &out.histories);
+            h
+        });
         out.latent_noise = (latent > 0).then(|| {
             let mut z = out.latent_noise.take().unwrap_or_default();
             z.clear();
@@ -437,6 +457,13 @@ impl Ppo {
         let mut sums = StatSums::new(self.model.variant);
         let params = self.model.named_parameters();
         let by_hand = self.gradients == Gradients::ByHand && self.model.device.is_cpu();
+        if self.cfg.symmetry_coef > 0.0 && (!by_hand || self.frame_mirror.is_none()) {
+            candle_core::bail!(
+                "ppo.symmetry_coef {} needs the gradients by hand on the CPU and the frame \
+                 normalizer (Ppo::set_frame_norm) before the update",
+                self.cfg.symmetry_coef
+            );
+        }
         let net = FlatNetworks::new(&self.model, &self.optimizer.segments);
         let mut flat = optimizer::flatten(&params)?;
         let mut grad = vec![0.0f32; flat.len()];
@@ -551,6 +578,7 @@ impl StatSums {
         s.grad_norm += grad_norm;
         s.reconstruction += l.reconstruction.unwrap_or(0.0);
         s.vae_kl += l.vae_kl.unwrap_or(0.0);
+        s.symmetry += l.symmetry.unwrap_or(0.0);
         for (k, (_, v)) in l.estimation.iter().enumerate() {
             self.estimation[k].1 += v;
         }
@@ -569,6 +597,7 @@ impl StatSums {
             &mut s.grad_norm,
             &mut s.reconstruction,
             &mut s.vae_kl,
+            &mut s.symmetry,
         ] {
             *v /= count;
         }

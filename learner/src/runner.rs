@@ -299,6 +299,7 @@ impl<E: TrainEnv> Runner<E> {
             self.apply_curricula();
         }
         let t1 = Instant::now();
+        self.ppo.set_frame_norm(&self.frame_norm);
         let stats = self.ppo.update(&rollout, &mut self.rng)?;
         let t_learn = t1.elapsed().as_secs_f64();
         let samples = rollout.len();

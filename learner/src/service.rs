@@ -578,6 +578,7 @@ impl Learner {
             &train.command_curriculum,
             &self.ended,
         );
+        self.ppo.set_frame_norm(&self.frame_norm);
         let stats = self.ppo.update(&rollout, &mut self.rng)?;
         self.iteration += 1;
         let version = self.version();

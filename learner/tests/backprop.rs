@@ -64,6 +64,7 @@ fn batch(model: &ActorCritic, b: usize, rng: &mut Pcg64) -> HostBatch {
         old_log_std: vec![-0.2; NUM_JOINTS],
         latent_noise: (latent > 0).then(|| u(b * latent, 1.0)),
         reconstruction_target: None,
+        mirrored_histories: None,
     }
 }
 
@@ -351,4 +352,89 @@ fn the_papers_vae_beta_weights_the_summed_kl_by_beta_over_latent_and_observation
         ..PpoConfig::default()
     };
     assert_eq!(summed.kl_weight(16), 50.0);
+}
+
+#[test]
+fn the_mirror_loss_and_its_gradient_match_autograd_with_the_mirrored_side_held() {
+    use keyest_learner::symmetry::NormalizedMirror;
+    use keyest_policy::RunningNorm;
+    for v in [Variant::Key2, Variant::Implicit, Variant::EstNet] {
+        let model = ActorCritic::new(v, small_config(), 5, &Device::Cpu).unwrap();
+        let mut rng = Pcg64::seed_from_u64(9);
+        let b = 16;
+        let mut hb = batch(&model, b, &mut rng);
+        let mut mirrored = Vec::new();
+        NormalizedMirror::new(&RunningNorm::new(frame::DIM))
+            .mirror_into(&mut mirrored, &hb.histories);
+        hb.mirrored_histories = Some(mirrored.clone());
+        // The mirror loss alone: every other loss weighted 0, the advantages 0.
+        hb.advantages.iter_mut().for_each(|a| *a = 0.0);
+        let off = PpoConfig {
+            value_loss_coef: 0.0,
+            base_lin_vel_coef: 0.0,
+            foot_heightmap_coef: 0.0,
+            base_height_coef: 0.0,
+            reconstruction_coef: 0.0,
+            vae_beta: 0.0,
+            ..PpoConfig::default()
+        };
+        let on = PpoConfig {
+            symmetry_coef: 0.7,
+            ..off.clone()
+        };
+        let params = model.named_parameters();
+        let segs = segments(&params);
+        let net = FlatNetworks::new(&model, &segs);
+        let flat = flatten(&params).unwrap();
+        let mut g_hand = vec![0.0; flat.len()];
+        let mut g_off = vec![0.0; flat.len()];
+        let l_on = backprop::loss_and_gradient(&net, &flat, &on, &hb, &mut g_hand);
+        let l_off = backprop::loss_and_gradient(&net, &flat, &off, &hb, &mut g_off);
+        assert!(l_off.symmetry.is_none());
+        assert!(
+            g_off.iter().all(|g| *g == 0.0),
+            "{v}: nothing else has a gradient"
+        );
+        // Autograd over 0.7 · mean_rows ‖μ(h) − M μ(M h)‖², the target a constant.
+        let dev = Device::Cpu;
+        let hm = Tensor::from_vec(mirrored, (b, HISTORY_DIM), &dev).unwrap();
+        let mut target: Vec<f32> = model
+            .act_mean(&hm)
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1()
+            .unwrap();
+        for a in target.chunks_exact_mut(NUM_JOINTS) {
+            keyest_proto::mirror::mirror_joints_in_place(a);
+        }
+        let t = Tensor::from_vec(target, (b, NUM_JOINTS), &dev).unwrap();
+        let h = Tensor::from_vec(hb.histories.clone(), (b, HISTORY_DIM), &dev).unwrap();
+        let mean = model.act_mean(&h).unwrap();
+        let loss = ((mean - t).unwrap().sqr().unwrap().sum_all().unwrap() / b as f64).unwrap();
+        let value = f64::from(loss.to_scalar::<f32>().unwrap());
+        let grads = (loss * 0.7).unwrap().backward().unwrap();
+        let mut g_auto = Vec::new();
+        for (_, var) in &params {
+            match grads.get(var.as_tensor()) {
+                Some(t) => g_auto.extend(t.flatten_all().unwrap().to_vec1::<f32>().unwrap()),
+                None => g_auto.extend(std::iter::repeat_n(0.0, var.as_tensor().elem_count())),
+            }
+        }
+        let sym = l_on.symmetry.expect("the mirror loss is on");
+        assert!(
+            sym > 1e-3,
+            "{v}: an untrained policy is not symmetric ({sym})"
+        );
+        assert!(
+            (sym - value).abs() <= 1e-4 * value.max(1.0),
+            "{v}: {sym} against {value}"
+        );
+        assert!(
+            (l_on.total - l_off.total - 0.7 * sym).abs() < 1e-4 * l_on.total.abs().max(1.0),
+            "{v}: the total carries the weighted mirror loss"
+        );
+        let (name, d) = worst_relative(&model, &g_auto, &g_hand);
+        assert!(d < 1e-3, "{v}: {name} off by {d} of its largest gradient");
+    }
 }
