@@ -1,7 +1,8 @@
 //! The `ppo_bench` example (`cargo run --release -p keyest-learner --example ppo_bench -- cpu|paper`): PPO update throughput (samples per second through forward, backward and the
 //! optimizer step) for the CPU and paper presets, on a synthetic rollout, with the gradients
 //! derived by hand and by candle's autograd, in the same run. Prints JSON lines;
-//! `bench/ppo_bench.sh` runs JAX on the same networks beside it.
+//! `bench/ppo_bench.sh` runs JAX on the same networks beside it. `--mirror` also times the
+//! by-hand update with the mirror loss on (`ppo.symmetry_coef`), beside the one without.
 
 use anyhow::Result;
 use keyest_learner::ppo::{Gradients, Ppo};
@@ -36,6 +37,11 @@ fn main() -> Result<()> {
         vec![Gradients::ByHand, Gradients::Autograd]
     } else {
         ways
+    };
+    let mirror_coefs: &[f64] = if args.iter().any(|a| a == "--mirror") {
+        &[0.0, 0.02]
+    } else {
+        &[0.0]
     };
     let cases = [
         ("cpu", Preset::Cpu, 768usize),
@@ -72,29 +78,42 @@ fn main() -> Result<()> {
             next_rows: Vec::new(),
             importance_weights: Vec::new(),
         };
-        let model = ActorCritic::new(Variant::Key2, cfg.network.clone(), 0, &device)?;
-        let params = model.num_parameters();
-        let mut ppo = Ppo::new(model, ppo_cfg)?;
-        ppo.gradients = gradients;
-        // Warm-up pass, then the timed ones (best of `repeats`).
-        ppo.update(&rollout, &mut rng.clone())?;
-        let repeats = if name == "cpu" { 5 } else { 1 };
-        let mut secs = f64::INFINITY;
-        for _ in 0..repeats {
-            let t0 = Instant::now();
+        for &symmetry_coef in mirror_coefs {
+            if symmetry_coef > 0.0 && (gradients != Gradients::ByHand || cuda) {
+                continue;
+            }
+            let model = ActorCritic::new(Variant::Key2, cfg.network.clone(), 0, &device)?;
+            let params = model.num_parameters();
+            let mut ppo = Ppo::new(
+                model,
+                keyest_learner::PpoConfig {
+                    symmetry_coef,
+                    ..ppo_cfg.clone()
+                },
+            )?;
+            ppo.gradients = gradients;
+            ppo.set_frame_norm(&keyest_policy::RunningNorm::new(keyest_proto::frame::DIM));
+            // Warm-up pass, then the timed ones (best of `repeats`).
             ppo.update(&rollout, &mut rng.clone())?;
-            secs = secs.min(t0.elapsed().as_secs_f64());
-        }
-        println!(
-            "{{\"engine\":\"{}\",\"preset\":\"{name}\",\"device\":\"{}\",\"parameters\":{params},\"batch\":{batch},\"steps\":3,\"seconds_per_step\":{:.4},\"samples_per_s\":{:.0}}}",
+            let repeats = if name == "cpu" { 5 } else { 1 };
+            let mut secs = f64::INFINITY;
+            for _ in 0..repeats {
+                let t0 = Instant::now();
+                ppo.update(&rollout, &mut rng.clone())?;
+                secs = secs.min(t0.elapsed().as_secs_f64());
+            }
+            println!(
+            "{{\"engine\":\"{}\",\"preset\":\"{name}\",\"device\":\"{}\",\"parameters\":{params},\"batch\":{batch},\"steps\":3,\"mirror_loss\":{},\"seconds_per_step\":{:.4},\"samples_per_s\":{:.0}}}",
             match (gradients, cuda) {
                 (_, true) | (Gradients::Autograd, _) => "keyest-autograd",
                 (Gradients::ByHand, false) => "keyest-by-hand",
             },
             if cuda { "cuda" } else { "cpu" },
+            symmetry_coef > 0.0,
             secs / 3.0,
             n as f64 / secs
         );
+        }
     }
     Ok(())
 }

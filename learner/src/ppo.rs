@@ -370,15 +370,16 @@ impl Ppo {
         out
     }
 
-    /// [`Ppo::host_batch`] into `out`, reusing its buffers: at the paper's batch sizes a
-    /// mini-batch's histories alone are 240 MB, and allocating them afresh for every
-    /// mini-batch spent a quarter of the update's CPU time in the kernel's page faults.
     /// Gives the mirror loss the frame normalizer the rollout's histories were normalized by
     /// (a no-op while `symmetry_coef` is 0).
     pub fn set_frame_norm(&mut self, norm: &RunningNorm) {
         self.frame_mirror = (self.cfg.symmetry_coef > 0.0).then(|| NormalizedMirror::new(norm));
     }
 
+    /// [`Ppo::host_batch`] into `out`, reusing its buffers: at the paper's batch sizes a
+    /// mini-batch's histories alone are 240 MB, and allocating them afresh for every
+    /// mini-batch spent a quarter of the update's CPU time in the kernel's page faults. With
+    /// the mirror loss on, the histories' mirror images too.
     pub fn fill_host_batch(
         &self,
         out: &mut HostBatch,
