@@ -11,7 +11,9 @@ records each trial's sampled robot) falls binned by each factor's low and high t
 the file records each trial's settled velocity (its mean after the first 2 s), each direction
 also gets its tracking gain: the least-squares slope of the velocity walked along the
 commanded axis against the command (1: tracked, 0: stands still), over the trials upright
-past 2 s. The protocol's commands have no yaw rate, so there is no yaw column. Last, the
+past 2 s. The protocol's commands have no yaw rate, so there is no yaw column. Then the falls
+by the side the base's lateral CoM offset pushes the robot, in 5 cm bands of |y| (a
+left-right symmetric policy falls alike on both sides). Last, the
 falls by how far the robot's own CoM sits to the side: the base's lateral offset moves the
 merged base (every link welded to it: 26 of the robot's 46 kg, read from the model's URDF)
 with its payload, so the whole robot's CoM moves by (m_base + payload) / (m + payload) × |y|.
@@ -61,6 +63,9 @@ def robot_com_y_shift_m(p):
     payload = p["payload_kg"]
     return (BASE_KG + payload) / (ROBOT_KG + payload) * abs(p["base_com_offset_m"][1])
 
+
+# Bands of the base's lateral CoM offset |y|, m, each split by the offset's sign.
+SIDE_BANDS = [(0.10, 0.15), (0.05, 0.10), (0.0, 0.05)]
 
 # Bins of the robot's lateral CoM shift, m.
 SHIFT_BINS = [0.0, 0.02, 0.04, 0.06, 0.07, 0.08, 0.09, 0.11]
@@ -158,6 +163,15 @@ def summarize(path, d):
             shifts.append({"from_m": lo, "to_m": hi, "trials": len(sel), "falls": falls(sel),
                            "falls_in_first_2s": len(early) / len(sel) if sel else float("nan")})
         out["falls_by_robot_com_y_shift"] = shifts
+        sides = []
+        for lo, hi in SIDE_BANDS:
+            band = [t for t in with_params if lo <= abs(t["params"]["base_com_offset_m"][1]) <= hi]
+            neg = [t for t in band if t["params"]["base_com_offset_m"][1] < 0]
+            pos = [t for t in band if t["params"]["base_com_offset_m"][1] >= 0]
+            sides.append({"from_m": lo, "to_m": hi, "minus_y_trials": len(neg),
+                          "minus_y_falls": falls(neg), "plus_y_trials": len(pos),
+                          "plus_y_falls": falls(pos)})
+        out["falls_by_com_y_side"] = sides
     return out
 
 
@@ -217,6 +231,14 @@ def main(argv):
             for b in r["falls_by_robot_com_y_shift"]:
                 print(f"| {b['from_m']:.2f}–{b['to_m']:.2f} | {b['trials']} | {b['falls']:.0%} | "
                       f"{b['falls_in_first_2s']:.0%} |")
+    side_rows = [r for r in rows if "falls_by_com_y_side" in r]
+    if side_rows:
+        print("\nfalls by the side the base's CoM offset pushes the robot (|y| band, -y / +y):")
+        print("| file | " + " | ".join(f"{lo * 100:.0f}–{hi * 100:.0f} cm −y / +y" for lo, hi in SIDE_BANDS) + " |")
+        print("|---|" + "---|" * len(SIDE_BANDS))
+        for r in side_rows:
+            print(f"| {r['file']} | " + " | ".join(
+                f"{b['minus_y_falls']:.0%} / {b['plus_y_falls']:.0%}" for b in r["falls_by_com_y_side"]) + " |")
     pairs = [p for p in (paired_difference(files[0], o) for o in files[1:]) if p]
     if pairs:
         print(f"\npaired with {argv[0]} (the same robot in every trial):")
