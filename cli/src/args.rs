@@ -113,6 +113,16 @@ pub struct RunName {
     pub run: Option<String>,
 }
 
+/// How stale a chunk the learner trains on may be (`keyest learner`, `keyest up`).
+#[derive(Args, Debug, Clone, Default)]
+pub struct PolicyLag {
+    /// Chunks older than this many weights versions are dropped [config: max_policy_lag;
+    /// default: 1]. 0 trains PPO on-policy: a chunk collected with an older version than
+    /// the learner's is dropped and the learner waits for current ones (docs/cluster.md).
+    #[arg(long)]
+    pub max_policy_lag: Option<u64>,
+}
+
 /// Where a training run's files go.
 #[derive(Args, Debug, Clone, Default)]
 pub struct RunsDir {

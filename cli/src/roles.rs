@@ -1,7 +1,7 @@
 //! `keyest learner`, `keyest worker`, `keyest agent`: each role of the cluster as its own
 //! process (or container), connected to the others by Zenoh endpoints.
 
-use crate::args::{self, NetArgs, RunName, RunsDir, SimArgs, TrainArgs, TrustArgs};
+use crate::args::{self, NetArgs, PolicyLag, RunName, RunsDir, SimArgs, TrainArgs, TrustArgs};
 use anyhow::Result;
 use clap::{Args, ValueEnum};
 use keyest_actor_worker::WorkerConfig;
@@ -25,9 +25,8 @@ pub struct Learner {
     /// The workers' simulator: the control constants every weights version carries.
     #[command(flatten)]
     sim: SimArgs,
-    /// Chunks older than this many weights versions are dropped [config: max_policy_lag].
-    #[arg(long)]
-    max_policy_lag: Option<u64>,
+    #[command(flatten)]
+    policy_lag: PolicyLag,
     /// Checkpoint every this many iterations [training config: checkpoint_every].
     #[arg(long)]
     checkpoint_every: Option<usize>,
@@ -63,7 +62,7 @@ pub fn learner(a: Learner) -> Result<()> {
         cfg.net.listen.clear();
     }
     a.net.apply(&mut cfg.net);
-    if let Some(v) = a.max_policy_lag {
+    if let Some(v) = a.policy_lag.max_policy_lag {
         cfg.max_policy_lag = v;
     }
     if let Some(v) = a.checkpoint_every {

@@ -2,7 +2,7 @@
 //! simulated robot agent run in one process, each role with its own Zenoh session talking over
 //! loopback exactly as separate processes or containers do, and each with its own threads.
 
-use crate::args::{RunName, RunsDir, SimArgs, TrainArgs};
+use crate::args::{PolicyLag, RunName, RunsDir, SimArgs, TrainArgs};
 use anyhow::{bail, Result};
 use clap::Args;
 use keyest_actor_worker::{WorkerConfig, WorkerCounters};
@@ -31,6 +31,8 @@ pub struct Up {
     train: TrainArgs,
     #[command(flatten)]
     sim: SimArgs,
+    #[command(flatten)]
+    policy_lag: PolicyLag,
     /// Loopback port of the learner.
     #[arg(long, default_value_t = 7447)]
     port: u16,
@@ -74,6 +76,10 @@ fn service_config(a: &Up, endpoint: &str, cores: usize) -> Result<ServiceConfig>
         minutes: a.train.minutes.unwrap_or(0.0),
         threads: cores,
         device: a.train.device.unwrap_or_default().into(),
+        max_policy_lag: a
+            .policy_lag
+            .max_policy_lag
+            .unwrap_or(ServiceConfig::default().max_policy_lag),
         ..Default::default()
     })
 }
@@ -271,5 +277,42 @@ impl ThrowawayKeys {
 impl Drop for ThrowawayKeys {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cmd {
+        #[command(flatten)]
+        up: Up,
+    }
+
+    fn parse(args: &[&str]) -> Result<Up, clap::Error> {
+        Cmd::try_parse_from(std::iter::once("up").chain(args.iter().copied())).map(|c| c.up)
+    }
+
+    #[test]
+    fn the_policy_lag_reaches_the_learner_and_defaults_to_one_version() {
+        let endpoint = "tcp/127.0.0.1:7447";
+        let on_policy = parse(&["--max-policy-lag", "0"]).expect("parses");
+        assert_eq!(
+            service_config(&on_policy, endpoint, 2)
+                .unwrap()
+                .max_policy_lag,
+            0
+        );
+        let default = parse(&[]).expect("parses");
+        assert_eq!(
+            service_config(&default, endpoint, 2)
+                .unwrap()
+                .max_policy_lag,
+            1
+        );
+        assert!(parse(&["--max-policy-lag", "-1"]).is_err());
+        assert!(parse(&["--max-policy-lag", "one"]).is_err());
     }
 }
