@@ -123,6 +123,15 @@ pub struct PolicyLag {
     pub max_policy_lag: Option<u64>,
 }
 
+impl PolicyLag {
+    /// The flag over the learner's config, where given.
+    pub fn apply(&self, cfg: &mut keyest_learner::service::ServiceConfig) {
+        if let Some(v) = self.max_policy_lag {
+            cfg.max_policy_lag = v;
+        }
+    }
+}
+
 /// Where a training run's files go.
 #[derive(Args, Debug, Clone, Default)]
 pub struct RunsDir {

@@ -62,9 +62,7 @@ pub fn learner(a: Learner) -> Result<()> {
         cfg.net.listen.clear();
     }
     a.net.apply(&mut cfg.net);
-    if let Some(v) = a.policy_lag.max_policy_lag {
-        cfg.max_policy_lag = v;
-    }
+    a.policy_lag.apply(&mut cfg);
     if let Some(v) = a.checkpoint_every {
         cfg.train.checkpoint_every = v;
     }

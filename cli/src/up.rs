@@ -62,7 +62,7 @@ fn service_config(a: &Up, endpoint: &str, cores: usize) -> Result<ServiceConfig>
     let run = a.run.run.clone().unwrap_or_else(|| "local".into());
     let runs_dir = a.runs_dir.runs_dir.clone().unwrap_or_else(|| "runs".into());
     let resume = a.train.resume(&runs_dir.join(&run).join("checkpoints"));
-    Ok(ServiceConfig {
+    let mut cfg = ServiceConfig {
         run,
         net: NetConfig {
             listen: vec![endpoint.to_string()],
@@ -76,12 +76,10 @@ fn service_config(a: &Up, endpoint: &str, cores: usize) -> Result<ServiceConfig>
         minutes: a.train.minutes.unwrap_or(0.0),
         threads: cores,
         device: a.train.device.unwrap_or_default().into(),
-        max_policy_lag: a
-            .policy_lag
-            .max_policy_lag
-            .unwrap_or(ServiceConfig::default().max_policy_lag),
         ..Default::default()
-    })
+    };
+    a.policy_lag.apply(&mut cfg);
+    Ok(cfg)
 }
 
 /// The ground of the workers and of the simulated robot: flat unless a simulator config or
