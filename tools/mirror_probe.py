@@ -10,32 +10,22 @@ RMS difference in network units and in radians of PD target (x the action scale)
     python3 tools/mirror_probe.py ACTOR.onnx SIM_CONFIG [--seconds 6] [--json OUT]
 """
 
-import argparse
 import json
 import sys
 
-import mujoco
 import numpy as np
 
-from wukong_mujoco import OnnxActor, load_config, need
+from wukong_mujoco import Probe, probe_arguments
 
 COMMANDS = {"stand": (0.0, 0.0), "forward 0.5": (0.5, 0.0), "left 0.2": (0.0, 0.2)}
 SETTLE_S = 2.0
 
-ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-ap.add_argument("onnx")
-ap.add_argument("sim_config")
-ap.add_argument("--seconds", type=float, default=6.0)
-ap.add_argument("--json")
-a = ap.parse_args()
+a = probe_arguments(__doc__, seconds=6.0).parse_args()
 if a.seconds <= SETTLE_S:
     sys.exit(f"--seconds must exceed the {SETTLE_S} s the robot settles in")
 
-actor = OnnxActor(a.onnx)
-sim = load_config(a.sim_config)
-gait_hz = need(sim, a.sim_config, "gait", "frequency_hz")[0]
-swing = need(sim, a.sim_config, "gait", "swing_ratio")[0]
-robot = actor.robot(sim, a.sim_config)
+probe = Probe(a.onnx, a.sim_config)
+actor = probe.actor
 legs = len(actor.joints) // 2
 
 
@@ -62,24 +52,16 @@ def mirror_history(history):
 
 
 def run(cmd):
-    data = robot.reset(actor.default_rad)
-    prev = np.zeros(len(actor.joints), dtype=np.float32)
-    phase = 0.0
-    history = np.tile(actor.frame(robot, data, prev, phase, gait_hz, swing, cmd), actor.history_frames)
-    settle = int(round(SETTLE_S / actor.policy_dt_s))
+    t = probe.trial(cmd)
+    settle = probe.steps(SETTLE_S)
     means, diffs, fell_s = [], [], None
-    for step in range(int(round(a.seconds / actor.policy_dt_s))):
-        m, mm = actor.action_means(np.array([history, mirror_history(history)]))
-        target, prev = actor.targets_rad(m)
+    for step in range(probe.steps(a.seconds)):
+        m, mm = actor.action_means(np.array([t.history, mirror_history(t.history)]))
+        target, action = actor.targets_rad(m)
         if step >= settle:
             means.append(m)
             diffs.append(m - mirror_joints(mm))
-        data.ctrl[:] = target
-        mujoco.mj_step(robot.model, data, nstep=actor.substeps)
-        phase = (phase + gait_hz * actor.policy_dt_s) % 1.0
-        history = np.concatenate([history[actor.frame_dim:],
-                                  actor.frame(robot, data, prev, phase, gait_hz, swing, cmd)])
-        if robot.fallen(data):
+        if t.act(target, action):
             fell_s = (step + 1) * actor.policy_dt_s
             break
     out = {"command_m_s": list(cmd), "fell_at_s": fell_s}

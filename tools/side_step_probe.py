@@ -17,36 +17,27 @@ falls or does not move, the side step is what the mechanics refuse. The policy's
 the stride as an error and works against it; `--hide-offset` takes the stride out of the joint
 positions and velocities it observes (it still feels the body move).
 """
-import argparse
 import json
 
-import mujoco
 import numpy as np
 
-from wukong_mujoco import OnnxActor, load_config, need
+from wukong_mujoco import Probe, probe_arguments
 
 LEG_M = 0.6  # hip-roll axis to sole at the default pose (0.684 m to the ankle, knee bent)
 SETTLE_S = 2.0
 
-ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-ap.add_argument("onnx")
-ap.add_argument("sim_config")
+ap = probe_arguments(__doc__, seconds=8.0)
 ap.add_argument("--command", type=float, default=0.2, help="forward command the policy steps under, m/s")
-ap.add_argument("--seconds", type=float, default=8.0)
 ap.add_argument("--strides", default="0,0.05,0.1,0.133,-0.133", help="D values, m (negative: to the right)")
 ap.add_argument("--shifts", default="0,0.25,0.5,0.75",
                 help="phase shifts of the scripted stride against the gait clock's swing, cycles")
 ap.add_argument("--hide-offset", action="store_true",
                 help="take the stride out of the joints the policy observes, so that its feedback does not undo it")
-ap.add_argument("--json")
 a = ap.parse_args()
 a.shifts = [float(x) for x in a.shifts.split(",")]
 
-actor = OnnxActor(a.onnx)
-sim = load_config(a.sim_config)
-gait_hz = need(sim, a.sim_config, "gait", "frequency_hz")[0]
-swing = need(sim, a.sim_config, "gait", "swing_ratio")[0]
-robot = actor.robot(sim, a.sim_config)
+probe = Probe(a.onnx, a.sim_config)
+actor, robot, gait_hz, swing = probe.actor, probe.robot, probe.gait_hz, probe.swing_ratio
 idx = {j: k for k, j in enumerate(actor.joints)}
 # Hip_X_R and Ankle_X_R turn about -x, the left leg's about +x: a +y foot move is -q on the right.
 SIDES = [("R", 0.0, -1.0), ("L", 0.5, +1.0)]
@@ -57,35 +48,31 @@ def sawtooth(p, ratio):
     return -0.5 + p / ratio if p < ratio else 0.5 - (p - ratio) / (1.0 - ratio)
 
 
+def hide_offset(frame, offset, last):
+    """The frame as if the scripted stride were not there: its joint positions and velocities."""
+    for name, value in (("joint_pos", offset), ("joint_vel", (offset - last) / actor.policy_dt_s)):
+        f = actor.obs_fields[name]
+        frame[f["offset"]: f["offset"] + f["len"]] -= value * f["scale"]
+
+
 def run(stride_m, shift):
-    data = robot.reset(actor.default_rad)
-    prev = np.zeros(len(actor.joints), dtype=np.float32)
-    phase, cmd = 0.0, (a.command, 0.0)
-    history = np.tile(actor.frame(robot, data, prev, phase, gait_hz, swing, cmd), actor.history_frames)
+    t = probe.trial((a.command, 0.0))
     offset = np.zeros(len(actor.joints))
     vel, side_y, hip, fell = [], [], [], None
-    for step in range(int(round(a.seconds / actor.policy_dt_s))):
-        target, prev = actor.targets_rad(actor.action_means(history[None])[0])
+    for step in range(probe.steps(a.seconds)):
+        target, action = actor.targets_rad(actor.action_means(t.history[None])[0])
         last = offset.copy()
         for side, start, sign in SIDES:
-            q = sign * stride_m * sawtooth((phase - start - shift) % 1.0, swing) / LEG_M
+            q = sign * stride_m * sawtooth((t.phase - start - shift) % 1.0, swing) / LEG_M
             offset[idx[f"Hip_X_{side}"]], offset[idx[f"Ankle_X_{side}"]] = q, -q
-        data.ctrl[:] = target + offset
-        mujoco.mj_step(robot.model, data, nstep=actor.substeps)
-        phase = (phase + gait_hz * actor.policy_dt_s) % 1.0
-        frame = actor.frame(robot, data, prev, phase, gait_hz, swing, cmd)
-        if a.hide_offset:
-            for name, value in (("joint_pos", offset), ("joint_vel", (offset - last) / actor.policy_dt_s)):
-                f = actor.obs_fields[name]
-                frame[f["offset"]: f["offset"] + f["len"]] -= value * f["scale"]
-        history = np.concatenate([history[actor.frame_dim:], frame])
-        if robot.fallen(data):
+        hide = (lambda frame: hide_offset(frame, offset, last)) if a.hide_offset else None
+        if t.act(target + offset, action, hide):
             fell = round((step + 1) * actor.policy_dt_s, 2)
             break
         if step * actor.policy_dt_s >= SETTLE_S:
-            vel.append(robot.base_velocity(data))
-            side_y.append([p[1] for p in robot.feet_in_base(data)])
-            hip.append(robot.joint_state(data)[0][[idx["Hip_X_R"], idx["Hip_X_L"]]])
+            vel.append(robot.base_velocity(t.data))
+            side_y.append([p[1] for p in robot.feet_in_base(t.data)])
+            hip.append(robot.joint_state(t.data)[0][[idx["Hip_X_R"], idx["Hip_X_L"]]])
     out = {"stride_m": stride_m, "phase_shift": shift, "asked_vy_m_s": round(stride_m * gait_hz, 3),
            "velocity_m_s": None, "foot_side_swing_m": None, "hip_roll_range_rad": None, "fell_at_s": fell}
     if vel:

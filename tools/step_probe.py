@@ -19,14 +19,12 @@ answers the command at all and how (a constant lean, or a stride that changes wi
 the change's spread over the steps, printed for the joints that step sideways, Hip_X and
 Ankle_X, where a lateral gait has to move them by about 0.1 rad each cycle).
 """
-import argparse
 import json
 import sys
 
-import mujoco
 import numpy as np
 
-from wukong_mujoco import OnnxActor, load_config, need
+from wukong_mujoco import Probe, probe_arguments
 
 COMMANDS = {
     "stand": (0.0, 0.0),
@@ -41,49 +39,33 @@ COMMANDS = {
 SETTLE_S = 2.0
 STEP_LIFT_M = 0.01
 
-ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-ap.add_argument("onnx")
-ap.add_argument("sim_config")
-ap.add_argument("--seconds", type=float, default=6.0)
-ap.add_argument("--json")
-a = ap.parse_args()
+a = probe_arguments(__doc__, seconds=6.0).parse_args()
 if a.seconds <= SETTLE_S:
     sys.exit(f"--seconds must exceed the {SETTLE_S} s the robot settles in")
 
-actor = OnnxActor(a.onnx)
-sim = load_config(a.sim_config)
-gait_hz = need(sim, a.sim_config, "gait", "frequency_hz")[0]
-swing = need(sim, a.sim_config, "gait", "swing_ratio")[0]
-robot = actor.robot(sim, a.sim_config)
+probe = Probe(a.onnx, a.sim_config)
+actor, robot = probe.actor, probe.robot
 
 
 def run(cmd, swaps=None):
     """One trial under `cmd`; with `swaps`, also the actor's targets for each swapped command."""
-    data = robot.reset(actor.default_rad)
-    prev = np.zeros(len(actor.joints), dtype=np.float32)
-    phase = 0.0
-    history = np.tile(actor.frame(robot, data, prev, phase, gait_hz, swing, cmd), actor.history_frames)
-    settle = int(round(SETTLE_S / actor.policy_dt_s))
+    t = probe.trial(cmd)
+    settle = probe.steps(SETTLE_S)
     rows, vel, shifts, fell_s = [], [], {k: [] for k in swaps or {}}, None
-    for step in range(int(round(a.seconds / actor.policy_dt_s))):
-        batch = [history] + [actor.with_command(history, c) for c in (swaps or {}).values()]
+    for step in range(probe.steps(a.seconds)):
+        batch = [t.history] + [actor.with_command(t.history, c) for c in (swaps or {}).values()]
         means = actor.action_means(np.array(batch))
-        target, prev = actor.targets_rad(means[0])
+        target, action = actor.targets_rad(means[0])
         if step >= settle:
             for k, m in zip(shifts, means[1:]):
                 shifts[k].append(actor.targets_rad(m)[0] - target)
-        data.ctrl[:] = target
-        mujoco.mj_step(robot.model, data, nstep=actor.substeps)
-        phase = (phase + gait_hz * actor.policy_dt_s) % 1.0
-        history = np.concatenate([history[actor.frame_dim:],
-                                  actor.frame(robot, data, prev, phase, gait_hz, swing, cmd)])
-        if robot.fallen(data):
+        if t.act(target, action):
             fell_s = (step + 1) * actor.policy_dt_s
             break
         if step >= settle:
-            rel = robot.feet_in_base(data)
-            rows.append([p[0] for p in rel] + [data.xpos[f][2] for f in robot.feet] + [p[1] for p in rel])
-            vel.append(robot.base_velocity(data))
+            rel = robot.feet_in_base(t.data)
+            rows.append([p[0] for p in rel] + [t.data.xpos[f][2] for f in robot.feet] + [p[1] for p in rel])
+            vel.append(robot.base_velocity(t.data))
     out = {"command_m_s": list(cmd), "fell_at_s": fell_s}
     if rows:
         r = np.array(rows)

@@ -1,7 +1,8 @@
 """Wukong-IV in MuJoCo, built from the same URDF and simulator config keyest trains with.
 
-Shared by tools/sim2sim_mujoco.py (a policy run by an independent numpy/onnxruntime actor) and
-tools/mujoco_bridge_robot.py (a robot behind keyest's Zenoh bridge, driven by `keyest agent`).
+Shared by tools/sim2sim_mujoco.py (a policy run by an independent numpy/onnxruntime actor),
+tools/mujoco_bridge_robot.py (a robot behind keyest's Zenoh bridge, driven by `keyest agent`)
+and the probes (tools/*_probe.py: one exported actor, trials from rest under held commands).
 What is the same as keyest's simulator: the URDF (MuJoCo's importer fuses the fixed links), the
 PD law tau = kp (target - q) - kd qdot at the physics rate clipped at the URDF effort limits
 (position actuators with an affine bias and a force range), the rotor armature, joint damping,
@@ -11,6 +12,7 @@ joint positions and velocities), the fall rule (base height under `fall_height_m
 planar velocity of the base's centre of mass). What differs is the engine: MuJoCo's soft
 contacts and joint limits against keyest's.
 """
+import argparse
 import json
 import math
 import sys
@@ -216,3 +218,66 @@ class OnnxActor:
         """PD targets of an action: default + scale * clipped action (NaN taken as 0)."""
         act = np.clip(np.nan_to_num(action), -self.action_clip, self.action_clip)
         return self.default_rad + self.action_scale * act, act.astype(np.float32)
+
+
+def probe_arguments(doc, seconds):
+    """The probes' shared command line: the actor, the simulator config it trained with, the
+    trial length and where to write the JSON; a probe adds its own flags to it."""
+    ap = argparse.ArgumentParser(description=doc.split("\n")[0])
+    ap.add_argument("onnx", help="the actor, as `keyest export --onnx` writes it")
+    ap.add_argument("sim_config", help="the simulator config it trained with, written out in full")
+    ap.add_argument("--seconds", type=float, default=seconds, help="each trial's length, s")
+    ap.add_argument("--json", help="write the figures here too")
+    return ap
+
+
+class Probe:
+    """An exported actor on the nominal robot in MuJoCo, at its own gains, under the gait clock of
+    the simulator config it trained with."""
+
+    def __init__(self, onnx_path, sim_path):
+        self.actor = OnnxActor(onnx_path)
+        sim = load_config(sim_path)
+        self.gait_hz = need(sim, sim_path, "gait", "frequency_hz")[0]
+        self.swing_ratio = need(sim, sim_path, "gait", "swing_ratio")[0]
+        self.robot = self.actor.robot(sim, sim_path)
+
+    def steps(self, seconds):
+        """Policy steps in `seconds`."""
+        return int(round(seconds / self.actor.policy_dt_s))
+
+    def trial(self, cmd_xy):
+        return Trial(self, cmd_xy)
+
+
+class Trial:
+    """One robot from rest at phase 0 under a held planar command, a policy step at a time; the
+    history starts as its first frame repeated, as keyest's does after a reset."""
+
+    def __init__(self, probe, cmd_xy):
+        self.probe, self.cmd_xy = probe, cmd_xy
+        actor = probe.actor
+        self.data = probe.robot.reset(actor.default_rad)
+        self.prev_action = np.zeros(len(actor.joints), dtype=np.float32)
+        self.phase = 0.0
+        self.history = np.tile(self.frame(), actor.history_frames)
+
+    def frame(self):
+        p = self.probe
+        return p.actor.frame(p.robot, self.data, self.prev_action, self.phase, p.gait_hz,
+                             p.swing_ratio, self.cmd_xy)
+
+    def act(self, target_rad, action, edit_frame=None):
+        """Holds the PD targets `target_rad` for one policy step (`action`, the clipped action,
+        goes into the next frame), moves the gait clock on and appends the new frame to the
+        history, after `edit_frame(frame)` where given. True once the robot has fallen."""
+        p, actor = self.probe, self.probe.actor
+        self.prev_action = action
+        self.data.ctrl[:] = target_rad
+        mujoco.mj_step(p.robot.model, self.data, nstep=actor.substeps)
+        self.phase = (self.phase + p.gait_hz * actor.policy_dt_s) % 1.0
+        frame = self.frame()
+        if edit_frame is not None:
+            edit_frame(frame)
+        self.history = np.concatenate([self.history[actor.frame_dim:], frame])
+        return p.robot.fallen(self.data)
