@@ -73,7 +73,7 @@ def run(cmd, swaps=None):
         out["lift_m"] = [round(float(np.ptp(r[:, 2 + k])), 4) for k in range(2)]
         out["stride_m"] = [round(float(np.ptp(r[:, k])), 4) for k in range(2)]
         out["side_m"] = [round(float(np.ptp(r[:, 4 + k])), 4) for k in range(2)]
-    if swaps:
+    if swaps and all(shifts.values()):
         out["swapped"] = {}
         for k, d in shifts.items():
             d = np.array(d)
