@@ -537,10 +537,9 @@ impl Learner {
     /// One PPO iteration over the pending chunks (each rebuilt with the normalizers its
     /// version acted with), then the normalizers take the new data.
     fn train_iteration(&mut self) -> Result<IterationMetrics> {
-        // The period between completed batches: the cluster's delivery rate, with chunks
-        // that arrived while the previous update ran.
+        // The wait for this batch, from the end of the last update (chunks that arrived
+        // while it ran cost nothing): with the update's own time, the iteration's period.
         let collect_s = self.collect_started.elapsed().as_secs_f64();
-        self.collect_started = Instant::now();
         let t_learn = Instant::now();
         let mut parts = Vec::with_capacity(self.pending.len());
         // (KL(behaviour ‖ the update's start) summed, rows) of chunks acted by this version and
@@ -606,6 +605,7 @@ impl Learner {
         m.behaviour_kl = Some((by_lag[0].0 + by_lag[1].0) / rollout.len().max(1) as f64);
         self.ended.clear();
         self.pending_samples = 0;
+        self.collect_started = Instant::now();
         Ok(m)
     }
 
