@@ -268,6 +268,7 @@ fn serve(cfg: ServiceConfig, stop: &AtomicBool) -> Result<ServiceSummary> {
         let m = learner.train_iteration()?;
         learner.publish(&links)?;
         learner.persist(&links, m)?;
+        links.wait_afresh();
     }
     learner.finish()
 }
@@ -815,6 +816,13 @@ impl Links {
             .map_err(zenoh_error)?;
         self.token = Some(token);
         Ok(())
+    }
+
+    /// The learner waits for chunks again: the silence it warns about counts from here, not
+    /// across its own update (at a large batch an update outlasts `silence_warn_s`, and
+    /// on-policy workers have nothing to send until its weights are out).
+    fn wait_afresh(&mut self) {
+        self.last_chunk = Instant::now();
     }
 
     /// The next queued chunk within 100 ms; warns (rate-limited) when none came for
