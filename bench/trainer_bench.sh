@@ -26,12 +26,14 @@ end=$((start + iterations))
 tmp=$(mktemp -d)
 trap 'rm -rf "$tmp"' EXIT
 echo "machine: $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | xargs), $(nproc) cores; $iterations iterations from $model ($start)"
+# The checkpoint with its Adam moments, restored from git history once for every setting.
+cp -r "$model/checkpoint" "$tmp/checkpoints"
+tools/restore_optimizer.sh "$model" "$tmp/checkpoints" > /dev/null
 run() { # NAME SAMPLES_PER_ITERATION KEYEST_ARGS...
   local name=$1 batch=$2 dir="$tmp/$1"
   shift 2
   mkdir -p "$dir/runs/b"
-  cp -r "$model/checkpoint" "$dir/runs/b/checkpoints"
-  tools/restore_optimizer.sh "$model" "$dir/runs/b/checkpoints" > /dev/null
+  cp -r "$tmp/checkpoints" "$dir/runs/b/checkpoints"
   "$keyest" "$@" --train-config "$model/train.toml" --sim-config "$model/sim.toml" \
     --runs-dir "$dir/runs" --run b --resume --iterations "$end" > "$dir/log" 2>&1
   python3 - "$dir/runs/b/metrics.jsonl" "$name" "$batch" <<'PY'
