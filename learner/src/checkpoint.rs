@@ -174,7 +174,12 @@ impl Checkpoint {
         };
         let policy_path = path.join("policy.safetensors");
         let policy_bytes = std::fs::read(&policy_path).map_err(io(&policy_path))?;
-        let weights = PolicyWeights::from_bytes(&policy_bytes, device, Some((variant, network)))?;
+        let weights = PolicyWeights::from_file_bytes(
+            &policy_path,
+            &policy_bytes,
+            device,
+            Some((variant, network)),
+        )?;
         if !keyest_policy::weights::has_centred_base_height(&policy_bytes) {
             return Err(invalid(
                 "policy.safetensors predates the centred base-height field (its critic \

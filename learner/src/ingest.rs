@@ -8,7 +8,7 @@
 //! Chunks are independent: GAE runs within each chunk, and the value after its last step
 //! closes it. The update is decoupled PPO: its ratio and the learning rate's KL are taken
 //! about the version the update starts from, the behaviour an importance weight
-//! ([`chunk_rollout`]).
+//! ([`append_chunk`]). The rows go into one [`Rollout`] the learner keeps across iterations.
 
 use crate::env::EpisodeEnd;
 use crate::storage::{gae, next_rows_of_block, Rollout, NO_NEXT};
@@ -19,18 +19,20 @@ use keyest_policy::{ActorCritic, Histories, RunningNorm};
 use keyest_proto::wire::{EpisodeSummary, TrajectoryChunk};
 use keyest_proto::{frame, privileged};
 
-/// Values of the states of `h` (normalized histories, `rows × 2450`), `privileged_n` normalized.
-fn values(model: &ActorCritic, h: &Tensor, privileged_n: &[f32]) -> Result<Vec<f32>> {
+/// Values of the states whose current frames are `current_n` (normalized, `rows × 49`),
+/// `privileged_n` normalized: the critic reads the current frame, not the history.
+fn values(model: &ActorCritic, current_n: Vec<f32>, privileged_n: &[f32]) -> Result<Vec<f32>> {
     let rows = privileged_n.len() / privileged::DIM;
     let p = Tensor::from_slice(privileged_n, (rows, privileged::DIM), &model.device)?;
-    let current = h.narrow(1, HISTORY_DIM - frame::DIM, frame::DIM)?;
+    let current = Tensor::from_vec(current_n, (rows, frame::DIM), &model.device)?;
     model.value(&current, &p)?.to_vec1()
 }
 
-/// The actor's deterministic action means and log σ at `model` for `h`'s histories.
-fn current_action_means(model: &ActorCritic, h: &Tensor) -> Result<(Vec<f32>, Vec<f32>)> {
-    let means = model.act_mean(h)?.flatten_all()?.to_vec1()?;
-    Ok((means, model.log_std.as_tensor().to_vec1()?))
+/// The actor's deterministic action means at `model` for normalized histories (`rows × 2450`).
+fn current_action_means(model: &ActorCritic, histories_n: &[f32]) -> Result<Vec<f32>> {
+    let rows = histories_n.len() / HISTORY_DIM;
+    let h = Tensor::from_slice(histories_n, (rows, HISTORY_DIM), &model.device)?;
+    model.act_mean(&h)?.flatten_all()?.to_vec1()
 }
 
 /// KL(recorded ‖ reference) of diagonal Gaussians, summed over the rows.
@@ -51,9 +53,10 @@ fn kl_sum(means: &[f32], log_std: &[f32], ref_means: &[f32], ref_log_std: &[f32]
         .sum()
 }
 
-/// The rows of one chunk, GAE done on its rewards × `ppo.reward_scale`, and the chunk's
-/// KL(behaviour ‖ `model`) summed over its rows. `frame_norm` / `privileged_norm` are the
-/// behaviour version's statistics; `model` is the version the update starts from.
+/// Appends the rows of one chunk to `out` (GAE done on its rewards × `ppo.reward_scale`) and
+/// returns the chunk's KL(behaviour ‖ `model`) summed over its rows. `frame_norm` /
+/// `privileged_norm` are the behaviour version's statistics; `model` is the version the update
+/// starts from, and `acted_by_model` says the chunk was acted by that same version.
 ///
 /// The update is decoupled PPO (Hilton et al. 2021, "Batch size-invariance for policy
 /// optimization"): its ratio is clipped about `model`, the proximal policy (the rows'
@@ -62,124 +65,131 @@ fn kl_sum(means: &[f32], log_std: &[f32], ref_means: &[f32], ref_log_std: &[f32]
 /// truncated at 1 as IMPALA's V-trace does. Clipped about the behaviour instead, a chunk one
 /// version old (as a cluster's are) pulls the update back toward the version that acted: the
 /// versions' KL then grew 0.03 → 0.13 in eight iterations with the rate held at its floor.
-pub fn chunk_rollout(
+/// A chunk acted by `model` itself is its own proximal policy: its recorded means and
+/// log-probs are kept and its weights are 1, without running the actor again.
+///
+/// `out` keeps its allocations from one iteration to the next ([`Rollout::clear`]): at the
+/// paper's batch its histories alone are 1.9 GB, which a fresh buffer pays for in page faults.
+pub fn append_chunk(
+    out: &mut Rollout,
     chunk: &TrajectoryChunk,
     model: &ActorCritic,
+    acted_by_model: bool,
     frame_norm: &RunningNorm,
     privileged_norm: &RunningNorm,
     ppo: &crate::config::PpoConfig,
-) -> Result<(Rollout, f64)> {
+) -> Result<f64> {
     let (gamma, lambda) = (ppo.gamma as f32, ppo.lambda as f32);
     let n = chunk.num_envs;
     let t_len = chunk.num_steps;
+    let steps = t_len * n;
     let fd = frame::DIM;
     let pd = privileged::DIM;
-    // Histories for rows 0..=T (the last closes GAE).
+    // Histories of rows 0..T, normalized in place (the value after the last step needs only
+    // its current frame).
+    let first = out.histories.len();
+    out.histories.reserve(steps * HISTORY_DIM);
     let mut hist = Histories::from_parts(&chunk.history_before, &chunk.frames[..n * fd]);
-    let mut histories = Vec::with_capacity((t_len + 1) * n * HISTORY_DIM);
-    for t in 0..=t_len {
+    for t in 0..t_len {
         if t > 0 {
             let restart: Vec<bool> = (0..n)
                 .map(|e| chunk.terminated[(t - 1) * n + e] || chunk.truncated[(t - 1) * n + e])
                 .collect();
             hist.push(&chunk.frames[t * n * fd..(t + 1) * n * fd], &restart);
         }
-        histories.extend_from_slice(hist.as_slice());
+        out.histories.extend_from_slice(hist.as_slice());
     }
-    frame_norm.normalize_in_place(&mut histories);
-    let mut priv_n = chunk.privileged.clone();
+    frame_norm.normalize_in_place(&mut out.histories[first..]);
+    // The critic on rows 0..=T (the last closes GAE).
+    let mut current_n = chunk.frames[..(t_len + 1) * n * fd].to_vec();
+    frame_norm.normalize_in_place(&mut current_n);
+    let mut priv_n = chunk.privileged[..(t_len + 1) * n * pd].to_vec();
     privileged_norm.normalize_in_place(&mut priv_n);
     if !ppo.critic_sees_robot {
         hide_robot_from_critic(&mut priv_n);
     }
-    // One tensor of the histories (rows 0..=T) for the critic and the actor.
-    let rows = histories.len() / HISTORY_DIM;
-    let h = Tensor::from_slice(&histories, (rows, HISTORY_DIM), &model.device)?;
-    let all_values = values(model, &h, &priv_n)?;
-    let steps = t_len * n;
+    let all_values = values(model, current_n, &priv_n)?;
     let vals = &all_values[..steps];
     let last_values = &all_values[steps..];
-    let mut rewards = chunk.rewards.clone();
-    for (i, r) in rewards.iter_mut().enumerate() {
-        *r *= ppo.reward_scale as f32;
-        if chunk.truncated[i] {
-            *r += gamma * vals[i];
-        }
-    }
+    let rewards: Vec<f32> = chunk.rewards[..steps]
+        .iter()
+        .zip(&chunk.truncated)
+        .zip(vals)
+        .map(|((r, &truncated), v)| {
+            let r = r * ppo.reward_scale as f32;
+            if truncated {
+                r + gamma * v
+            } else {
+                r
+            }
+        })
+        .collect();
     let dones: Vec<bool> = (0..steps)
         .map(|i| chunk.terminated[i] || chunk.truncated[i])
         .collect();
     let (advantages, returns) = gae(&rewards, vals, &dones, last_values, n, gamma, lambda);
-    histories.truncate(steps * HISTORY_DIM);
-    priv_n.truncate(steps * pd);
-    let (action_means, log_std) = current_action_means(model, &h.narrow(0, 0, steps)?)?;
-    let behaviour_kl = kl_sum(&chunk.action_means, &chunk.log_std, &action_means, &log_std);
+    let log_std: Vec<f32> = model.log_std.as_tensor().to_vec1()?;
     let joints = log_std.len().max(1);
-    let mut z = vec![0.0f32; joints];
-    let log_probs: Vec<f32> = chunk
-        .actions
-        .chunks(joints)
-        .zip(action_means.chunks(joints))
-        .map(|(a, m)| {
+    let behaviour_kl = if acted_by_model {
+        // Spot-checked on its first step's rows (1/T of the actor's cost): the chunk's KL
+        // from them, so a worker acting with other weights still shows in the metric.
+        let check = n.min(steps);
+        let means =
+            current_action_means(model, &out.histories[first..first + check * HISTORY_DIM])?;
+        let kl = kl_sum(
+            &chunk.action_means[..check * joints],
+            &chunk.log_std,
+            &means,
+            &log_std,
+        );
+        out.action_means
+            .extend_from_slice(&chunk.action_means[..steps * joints]);
+        out.log_probs.extend_from_slice(&chunk.log_probs[..steps]);
+        out.importance_weights
+            .extend(std::iter::repeat_n(1.0, steps));
+        kl * steps as f64 / check.max(1) as f64
+    } else {
+        let action_means = current_action_means(model, &out.histories[first..])?;
+        let mut z = vec![0.0f32; joints];
+        for ((a, m), behaviour) in chunk
+            .actions
+            .chunks(joints)
+            .zip(action_means.chunks(joints))
+            .zip(&chunk.log_probs)
+        {
             for k in 0..joints {
                 z[k] = (a[k] - m[k]) / log_std[k].exp();
             }
-            gaussian_log_prob(&z, &log_std)
-        })
-        .collect();
-    let importance_weights = log_probs
-        .iter()
-        .zip(&chunk.log_probs)
-        .map(|(prox, behaviour)| (prox - behaviour).exp().min(1.0))
-        .collect();
-    let rollout = Rollout {
-        histories,
-        privileged: priv_n,
-        privileged_raw: chunk.privileged[..steps * pd].to_vec(),
-        actions: chunk.actions.clone(),
-        log_probs,
-        importance_weights,
-        values: vals.to_vec(),
-        action_means,
-        log_std,
-        rewards,
-        next_rows: next_rows_of_block(&dones, n),
-        dones,
-        returns,
-        advantages,
-    };
-    Ok((rollout, behaviour_kl))
-}
-
-/// Concatenates chunk rollouts into one batch (rows are independent after GAE).
-pub fn concat(parts: Vec<Rollout>) -> Rollout {
-    let mut out = Rollout::default();
-    for p in parts {
-        if out.log_std.is_empty() {
-            out.log_std = p.log_std.clone();
+            let prox = gaussian_log_prob(&z, &log_std);
+            out.log_probs.push(prox);
+            out.importance_weights
+                .push((prox - behaviour).exp().min(1.0));
         }
-        let offset = out.len() as u32;
-        out.next_rows.extend(p.next_rows.iter().map(|&j| {
+        let kl = kl_sum(&chunk.action_means, &chunk.log_std, &action_means, &log_std);
+        out.action_means.extend(action_means);
+        kl
+    };
+    let offset = first / HISTORY_DIM;
+    out.next_rows
+        .extend(next_rows_of_block(&dones, n).into_iter().map(|j| {
             if j == NO_NEXT {
                 NO_NEXT
             } else {
-                j + offset
+                j + offset as u32
             }
         }));
-        out.histories.extend(p.histories);
-        out.privileged.extend(p.privileged);
-        out.privileged_raw.extend(p.privileged_raw);
-        out.actions.extend(p.actions);
-        out.log_probs.extend(p.log_probs);
-        out.importance_weights.extend(p.importance_weights);
-        out.values.extend(p.values);
-        out.action_means.extend(p.action_means);
-        out.rewards.extend(p.rewards);
-        out.dones.extend(p.dones);
-        out.returns.extend(p.returns);
-        out.advantages.extend(p.advantages);
-    }
-    out
+    out.privileged.extend_from_slice(&priv_n[..steps * pd]);
+    out.privileged_raw
+        .extend_from_slice(&chunk.privileged[..steps * pd]);
+    out.actions
+        .extend_from_slice(&chunk.actions[..steps * joints]);
+    out.values.extend_from_slice(vals);
+    out.rewards.extend(rewards);
+    out.dones.extend(dones);
+    out.returns.extend(returns);
+    out.advantages.extend(advantages);
+    out.log_std = log_std;
+    Ok(behaviour_kl)
 }
 
 /// An episode summary as the metrics want it (term names from the simulator's order).
@@ -254,7 +264,8 @@ mod tests {
         let pnorm = RunningNorm::new(privileged::DIM);
         let ppo = crate::config::PpoConfig::default();
         let c = chunk();
-        let (r, behaviour_kl) = chunk_rollout(&c, &model, &fnorm, &pnorm, &ppo).unwrap();
+        let mut r = Rollout::default();
+        let behaviour_kl = append_chunk(&mut r, &c, &model, false, &fnorm, &pnorm, &ppo).unwrap();
         // The model's means on the same histories, and its σ, not the recorded ones.
         let h = Tensor::from_vec(r.histories.clone(), (6, HISTORY_DIM), &dev).unwrap();
         let expect: Vec<f32> = model
@@ -294,5 +305,58 @@ mod tests {
             (behaviour_kl - far).abs() < 1e-9 * far,
             "{behaviour_kl} {far}"
         );
+    }
+
+    #[test]
+    fn a_chunk_acted_by_the_model_keeps_its_record_and_appends_after_the_last() {
+        let dev = Device::Cpu;
+        let model = ActorCritic::new(Variant::Key2, NetworkConfig::cpu(), 3, &dev).unwrap();
+        let (fnorm, pnorm) = (
+            RunningNorm::new(frame::DIM),
+            RunningNorm::new(privileged::DIM),
+        );
+        let ppo = crate::config::PpoConfig::default();
+        // As the model acted: its own means and σ, and log-probs of the actions under them.
+        let mut own = chunk();
+        let log_std = model.log_std.as_tensor().to_vec1::<f32>().unwrap();
+        let mut probe = Rollout::default();
+        append_chunk(&mut probe, &own, &model, false, &fnorm, &pnorm, &ppo).unwrap();
+        own.action_means = probe.action_means.clone();
+        own.log_std = log_std.clone();
+        own.log_probs = probe.log_probs.clone();
+        // Appended after an older chunk's rows: its own rows keep the record, weight 1.
+        let mut r = Rollout::default();
+        append_chunk(&mut r, &chunk(), &model, false, &fnorm, &pnorm, &ppo).unwrap();
+        let kl = append_chunk(&mut r, &own, &model, true, &fnorm, &pnorm, &ppo).unwrap();
+        assert_eq!(r.len(), 12);
+        assert_eq!(r.histories.len(), 12 * HISTORY_DIM);
+        assert_eq!(&r.histories[6 * HISTORY_DIM..], probe.histories.as_slice());
+        assert_eq!(
+            &r.action_means[6 * NUM_JOINTS..],
+            own.action_means.as_slice()
+        );
+        assert_eq!(&r.log_probs[6..], own.log_probs.as_slice());
+        assert!(r.importance_weights[6..].iter().all(|&w| w == 1.0));
+        assert_eq!(
+            &r.values[6..],
+            probe.values.as_slice(),
+            "the critic on the current frames"
+        );
+        assert_eq!(&r.advantages[6..], probe.advantages.as_slice());
+        assert!(kl.abs() < 1e-9, "its spot check finds the model: {kl}");
+        // Next rows point within each chunk's own block.
+        assert_eq!(r.next_rows[..6], probe.next_rows[..]);
+        let shifted: Vec<u32> = probe
+            .next_rows
+            .iter()
+            .map(|&j| if j == NO_NEXT { NO_NEXT } else { j + 6 })
+            .collect();
+        assert_eq!(r.next_rows[6..], shifted[..]);
+        // A worker claiming the model's version while acting otherwise shows in the KL.
+        let mut liar = own.clone();
+        liar.action_means = vec![9.0; liar.action_means.len()];
+        let mut r2 = Rollout::default();
+        let kl = append_chunk(&mut r2, &liar, &model, true, &fnorm, &pnorm, &ppo).unwrap();
+        assert!(kl > 6.0, "{kl}");
     }
 }

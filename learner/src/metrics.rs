@@ -44,6 +44,10 @@ pub struct IterationMetrics {
     /// `keyest train`, where they are one).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub behaviour_kl: Option<f64>,
+    /// Seconds of the update's time spent turning the batch's chunks into rows (histories,
+    /// values, GAE) before PPO runs; the cluster's learner only.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub ingest_s: Option<f64>,
 }
 
 fn full_scale() -> f64 {
@@ -91,6 +95,10 @@ impl IterationMetrics {
         s.extend(
             self.behaviour_kl
                 .map(|v| ("update/behaviour_kl".to_string(), v)),
+        );
+        s.extend(
+            self.ingest_s
+                .map(|v| ("throughput/ingest_s".to_string(), v)),
         );
         s.extend(
             self.reward_terms
@@ -298,6 +306,7 @@ impl IterationMetrics {
             learning_samples_per_s: samples * x.learning_epochs as f64 / x.learn_s.max(1e-9),
             wall_time_s: x.collect_s + x.learn_s,
             behaviour_kl: None,
+            ingest_s: None,
         }
     }
 }

@@ -19,6 +19,7 @@ use crate::ingest;
 use crate::metrics::{IterationInputs, IterationMetrics, EPISODE_WINDOW};
 use crate::ppo::Ppo;
 use crate::run_dir::RunDir;
+use crate::storage::Rollout;
 use anyhow::{Context, Result};
 use keyest_net::{zenoh, NetConfig, RateLimitedLog};
 use keyest_policy::{ActorCritic, PolicyWeights, RunningNorm};
@@ -295,6 +296,8 @@ struct Learner {
     /// Where the curricula stand; their scales go out with every weights version.
     curricula: Curricula,
     rng: Pcg64,
+    /// The batch the update trains on, its buffers kept from one iteration to the next.
+    batch: Rollout,
     collect_started: Instant,
     control: ControlConstants,
     signer: Option<WeightsSigner>,
@@ -461,6 +464,7 @@ impl Learner {
             ended: Vec::new(),
             curricula,
             rng,
+            batch: Rollout::default(),
             collect_started: Instant::now(),
             control,
             signer,
@@ -542,20 +546,29 @@ impl Learner {
         // while it ran cost nothing): with the update's own time, the iteration's period.
         let collect_s = self.collect_started.elapsed().as_secs_f64();
         let t_learn = Instant::now();
-        let mut parts = Vec::with_capacity(self.pending.len());
+        self.batch.clear();
         // (KL(behaviour ‖ the update's start) summed, rows) of chunks acted by this version and
         // by older ones.
         let mut by_lag = [(0.0, 0usize); 2];
         let version = self.version();
         for c in &self.pending {
             let (fnorm, pnorm) = &self.behaviour[&c.policy_version];
-            let (part, kl) =
-                ingest::chunk_rollout(c, &self.ppo.model, fnorm, pnorm, &self.cfg.train.ppo)?;
-            let slot = &mut by_lag[usize::from(c.policy_version != version)];
+            let current = c.policy_version == version;
+            let rows = self.batch.len();
+            let kl = ingest::append_chunk(
+                &mut self.batch,
+                c,
+                &self.ppo.model,
+                current,
+                fnorm,
+                pnorm,
+                &self.cfg.train.ppo,
+            )?;
+            let slot = &mut by_lag[usize::from(!current)];
             slot.0 += kl;
-            slot.1 += part.len();
-            parts.push(part);
+            slot.1 += self.batch.len() - rows;
         }
+        let ingest_s = t_learn.elapsed().as_secs_f64();
         let mean = |(kl, rows): (f64, usize)| (rows > 0).then(|| kl / rows as f64);
         tracing::debug!(
             current_version = ?mean(by_lag[0]),
@@ -568,7 +581,6 @@ impl Learner {
             self.privileged_norm
                 .update(&c.privileged[n * privileged::DIM..]);
         }
-        let rollout = ingest::concat(parts);
         // The row records the scales the batch was collected under; the raised ones go out
         // with this iteration's weights.
         let scales = self.curricula.scales();
@@ -579,7 +591,7 @@ impl Learner {
             &self.ended,
         );
         self.ppo.set_frame_norm(&self.frame_norm);
-        let stats = self.ppo.update(&rollout, &mut self.rng)?;
+        let stats = self.ppo.update(&self.batch, &mut self.rng)?;
         self.iteration += 1;
         let version = self.version();
         self.behaviour.insert(
@@ -596,14 +608,15 @@ impl Learner {
             policy_dt_s: self.cfg.policy_dt_s,
             terrain_levels: &levels,
             stats,
-            samples: rollout.len(),
+            samples: self.batch.len(),
             learning_epochs: self.cfg.train.ppo.learning_epochs,
             collect_s,
             learn_s: t_learn.elapsed().as_secs_f64(),
         });
         m.randomization_scale = f64::from(scales.randomization);
         m.command_scale = f64::from(scales.commands);
-        m.behaviour_kl = Some((by_lag[0].0 + by_lag[1].0) / rollout.len().max(1) as f64);
+        m.behaviour_kl = Some((by_lag[0].0 + by_lag[1].0) / self.batch.len().max(1) as f64);
+        m.ingest_s = Some(ingest_s);
         self.ended.clear();
         self.pending_samples = 0;
         self.collect_started = Instant::now();

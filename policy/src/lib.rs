@@ -2,13 +2,14 @@
 //!
 //! Owns the networks (encoder μ, decoder η, backbone ψ, critic; [`networks`]), the six
 //! estimation variants ([`variant`]), running observation normalization ([`normalizer`]), the
-//! safetensors weights file ([`weights`]), acting ([`inference`]) and whether a weights message
+//! safetensors weights file ([`weights`]; kept as a difference from a parent: [`delta`]), acting ([`inference`]) and whether a weights message
 //! from the network may run ([`accept`]); the actor as ONNX ([`onnx`]).
 //!
 //! Does not own: how the networks are trained (`keyest-learner`), nor the observation layout
 //! (`keyest-proto`). CPU by default; the `cuda` feature builds candle with CUDA.
 
 pub mod accept;
+pub mod delta;
 pub mod history;
 pub mod inference;
 pub mod networks;

@@ -7,10 +7,12 @@
 //! [`ActorCritic::named_parameters`] name (f32) and the normalizers' statistics
 //! (`normalizer.frame.{mean,var,count}`, `normalizer.privileged.*`, f64); a kept copy may hold
 //! the parameters in f16 or bf16 (`tools/half_policy.py`, half the bytes in git), widened to
-//! f32 on load. Python's
+//! f32 on load, or as int8 differences from a parent file (`tools/delta_policy.py`, [`crate::delta`]),
+//! rebuilt on [`PolicyWeights::load`]. Python's
 //! `safetensors` reads it as plain tensors. Loading checks all of it and names what does not
 //! match; files are written to a temporary name and renamed, so a reader never sees half a file.
 
+use crate::delta::DeltaParent;
 use crate::networks::{ActorCritic, NetworkConfig};
 use crate::normalizer::RunningNorm;
 use crate::variant::Variant;
@@ -61,6 +63,8 @@ pub enum WeightsError {
     NetworkMismatch { found: String, expected: String },
     #[error("tensor {name}: {what}")]
     Tensor { name: String, what: String },
+    #[error("delta weights: {0}")]
+    Delta(String),
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
 }
@@ -139,17 +143,62 @@ impl PolicyWeights {
     }
 
     /// Parses and checks safetensors bytes; `expect` pins the variant and layer sizes.
-    /// Everything the metadata says is checked before anything it sizes is allocated.
+    /// Everything the metadata says is checked before anything it sizes is allocated. A delta
+    /// file is refused: its parent is found from its path ([`Self::from_file_bytes`]).
     pub fn from_bytes(
+        bytes: &[u8],
+        device: &Device,
+        expect: Option<(Variant, &NetworkConfig)>,
+    ) -> Result<Self, WeightsError> {
+        Self::decode(bytes, device, expect, None)
+    }
+
+    /// [`Self::from_bytes`] of the bytes read from `path`; a delta file is rebuilt on the
+    /// parent its metadata names (found from `path`, its sha256 checked; not itself a delta).
+    pub fn from_file_bytes(
+        path: &Path,
         bytes: &[u8],
         device: &Device,
         expect: Option<(Variant, &NetworkConfig)>,
     ) -> Result<Self, WeightsError> {
         let (_, header) = safetensors::SafeTensors::read_metadata(bytes)
             .map_err(|e| WeightsError::Safetensors(e.to_string()))?;
+        let Some(parent) = DeltaParent::of(&header.metadata().clone().unwrap_or_default())? else {
+            return Self::decode(bytes, device, expect, None);
+        };
+        let (parent_path, parent_bytes) = parent.read(path)?;
+        let in_parent = |e: safetensors::SafeTensorError| {
+            WeightsError::Delta(format!("parent {}: {e}", parent_path.display()))
+        };
+        let (_, parent_header) =
+            safetensors::SafeTensors::read_metadata(&parent_bytes).map_err(in_parent)?;
+        if DeltaParent::of(&parent_header.metadata().clone().unwrap_or_default())?.is_some() {
+            return Err(WeightsError::Delta(format!(
+                "parent {} is itself a delta; a delta's parent must be a whole file",
+                parent_path.display()
+            )));
+        }
+        let parent_st = safetensors::SafeTensors::deserialize(&parent_bytes).map_err(in_parent)?;
+        Self::decode(bytes, device, expect, Some(&parent_st))
+    }
+
+    fn decode(
+        bytes: &[u8],
+        device: &Device,
+        expect: Option<(Variant, &NetworkConfig)>,
+        parent: Option<&safetensors::SafeTensors>,
+    ) -> Result<Self, WeightsError> {
+        let (_, header) = safetensors::SafeTensors::read_metadata(bytes)
+            .map_err(|e| WeightsError::Safetensors(e.to_string()))?;
         let st = safetensors::SafeTensors::deserialize(bytes)
             .map_err(|e| WeightsError::Safetensors(e.to_string()))?;
         let h = Header::parse(&header.metadata().clone().unwrap_or_default(), bytes.len())?;
+        if let (Some(d), None) = (&h.delta, parent) {
+            return Err(WeightsError::Delta(format!(
+                "a delta of {}: read it from its file, where the parent can be found",
+                d.path
+            )));
+        }
         if let Some((v, n)) = expect {
             if v != h.variant {
                 return Err(WeightsError::VariantMismatch {
@@ -167,7 +216,10 @@ impl PolicyWeights {
         let model = ActorCritic::zeroed(h.variant, h.network.clone(), device)?;
         let mut seen = std::collections::BTreeSet::new();
         for (name, var) in model.named_parameters() {
-            let mut t = load_tensor(&st, &name, device)?;
+            let mut t = match parent {
+                Some(p) => crate::delta::apply(&st, p, &name, device, &mut seen)?,
+                None => load_tensor(&st, &name, device)?,
+            };
             if matches!(t.dtype(), DType::F16 | DType::BF16) {
                 // A compact copy (`tools/half_policy.py`): trained in f32, kept in 16 bits.
                 t = t.to_dtype(DType::F32)?;
@@ -245,7 +297,7 @@ impl PolicyWeights {
             path: path.display().to_string(),
             source,
         })?;
-        Self::from_bytes(&bytes, device, expect)
+        Self::from_file_bytes(path, &bytes, device, expect)
     }
 }
 
@@ -306,6 +358,7 @@ struct Header {
     policy_version: u64,
     clip: f32,
     control: Option<ControlConstants>,
+    delta: Option<DeltaParent>,
 }
 
 impl Header {
@@ -347,7 +400,10 @@ impl Header {
             )));
         }
         // Layer sizes come from the file: bound them before anything is allocated, and a file
-        // must hold two bytes (a 16-bit copy) for every parameter its metadata announces.
+        // must hold two bytes (a 16-bit copy) or one (a delta) for every parameter its
+        // metadata announces.
+        let delta = DeltaParent::of(meta)?;
+        let bytes_per_parameter = if delta.is_some() { 1 } else { 2 };
         network
             .validate()
             .map_err(|e| WeightsError::Metadata(format!("network: {e}")))?;
@@ -355,7 +411,7 @@ impl Header {
         let narrower = network.critic_hidden.first().copied().unwrap_or(1)
             * (privileged::DIM - privileged::DIM_PAPER);
         let announced = network.num_parameters(variant).saturating_sub(narrower);
-        if announced.saturating_mul(2) > file_len {
+        if announced.saturating_mul(bytes_per_parameter) > file_len {
             return Err(WeightsError::Metadata(format!(
                 "network metadata announces {announced} parameters but the file has only {file_len} bytes"
             )));
@@ -381,12 +437,13 @@ impl Header {
             policy_version,
             clip,
             control,
+            delta,
         })
     }
 }
 
 /// Tensor `name` of the file, its raw bytes checked finite before any tensor is built.
-fn load_tensor(
+pub(crate) fn load_tensor(
     st: &safetensors::SafeTensors,
     name: &str,
     device: &Device,
