@@ -10,6 +10,7 @@
 
 use crate::weights::{load_tensor, WeightsError};
 use candle_core::{DType, Device, Tensor};
+use keyest_proto::sign::hex;
 use sha2::{Digest, Sha256};
 use std::path::{Path, PathBuf};
 
@@ -95,10 +96,6 @@ impl DeltaParent {
         }
         Ok((found, bytes))
     }
-}
-
-fn hex(bytes: &[u8]) -> String {
-    bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
 /// Parameter `name` rebuilt: the parent's value (any float dtype) + int8 steps × its row's

@@ -52,7 +52,8 @@ pub struct WeightsSigner {
     key: SigningKey,
 }
 
-fn hex(bytes: &[u8]) -> String {
+/// Lowercase hex of `bytes` (keys, signers, digests).
+pub fn hex(bytes: &[u8]) -> String {
     bytes.iter().map(|b| format!("{b:02x}")).collect()
 }
 
