@@ -10,6 +10,13 @@
 //! previous session's weights are dropped (counted as `other_session`) instead of being
 //! mistaken for the resumed run's versions.
 
+mod config;
+mod links;
+mod live;
+
+pub use config::ServiceConfig;
+pub use live::{Live, WorkerStats, METRICS_ITEMS};
+
 use crate::admission::{self, DropReason, LearnerState};
 use crate::checkpoint::{self, Checkpoint};
 use crate::config::TrainConfig;
@@ -21,201 +28,24 @@ use crate::ppo::Ppo;
 use crate::run_dir::RunDir;
 use crate::storage::Rollout;
 use anyhow::{Context, Result};
-use keyest_net::{zenoh, NetConfig, RateLimitedLog};
+use keyest_net::RateLimitedLog;
 use keyest_policy::{ActorCritic, PolicyWeights, RunningNorm};
 use keyest_proto::control::ControlConstants;
 use keyest_proto::keys;
 use keyest_proto::sign::WeightsSigner;
 use keyest_proto::wire::{TrajectoryChunk, WeightsMessage};
 use keyest_proto::{frame, privileged};
+use links::{Incoming, Links, Next};
 use rand::SeedableRng;
 use rand_pcg::Pcg64;
-use serde::{Deserialize, Serialize};
 use std::collections::{BTreeMap, VecDeque};
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use zenoh::qos::CongestionControl;
-use zenoh::Wait;
 
 /// Metrics rows printed between two headers.
 const HEADER_EVERY: usize = 25;
-
-/// The service's settings (a TOML file, flags and `KEYEST_*` environment variables).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ServiceConfig {
-    /// Run name: the `<run>` of every key, and `runs/<run>/` on disk.
-    pub run: String,
-    pub net: NetConfig,
-    /// The training run (its own file, `--train-config`; written to `runs/<run>/train.toml`).
-    #[serde(skip)]
-    pub train: TrainConfig,
-    /// Chunks older than this many versions are dropped (docs/cluster.md).
-    pub max_policy_lag: u64,
-    pub runs_dir: PathBuf,
-    /// Continue from `runs/<run>/checkpoints/latest`.
-    pub resume: bool,
-    /// Policy period of the workers' simulator (episode lengths in metrics), s.
-    pub policy_dt_s: f64,
-    /// Chunks waiting to be validated before the queue drops (each is a few MB).
-    pub queue_chunks: usize,
-    /// Chunks of one worker waiting in that queue at most: beyond, its chunks are dropped
-    /// (`flood`), so one peer sending as fast as it can cannot fill the queue the others need
-    /// (an honest worker has one or two in flight).
-    pub max_queued_per_worker: usize,
-    /// Workers the learner keeps books on at most; chunks from further ids are counted
-    /// unattributed (`too_many_workers`), so invented ids cannot grow its memory.
-    pub max_workers: usize,
-    /// Stop after this many minutes (0: no limit).
-    pub minutes: f64,
-    /// Without a chunk for this long the learner says so, naming the workers it last saw
-    /// (0: never), s.
-    pub silence_warn_s: f64,
-    /// The workers' simulator config (TOML): the control constants every weights version
-    /// carries come from it (default: the built-in config).
-    pub sim_config: Option<PathBuf>,
-    /// The learner's Ed25519 key (`*.key` of `keyest keygen`): every weights version is
-    /// signed with it. Without one the weights go out unsigned, and receivers that trust
-    /// keys refuse them.
-    pub signing_key: Option<PathBuf>,
-    /// Threads of the learner's own pool (PPO's matrix products; 0: one per core). Roles
-    /// sharing a machine each get their own pool, so none queues behind another's work.
-    pub threads: usize,
-    /// Where the networks and the update run.
-    pub device: crate::config::ComputeDevice,
-    /// Serve the metrics live to Foxglove (WebSocket) at this address.
-    pub foxglove: Option<keyest_record::LiveAddr>,
-}
-
-impl Default for ServiceConfig {
-    fn default() -> Self {
-        Self {
-            run: "local".into(),
-            net: NetConfig {
-                listen: vec![keyest_net::DEFAULT_LEARNER_ENDPOINT.into()],
-                connect: vec![],
-                zenoh_config: None,
-                mode: keyest_net::Mode::Peer,
-            },
-            train: TrainConfig::preset(crate::Preset::Cpu, keyest_policy::Variant::Key2),
-            max_policy_lag: 1,
-            runs_dir: "runs".into(),
-            resume: false,
-            policy_dt_s: 0.01,
-            queue_chunks: 64,
-            max_queued_per_worker: 8,
-            max_workers: 256,
-            minutes: 0.0,
-            silence_warn_s: 30.0,
-            sim_config: None,
-            signing_key: None,
-            threads: 0,
-            device: Default::default(),
-            foxglove: None,
-        }
-    }
-}
-
-/// One worker as the learner sees it.
-#[derive(Debug, Clone, Default, Serialize)]
-pub struct WorkerStats {
-    /// Liveliness token present now.
-    pub alive: bool,
-    pub joins: u64,
-    pub leaves: u64,
-    pub chunks_accepted: u64,
-    pub samples_accepted: u64,
-    /// Mean of (learner version − chunk version) over accepted chunks.
-    pub mean_policy_lag: f64,
-    /// Accepted samples per second since the worker's first accepted chunk.
-    pub samples_per_s: f64,
-    pub last_sequence: Option<u64>,
-    /// Encoded bytes of the accepted chunks.
-    pub bytes_accepted: u64,
-    /// Dropped chunks by reason.
-    pub dropped: BTreeMap<String, u64>,
-    #[serde(skip)]
-    first_accepted: Option<Instant>,
-    #[serde(skip)]
-    lag_sum: u64,
-}
-
-/// What the live queries answer.
-#[derive(Debug, Default, Serialize)]
-pub struct Live {
-    pub run: String,
-    pub learner_session: u64,
-    pub policy_version: u64,
-    pub history: Vec<IterationMetrics>,
-    pub workers: BTreeMap<String, WorkerStats>,
-    /// Messages refused before a worker could be named (bad key), by reason.
-    pub dropped_unattributed: BTreeMap<String, u64>,
-    pub pending_samples: usize,
-    #[serde(skip)]
-    max_workers: usize,
-}
-
-impl Live {
-    fn drop_chunk(&mut self, worker: &str, reason: &str) {
-        if !self.workers.contains_key(worker) && self.workers.len() >= self.max_workers {
-            *self
-                .dropped_unattributed
-                .entry("too_many_workers".into())
-                .or_default() += 1;
-            return;
-        }
-        *self
-            .workers
-            .entry(worker.to_string())
-            .or_default()
-            .dropped
-            .entry(reason.to_string())
-            .or_default() += 1;
-    }
-
-    /// The JSON of one query item, or `None` for an unknown one.
-    pub fn item(&self, item: &str) -> Option<serde_json::Value> {
-        use serde_json::json;
-        Some(match item {
-            "latest" => json!({
-                "run": self.run,
-                "policy_version": self.policy_version,
-                "metrics": self.history.last(),
-            }),
-            "history" => serde_json::to_value(&self.history).ok()?,
-            "workers" => serde_json::to_value(&self.workers).ok()?,
-            "dropped" => {
-                let by_worker: BTreeMap<_, _> = self
-                    .workers
-                    .iter()
-                    .filter(|(_, w)| !w.dropped.is_empty())
-                    .map(|(id, w)| (id.clone(), w.dropped.clone()))
-                    .collect();
-                json!({"by_worker": by_worker, "unattributed": self.dropped_unattributed})
-            }
-            _ => return None,
-        })
-    }
-}
-
-/// Items served under `keyest/<run>/metrics/`.
-pub const METRICS_ITEMS: [&str; 4] = ["latest", "history", "workers", "dropped"];
-
-struct Incoming {
-    worker: String,
-    bytes: Vec<u8>,
-}
-
-/// One chunk of `worker` left the queue.
-fn dequeued(queued: &Mutex<std::collections::HashMap<String, usize>>, worker: &str) {
-    let mut q = queued.lock().unwrap_or_else(|p| p.into_inner());
-    if let Some(n) = q.get_mut(worker) {
-        *n = n.saturating_sub(1);
-    }
-}
 
 /// A fresh session id (time and pid: distinct across restarts).
 fn new_session_id() -> u64 {
@@ -647,16 +477,7 @@ impl Learner {
         if let Some(k) = &self.signer {
             k.sign(&mut msg);
         }
-        let bytes = Arc::new(msg.encode());
-        *links
-            .latest_weights
-            .lock()
-            .unwrap_or_else(|p| p.into_inner()) = Some(bytes.clone());
-        links
-            .weights_pub
-            .put(bytes.as_slice())
-            .wait()
-            .map_err(zenoh_error)?;
+        links.broadcast_weights(Arc::new(msg.encode()))?;
         w.save(&self.run_dir.weights())?;
         Ok(())
     }
@@ -673,7 +494,7 @@ impl Learner {
             keyest_proto::wire::unix_ns(),
             json.as_bytes(),
         )?;
-        let _ = links.metrics_pub.put(json).wait();
+        links.publish_metrics(json);
         self.recorder.flush()?;
         if (self.iteration - self.first_iteration - 1).is_multiple_of(HEADER_EVERY) {
             println!("{}", IterationMetrics::header());
@@ -733,275 +554,6 @@ impl Learner {
             run_dir: self.run_dir.path().to_path_buf(),
         })
     }
-}
-
-fn zenoh_error(e: zenoh::Error) -> anyhow::Error {
-    anyhow::anyhow!("zenoh: {e}")
-}
-
-/// What waiting for a chunk gave.
-enum Next {
-    Chunk(Incoming),
-    /// Nothing within 100 ms.
-    Quiet,
-    /// The intake is gone (the session closed).
-    Closed,
-}
-
-/// The service's Zenoh side: chunk intake, worker membership, weights broadcast and cache,
-/// metrics stream and queries. Dropping it undeclares everything.
-struct Links {
-    session: zenoh::Session,
-    rx: Receiver<Incoming>,
-    /// Chunks of each worker in the queue now (taken off as the loop validates them).
-    queued: Arc<Mutex<std::collections::HashMap<String, usize>>>,
-    weights_pub: zenoh::pubsub::Publisher<'static>,
-    latest_weights: Arc<Mutex<Option<Arc<Vec<u8>>>>>,
-    metrics_pub: zenoh::pubsub::Publisher<'static>,
-    _traj_sub: zenoh::pubsub::Subscriber<()>,
-    _members: zenoh::pubsub::Subscriber<()>,
-    _weights_q: zenoh::query::Queryable<()>,
-    _metrics_q: zenoh::query::Queryable<()>,
-    token: Option<zenoh::liveliness::LivelinessToken>,
-    last_chunk: Instant,
-    silence: RateLimitedLog,
-}
-
-impl Links {
-    fn declare(learner: &Learner) -> Result<Self> {
-        let cfg = &learner.cfg;
-        let session = keyest_net::open(&cfg.net)?;
-        let (tx, rx) = sync_channel(cfg.queue_chunks);
-        let queued: Arc<Mutex<std::collections::HashMap<String, usize>>> = Arc::default();
-        let traj_sub = declare_chunk_intake(&session, cfg, &learner.live, &queued, tx)?;
-        let members = declare_membership(&session, &cfg.run, &learner.live)?;
-        // Weights: broadcast (Block: megabytes must not be dropped) and a queryable cache of
-        // the newest for late joiners.
-        let weights_pub = session
-            .declare_publisher(keys::weights(&cfg.run))
-            .congestion_control(CongestionControl::Block)
-            .wait()
-            .map_err(zenoh_error)?;
-        let latest_weights: Arc<Mutex<Option<Arc<Vec<u8>>>>> = Arc::new(Mutex::new(None));
-        let latest_cb = latest_weights.clone();
-        let latest_key = keys::weights_latest(&cfg.run);
-        let latest_key_cb = latest_key.clone();
-        let weights_q = session
-            .declare_queryable(&latest_key)
-            .callback(move |query| {
-                let bytes = latest_cb.lock().unwrap_or_else(|p| p.into_inner()).clone();
-                if let Some(b) = bytes {
-                    let _ = query.reply(&latest_key_cb, b.as_slice()).wait();
-                }
-            })
-            .wait()
-            .map_err(zenoh_error)?;
-        let metrics_pub = session
-            .declare_publisher(keys::metrics(&cfg.run))
-            .wait()
-            .map_err(zenoh_error)?;
-        let metrics_q = declare_metrics_queries(&session, &cfg.run, &learner.live)?;
-        Ok(Self {
-            session,
-            rx,
-            queued,
-            weights_pub,
-            latest_weights,
-            metrics_pub,
-            _traj_sub: traj_sub,
-            _members: members,
-            _weights_q: weights_q,
-            _metrics_q: metrics_q,
-            token: None,
-            last_chunk: Instant::now(),
-            silence: RateLimitedLog::new(Duration::from_secs_f64(cfg.silence_warn_s.max(1.0))),
-        })
-    }
-
-    /// The learner's liveliness token, declared last: whoever sees it finds the weights
-    /// cache answering.
-    fn announce(&mut self, run: &str) -> Result<()> {
-        let token = self
-            .session
-            .liveliness()
-            .declare_token(keys::status(run, "learner", "0"))
-            .wait()
-            .map_err(zenoh_error)?;
-        self.token = Some(token);
-        Ok(())
-    }
-
-    /// The learner waits for chunks again: the silence it warns about counts from here, not
-    /// across its own update (at a large batch an update outlasts `silence_warn_s`, and
-    /// on-policy workers have nothing to send until its weights are out).
-    fn wait_afresh(&mut self) {
-        self.last_chunk = Instant::now();
-    }
-
-    /// The next queued chunk within 100 ms; warns (rate-limited) when none came for
-    /// `silence_warn_s`, naming the workers seen.
-    fn next_chunk(&mut self, learner: &Learner) -> Next {
-        match self.rx.recv_timeout(Duration::from_millis(100)) {
-            Ok(m) => {
-                self.last_chunk = Instant::now();
-                dequeued(&self.queued, &m.worker);
-                Next::Chunk(m)
-            }
-            Err(RecvTimeoutError::Timeout) => {
-                let quiet_s = self.last_chunk.elapsed().as_secs_f64();
-                let warn_s = learner.cfg.silence_warn_s;
-                if warn_s > 0.0 && quiet_s > warn_s {
-                    let seen: Vec<String> = learner
-                        .lock_live()
-                        .workers
-                        .iter()
-                        .map(|(id, w)| format!("{id} ({})", if w.alive { "alive" } else { "gone" }))
-                        .collect();
-                    let seen = if seen.is_empty() {
-                        "none".to_string()
-                    } else {
-                        seen.join(", ")
-                    };
-                    let iteration = learner.iteration;
-                    self.silence.warn(|| {
-                        format!(
-                            "learner: no chunk for {quiet_s:.0} s at iteration \
-                                 {iteration}; workers seen: {seen}"
-                        )
-                    });
-                }
-                Next::Quiet
-            }
-            Err(RecvTimeoutError::Disconnected) => Next::Closed,
-        }
-    }
-}
-
-/// Chunks: the callback only names the worker, bounds what each may queue and queues the
-/// bytes; the loop validates. A full queue, a flooding worker or one id too many drops and
-/// counts.
-fn declare_chunk_intake(
-    session: &zenoh::Session,
-    cfg: &ServiceConfig,
-    live: &Arc<Mutex<Live>>,
-    queued: &Arc<Mutex<std::collections::HashMap<String, usize>>>,
-    tx: SyncSender<Incoming>,
-) -> Result<zenoh::pubsub::Subscriber<()>> {
-    let traj_prefix = format!("keyest/{}/traj/", cfg.run);
-    let (live_cb, queued_cb) = (live.clone(), queued.clone());
-    let (per_worker, max_workers) = (cfg.max_queued_per_worker, cfg.max_workers);
-    session
-        .declare_subscriber(keys::traj_all(&cfg.run))
-        .callback(move |sample| {
-            let key = sample.key_expr().as_str();
-            let worker = key.strip_prefix(&traj_prefix).unwrap_or("").to_string();
-            let count_unattributed = |reason: &str| {
-                let mut l = live_cb.lock().unwrap_or_else(|p| p.into_inner());
-                *l.dropped_unattributed.entry(reason.into()).or_default() += 1;
-            };
-            if keys::check_chunk("worker", &worker).is_err() {
-                count_unattributed("bad_key");
-                return;
-            }
-            {
-                let mut q = queued_cb.lock().unwrap_or_else(|p| p.into_inner());
-                if !q.contains_key(&worker) && q.len() >= max_workers {
-                    // Forget ids with nothing queued before refusing a new one.
-                    q.retain(|_, n| *n > 0);
-                }
-                if !q.contains_key(&worker) && q.len() >= max_workers {
-                    drop(q);
-                    count_unattributed("too_many_workers");
-                    return;
-                }
-                let n = q.entry(worker.clone()).or_default();
-                if *n >= per_worker {
-                    drop(q);
-                    let mut l = live_cb.lock().unwrap_or_else(|p| p.into_inner());
-                    l.drop_chunk(&worker, "flood");
-                    return;
-                }
-                *n += 1;
-            }
-            let bytes = sample.payload().to_bytes().into_owned();
-            if let Err(TrySendError::Full(m) | TrySendError::Disconnected(m)) =
-                tx.try_send(Incoming { worker, bytes })
-            {
-                dequeued(&queued_cb, &m.worker);
-                let mut l = live_cb.lock().unwrap_or_else(|p| p.into_inner());
-                l.drop_chunk(&m.worker, "queue_full");
-            }
-        })
-        .wait()
-        .map_err(zenoh_error)
-}
-
-/// Worker membership from liveliness tokens (joins and leaves per worker).
-fn declare_membership(
-    session: &zenoh::Session,
-    run: &str,
-    live: &Arc<Mutex<Live>>,
-) -> Result<zenoh::pubsub::Subscriber<()>> {
-    let live_lv = live.clone();
-    let worker_prefix = format!("keyest/{run}/status/worker/");
-    session
-        .liveliness()
-        .declare_subscriber(keys::status_role(run, "worker"))
-        .history(true)
-        .callback(move |sample| {
-            let Some(id) = sample.key_expr().as_str().strip_prefix(&worker_prefix) else {
-                return;
-            };
-            let mut l = live_lv.lock().unwrap_or_else(|p| p.into_inner());
-            let w = l.workers.entry(id.to_string()).or_default();
-            match sample.kind() {
-                zenoh::sample::SampleKind::Put => {
-                    w.alive = true;
-                    w.joins += 1;
-                    tracing::info!("learner: worker {id} joined");
-                }
-                zenoh::sample::SampleKind::Delete => {
-                    w.alive = false;
-                    w.leaves += 1;
-                    tracing::info!("learner: worker {id} left");
-                }
-            }
-        })
-        .wait()
-        .map_err(zenoh_error)
-}
-
-/// The live metrics under `keyest/<run>/metrics/<item>`, one reply per asked item.
-fn declare_metrics_queries(
-    session: &zenoh::Session,
-    run: &str,
-    live: &Arc<Mutex<Live>>,
-) -> Result<zenoh::query::Queryable<()>> {
-    let live_q = live.clone();
-    let run_q = run.to_string();
-    session
-        .declare_queryable(keys::metrics_query(run))
-        .callback(move |query| {
-            let asked = query.key_expr().clone();
-            for item in METRICS_ITEMS {
-                let key = keys::metrics_item(&run_q, item);
-                let Ok(k) = zenoh::key_expr::KeyExpr::new(key.as_str()) else {
-                    continue;
-                };
-                if !asked.intersects(&k) {
-                    continue;
-                }
-                let body = {
-                    let l = live_q.lock().unwrap_or_else(|p| p.into_inner());
-                    l.item(item).map(|v| v.to_string())
-                };
-                if let Some(body) = body {
-                    let _ = query.reply(&key, body).wait();
-                }
-            }
-        })
-        .wait()
-        .map_err(zenoh_error)
 }
 
 /// The policy as a weights file: the model, the normalizers and how to drive it.
