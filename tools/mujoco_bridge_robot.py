@@ -26,6 +26,7 @@ Usage: python3 tools/mujoco_bridge_robot.py --keyest target/release/keyest --mod
 """
 import argparse
 import json
+import os
 import random
 import struct
 import subprocess
@@ -37,6 +38,14 @@ import mujoco
 import numpy as np
 
 from wukong_mujoco import JOINT_NAMES, Wukong, load_config, need, zenoh_peer
+
+
+def log_path(path):
+    """`path`, its folder made if missing."""
+    folder = os.path.dirname(path)
+    if folder:
+        os.makedirs(folder, exist_ok=True)
+    return path
 
 MAGIC, WIRE_VERSION = b"KEYE", 4
 KIND_ROBOT_STATE, KIND_JOINT_TARGETS, KIND_CMD_VEL = 3, 4, 5
@@ -58,7 +67,8 @@ ap.add_argument("--pause-s", default="0.2,1.7", help="range of the pause before 
 ap.add_argument("--seed", type=int, default=0)
 ap.add_argument("--keyest", help="start `KEYEST agent` on --endpoint and check its report")
 ap.add_argument("--weights", help="the agent's weights file (with --keyest)")
-ap.add_argument("--agent-log", default="mujoco-bridge-agent.log", help="the agent's stderr (with --keyest)")
+ap.add_argument("--agent-log", default="runs/mujoco-bridge-agent.log",
+                help="the agent's stderr (with --keyest; runs/ stays out of git)")
 ap.add_argument("--urdf", default="sim/assets/wukong4.urdf")
 ap.add_argument("--out")
 a = ap.parse_args()
@@ -122,7 +132,7 @@ if a.keyest:
         [a.keyest, "agent", "--interface", "zenoh-bridge", "--id", a.robot_id, *policy,
          "--listen", a.endpoint,
          "--allow-unsigned-weights", "--seconds", "3600"],
-        stdout=subprocess.PIPE, stderr=open(a.agent_log, "w"), text=True)
+        stdout=subprocess.PIPE, stderr=open(log_path(a.agent_log), "w"), text=True)
 
 session = zenoh_peer(a.endpoint)
 key = f"keyest/robot/{a.robot_id}"
