@@ -7,6 +7,7 @@ use super::{Learner, ServiceConfig};
 use anyhow::Result;
 use keyest_net::{zenoh, RateLimitedLog};
 use keyest_proto::keys;
+use std::collections::HashMap;
 use std::sync::mpsc::{sync_channel, Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -19,15 +20,18 @@ pub(super) struct Incoming {
     pub(super) bytes: Vec<u8>,
 }
 
+/// Chunks of each worker in the intake's queue now.
+type QueuedByWorker = Mutex<HashMap<String, usize>>;
+
 /// One chunk of `worker` left the queue.
-fn dequeued(queued: &Mutex<std::collections::HashMap<String, usize>>, worker: &str) {
+fn dequeued(queued: &QueuedByWorker, worker: &str) {
     let mut q = queued.lock().unwrap_or_else(|p| p.into_inner());
     if let Some(n) = q.get_mut(worker) {
         *n = n.saturating_sub(1);
     }
 }
 
-pub(super) fn zenoh_error(e: zenoh::Error) -> anyhow::Error {
+fn zenoh_error(e: zenoh::Error) -> anyhow::Error {
     anyhow::anyhow!("zenoh: {e}")
 }
 
@@ -46,7 +50,7 @@ pub(super) struct Links {
     session: zenoh::Session,
     rx: Receiver<Incoming>,
     /// Chunks of each worker in the queue now (taken off as the loop validates them).
-    queued: Arc<Mutex<std::collections::HashMap<String, usize>>>,
+    queued: Arc<QueuedByWorker>,
     weights_pub: zenoh::pubsub::Publisher<'static>,
     latest_weights: Arc<Mutex<Option<Arc<Vec<u8>>>>>,
     metrics_pub: zenoh::pubsub::Publisher<'static>,
@@ -64,7 +68,7 @@ impl Links {
         let cfg = &learner.cfg;
         let session = keyest_net::open(&cfg.net)?;
         let (tx, rx) = sync_channel(cfg.queue_chunks);
-        let queued: Arc<Mutex<std::collections::HashMap<String, usize>>> = Arc::default();
+        let queued: Arc<QueuedByWorker> = Arc::default();
         let traj_sub = declare_chunk_intake(&session, cfg, &learner.live, &queued, tx)?;
         let members = declare_membership(&session, &cfg.run, &learner.live)?;
         // Weights: broadcast (Block: megabytes must not be dropped) and a queryable cache of
@@ -195,10 +199,10 @@ fn declare_chunk_intake(
     session: &zenoh::Session,
     cfg: &ServiceConfig,
     live: &Arc<Mutex<Live>>,
-    queued: &Arc<Mutex<std::collections::HashMap<String, usize>>>,
+    queued: &Arc<QueuedByWorker>,
     tx: SyncSender<Incoming>,
 ) -> Result<zenoh::pubsub::Subscriber<()>> {
-    let traj_prefix = format!("keyest/{}/traj/", cfg.run);
+    let traj_prefix = keys::traj(&cfg.run, "");
     let (live_cb, queued_cb) = (live.clone(), queued.clone());
     let (per_worker, max_workers) = (cfg.max_queued_per_worker, cfg.max_workers);
     session
@@ -254,7 +258,7 @@ fn declare_membership(
     live: &Arc<Mutex<Live>>,
 ) -> Result<zenoh::pubsub::Subscriber<()>> {
     let live_lv = live.clone();
-    let worker_prefix = format!("keyest/{run}/status/worker/");
+    let worker_prefix = keys::status(run, "worker", "");
     session
         .liveliness()
         .declare_subscriber(keys::status_role(run, "worker"))
