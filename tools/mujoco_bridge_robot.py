@@ -40,13 +40,6 @@ import numpy as np
 from wukong_mujoco import JOINT_NAMES, Wukong, load_config, need, zenoh_peer
 
 
-def log_path(path):
-    """`path`, its folder made if missing."""
-    folder = os.path.dirname(path)
-    if folder:
-        os.makedirs(folder, exist_ok=True)
-    return path
-
 MAGIC, WIRE_VERSION = b"KEYE", 4
 KIND_ROBOT_STATE, KIND_JOINT_TARGETS, KIND_CMD_VEL = 3, 4, 5
 N = len(JOINT_NAMES)
@@ -128,11 +121,12 @@ if a.keyest:
     if not (a.weights or a.model):
         sys.exit("--keyest needs --weights FILE or --model DIR")
     policy = ["--model", a.model] if a.model else ["--weights", a.weights, "--sim-config", a.sim_config]
+    os.makedirs(os.path.dirname(a.agent_log) or ".", exist_ok=True)
     agent = subprocess.Popen(
         [a.keyest, "agent", "--interface", "zenoh-bridge", "--id", a.robot_id, *policy,
          "--listen", a.endpoint,
          "--allow-unsigned-weights", "--seconds", "3600"],
-        stdout=subprocess.PIPE, stderr=open(log_path(a.agent_log), "w"), text=True)
+        stdout=subprocess.PIPE, stderr=open(a.agent_log, "w"), text=True)
 
 session = zenoh_peer(a.endpoint)
 key = f"keyest/robot/{a.robot_id}"
